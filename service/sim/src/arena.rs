@@ -1,0 +1,723 @@
+//! One arena: a box, its obstacles and its UAVs, stepped in place without allocation.
+//!
+//! # One step, in order
+//! 1. Pending resets (NEXT_STEP autoreset) happen first; their actions are ignored.
+//! 2. Moving obstacles advance by `dt`.
+//! 3. Every UAV in the world takes its action: clipped to norm 1, scaled by the cruise speed,
+//!    rate-limited by `max_accel`, integrated over `dt`.
+//! 4. With all UAVs moved, each one is checked for collision (see [`crate::CollisionConfig`]),
+//!    arrival (`goal_radius`; a collision on the same step takes precedence), and proximity, and
+//!    gets its reward.
+//! 5. Every UAV in the world scans its LiDAR and builds its observation (the world as it is at
+//!    the end of the step; a UAV whose episode just ended is still in it).
+//! 6. Ended episodes are recorded (final observation, metrics) and handled by the done mode.
+
+use std::sync::Arc;
+
+use parry3d_f64::bounding_volume::Aabb;
+use parry3d_f64::partitioning::{Bvh, BvhBuildStrategy};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::{ActionMode, ScenarioConfig};
+use crate::geometry::{Section, Vec3, wall_distance};
+use crate::lidar::{RayPattern, Scene, apply_imperfections, scan_planar};
+use crate::metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd, EpisodeMetrics};
+use crate::observation::{FrameOffsets, ObsLayout};
+use crate::obstacle::Obstacle;
+use crate::reward::RewardInputs;
+use crate::spawn::{Occupancy, place_all_uavs, place_obstacles, place_uav};
+
+/// Positions kept per UAV for drawing trails.
+pub const TRAIL_CAPACITY: usize = 1024;
+
+/// What happens to a UAV whose episode ends before its arena's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DoneMode {
+    /// It leaves the world, earns 0 and is inactive until its arena resets.
+    Wait,
+    /// It gets a fresh start and target: every UAV slot is an endless stream of episodes.
+    Respawn,
+}
+
+/// When an ended episode restarts (Gymnasium's `AutoresetMode`). The episode unit is the arena
+/// in [`DoneMode::Wait`] and the UAV slot in [`DoneMode::Respawn`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AutoresetMode {
+    /// The step after the end resets the unit; that step's actions are ignored.
+    NextStep,
+    /// The unit resets within the ending step; the final observation is reported separately.
+    SameStep,
+    /// Nothing restarts by itself; stepping an ended arena is an error until it is reset.
+    Disabled,
+}
+
+/// The parts of an arena derived once from the scenario and shared by every arena of a batch.
+#[derive(Debug)]
+pub struct Template {
+    /// The validated scenario.
+    pub cfg: ScenarioConfig,
+    /// LiDAR directions.
+    pub rays: RayPattern,
+    /// Observation layout.
+    pub layout: ObsLayout,
+    pub(crate) offsets: FrameOffsets,
+    /// Box size.
+    pub size: Vec3,
+    diag: f64,
+    /// Done mode.
+    pub done_mode: DoneMode,
+    /// Autoreset mode.
+    pub autoreset: AutoresetMode,
+}
+
+impl Template {
+    /// Derives the shared parts. `cfg` must be validated.
+    pub fn new(cfg: ScenarioConfig, done_mode: DoneMode, autoreset: AutoresetMode) -> Self {
+        let size = Vec3::from_array(cfg.world.size);
+        Self {
+            rays: RayPattern::new(&cfg.lidar.pattern),
+            layout: ObsLayout::new(&cfg),
+            offsets: FrameOffsets::new(&cfg),
+            diag: size.length(),
+            size,
+            cfg,
+            done_mode,
+            autoreset,
+        }
+    }
+
+    /// Observation elements per UAV.
+    pub fn obs_dim(&self) -> usize {
+        self.layout.dim
+    }
+
+    /// Action elements per UAV.
+    pub fn act_dim(&self) -> usize {
+        self.cfg.action.dims()
+    }
+
+    /// UAVs per arena.
+    pub fn uavs(&self) -> usize {
+        self.cfg.uav.count as usize
+    }
+}
+
+/// Whether an arena can step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Readiness {
+    /// It can.
+    Ready,
+    /// It was never reset.
+    NotReset,
+    /// Its episode ended and autoreset is disabled.
+    Ended,
+}
+
+/// An episode that ended on the last step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Finished<'a> {
+    /// UAV index in the arena.
+    pub uav: usize,
+    /// How it ended.
+    pub end: EpisodeEnd,
+    /// Its metrics.
+    pub metrics: &'a EpisodeMetrics,
+    /// Its last observation (length `obs_dim`).
+    pub final_observation: &'a [f32],
+}
+
+/// The outputs of one arena for one step, slices of the batch's buffers.
+pub struct ArenaOutput<'a> {
+    /// `[U, obs_dim]`.
+    pub obs: &'a mut [f32],
+    /// `[U]`.
+    pub reward: &'a mut [f32],
+    /// `[U]`.
+    pub terminated: &'a mut [bool],
+    /// `[U]`.
+    pub truncated: &'a mut [bool],
+    /// `[U]`.
+    pub active: &'a mut [bool],
+}
+
+/// One arena.
+#[derive(Debug)]
+pub struct Arena {
+    t: Arc<Template>,
+    layout_rng: ChaCha8Rng,
+    sensor_rng: ChaCha8Rng,
+    obstacles: Vec<Obstacle>,
+    static_bvh: Bvh,
+    static_ids: Vec<u32>,
+    moving_ids: Vec<u32>,
+    pos: Vec<Vec3>,
+    vel: Vec<Vec3>,
+    target: Vec<Vec3>,
+    action: Vec<Vec3>,
+    prev_dist: Vec<f64>,
+    present: Vec<bool>,
+    pending: Vec<bool>,
+    respawned: Vec<bool>,
+    action_change: Vec<f64>,
+    metrics: Vec<EpisodeMetrics>,
+    ranges: Vec<f64>,
+    obs: Vec<f32>,
+    ended: Vec<Option<EpisodeEnd>>,
+    final_obs: Vec<f32>,
+    final_metrics: Vec<EpisodeMetrics>,
+    trails: Vec<Vec3>,
+    trail_len: Vec<usize>,
+    trail_head: Vec<usize>,
+    sections: Vec<Section>,
+    neighbors: Vec<(f64, usize)>,
+    scratch_ranges: Vec<f64>,
+    was_reset: bool,
+    arena_pending: bool,
+    arena_ended: bool,
+    episode_step: u32,
+    episode_collisions: u32,
+    last_arena_metrics: Option<ArenaEpisodeMetrics>,
+}
+
+/// The RNG seed of a stream of an arena seed; streams keep layout and sensor noise independent.
+fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng
+}
+
+impl Arena {
+    /// A new arena that must be reset before it steps. `seed` seeds its RNG streams.
+    pub fn new(t: Arc<Template>, seed: u64) -> Self {
+        let u = t.uavs();
+        let rays = t.rays.len();
+        let od = t.obs_dim();
+        let cap_obstacles = t.cfg.obstacles.fixed.len()
+            + (t.cfg.obstacles.random.static_count + t.cfg.obstacles.random.moving_count) as usize;
+        Self {
+            layout_rng: stream(seed, 0),
+            sensor_rng: stream(seed, 1),
+            obstacles: Vec::with_capacity(cap_obstacles),
+            static_bvh: Bvh::new(),
+            static_ids: Vec::with_capacity(cap_obstacles),
+            moving_ids: Vec::with_capacity(cap_obstacles),
+            pos: vec![Vec3::ZERO; u],
+            vel: vec![Vec3::ZERO; u],
+            target: vec![Vec3::ZERO; u],
+            action: vec![Vec3::ZERO; u],
+            prev_dist: vec![0.0; u],
+            present: vec![false; u],
+            pending: vec![false; u],
+            respawned: vec![false; u],
+            action_change: vec![0.0; u],
+            metrics: vec![EpisodeMetrics::start(0.0); u],
+            ranges: vec![0.0; u * rays],
+            obs: vec![0.0; u * od],
+            ended: vec![None; u],
+            final_obs: vec![0.0; u * od],
+            final_metrics: vec![EpisodeMetrics::start(0.0); u],
+            trails: vec![Vec3::ZERO; u * TRAIL_CAPACITY],
+            trail_len: vec![0; u],
+            trail_head: vec![0; u],
+            sections: Vec::with_capacity(cap_obstacles + u),
+            neighbors: Vec::with_capacity(u),
+            scratch_ranges: vec![0.0; rays],
+            was_reset: false,
+            arena_pending: false,
+            arena_ended: false,
+            episode_step: 0,
+            episode_collisions: 0,
+            last_arena_metrics: None,
+            t,
+        }
+    }
+
+    /// Restarts the RNG streams from `seed` (the next reset draws from them).
+    pub fn reseed(&mut self, seed: u64) {
+        self.layout_rng = stream(seed, 0);
+        self.sensor_rng = stream(seed, 1);
+    }
+
+    /// Starts a new arena episode: fresh starts, targets and obstacles. Writes `[U, obs_dim]`
+    /// observations into `obs`.
+    pub fn reset(&mut self, obs: &mut [f32]) {
+        self.reset_episode();
+        obs.copy_from_slice(&self.obs);
+    }
+
+    fn reset_episode(&mut self) {
+        let t = Arc::clone(&self.t);
+        let cfg = &t.cfg;
+        place_all_uavs(
+            cfg,
+            &mut self.layout_rng,
+            &mut self.pos,
+            &mut self.target,
+            &mut self.present,
+        );
+        place_obstacles(
+            cfg,
+            &mut self.layout_rng,
+            &self.pos,
+            &self.target,
+            &mut self.obstacles,
+        );
+        self.index_obstacles();
+        for i in 0..t.uavs() {
+            self.start_uav_episode(i);
+        }
+        self.arena_pending = false;
+        self.arena_ended = false;
+        self.was_reset = true;
+        self.episode_step = 0;
+        self.episode_collisions = 0;
+        self.ended.fill(None);
+        for i in 0..t.uavs() {
+            self.observe(i, true);
+        }
+    }
+
+    fn start_uav_episode(&mut self, i: usize) {
+        self.vel[i] = Vec3::ZERO;
+        self.action[i] = Vec3::ZERO;
+        self.present[i] = true;
+        self.pending[i] = false;
+        let d = (self.target[i] - self.pos[i]).length();
+        self.prev_dist[i] = d;
+        self.metrics[i] = EpisodeMetrics::start(d);
+        self.trail_len[i] = 0;
+        self.trail_head[i] = 0;
+        self.push_trail(i);
+    }
+
+    fn respawn(&mut self, i: usize) {
+        let t = Arc::clone(&self.t);
+        let occ = Occupancy {
+            uavs: &self.pos,
+            present: &self.present,
+            targets: &self.target,
+            obstacles: &self.obstacles,
+        };
+        let (s, g) = place_uav(&t.cfg, &mut self.layout_rng, i, None, &occ);
+        self.pos[i] = s;
+        self.target[i] = g;
+        self.start_uav_episode(i);
+        self.observe(i, true);
+    }
+
+    fn push_trail(&mut self, i: usize) {
+        let slot = (self.trail_head[i] + self.trail_len[i]) % TRAIL_CAPACITY;
+        self.trails[i * TRAIL_CAPACITY + slot] = self.pos[i];
+        if self.trail_len[i] < TRAIL_CAPACITY {
+            self.trail_len[i] += 1;
+        } else {
+            self.trail_head[i] = (self.trail_head[i] + 1) % TRAIL_CAPACITY;
+        }
+    }
+
+    /// Whether Step may be called.
+    pub fn readiness(&self) -> Readiness {
+        if !self.was_reset {
+            Readiness::NotReset
+        } else if self.arena_ended {
+            Readiness::Ended
+        } else {
+            Readiness::Ready
+        }
+    }
+
+    /// Copies the current `[U, obs_dim]` observations into `obs`.
+    pub fn current_observation(&self, obs: &mut [f32]) {
+        obs.copy_from_slice(&self.obs);
+    }
+
+    /// Advances one step. `actions` is `[U, act_dim]`, finite (the batch checks). Returns
+    /// whether the arena's episode ended on this step (WAIT mode only).
+    pub fn step(&mut self, actions: &[f32], out: ArenaOutput<'_>) -> bool {
+        let t = Arc::clone(&self.t);
+        let cfg = &t.cfg;
+        let u = t.uavs();
+        let ad = t.act_dim();
+        self.ended.fill(None);
+        self.last_arena_metrics = None;
+        out.reward.fill(0.0);
+        out.terminated.fill(false);
+        out.truncated.fill(false);
+
+        if self.arena_pending {
+            self.reset_episode();
+            out.obs.copy_from_slice(&self.obs);
+            out.active.fill(true);
+            return false;
+        }
+        // RESPAWN + NEXT_STEP: slots that ended last step restart now and sit this step out.
+        for i in 0..u {
+            self.respawned[i] = self.pending[i];
+            if self.pending[i] {
+                self.respawn(i);
+            }
+        }
+
+        self.episode_step += 1;
+        for ob in &mut self.obstacles {
+            ob.advance(cfg.dt, t.size);
+        }
+
+        let speed = cfg.uav.speed;
+        let max_dv = cfg.uav.max_accel.map(|a| a * cfg.dt);
+        for i in 0..u {
+            out.active[i] = self.present[i] && !self.respawned[i];
+            if !out.active[i] {
+                continue;
+            }
+            let a = &actions[i * ad..(i + 1) * ad];
+            let mut cmd = match cfg.action {
+                ActionMode::Planar => Vec3::new(a[0] as f64, a[1] as f64, 0.0),
+                ActionMode::Spatial => Vec3::new(a[0] as f64, a[1] as f64, a[2] as f64),
+            };
+            let n = cmd.length();
+            if n > 1.0 {
+                cmd /= n;
+            }
+            let prev_action = self.action[i];
+            self.action[i] = cmd;
+            let mut dv = cmd * speed - self.vel[i];
+            if let Some(m) = max_dv {
+                let l = dv.length();
+                if l > m {
+                    dv *= m / l;
+                }
+            }
+            self.vel[i] += dv;
+            self.pos[i] += self.vel[i] * cfg.dt;
+            let m = &mut self.metrics[i];
+            m.path_length += self.vel[i].length() * cfg.dt;
+            m.energy += self.vel[i].length_squared() * cfg.dt;
+            self.action_change[i] = (cmd - prev_action).length();
+        }
+
+        for i in 0..u {
+            if !out.active[i] {
+                continue;
+            }
+            let action_change = self.action_change[i];
+            let p = self.pos[i];
+            let mut obstacle = f64::INFINITY;
+            for ob in &self.obstacles {
+                obstacle = obstacle.min(ob.shape.distance(ob.center, p));
+            }
+            let wall = wall_distance(t.size, p);
+            let mut separation = f64::INFINITY;
+            for j in 0..u {
+                if j != i && self.present[j] {
+                    separation = separation.min((self.pos[j] - p).length());
+                }
+            }
+            let uav_body = separation - cfg.uav.radius;
+            let d_limit = cfg.collision.d_limit;
+            let kind = [
+                (wall, CollisionKind::Wall),
+                (obstacle, CollisionKind::Obstacle),
+                (uav_body, CollisionKind::Uav),
+            ]
+            .into_iter()
+            .filter(|(d, _)| *d < d_limit)
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, k)| k);
+            let collided = kind.is_some();
+            let distance = (self.target[i] - p).length();
+            let reached = !collided && distance < cfg.goal_radius;
+            let mut proximity = obstacle.min(uav_body);
+            if cfg.reward.proximity_includes_walls {
+                proximity = proximity.min(wall);
+            }
+            let r = cfg.reward.reward(&RewardInputs {
+                prev_distance: self.prev_dist[i],
+                distance,
+                action_change,
+                proximity,
+                reached,
+                collided,
+            });
+            self.prev_dist[i] = distance;
+            out.reward[i] = r as f32;
+
+            let m = &mut self.metrics[i];
+            m.episode_return += r;
+            m.length += 1;
+            m.min_separation = m.min_separation.min(separation);
+            m.min_clearance = m.min_clearance.min(obstacle.min(wall));
+            if collided {
+                m.collisions += 1;
+                self.episode_collisions += 1;
+                if m.first_collision.is_none() {
+                    m.first_collision = kind;
+                }
+            }
+            m.reached = reached;
+            let terminated = reached || (collided && cfg.collision.ends_episode);
+            let truncated = !terminated && m.length >= cfg.max_steps;
+            out.terminated[i] = terminated;
+            out.truncated[i] = truncated;
+            if terminated || truncated {
+                self.ended[i] = Some(if reached {
+                    EpisodeEnd::Reached
+                } else if terminated {
+                    EpisodeEnd::Collided
+                } else {
+                    EpisodeEnd::Truncated
+                });
+            }
+            self.push_trail(i);
+        }
+
+        for i in 0..u {
+            if self.present[i] && !self.respawned[i] {
+                self.observe(i, false);
+            }
+        }
+
+        let od = t.obs_dim();
+        let mut arena_done = false;
+        for i in 0..u {
+            if self.ended[i].is_none() {
+                continue;
+            }
+            self.final_obs[i * od..(i + 1) * od].copy_from_slice(&self.obs[i * od..(i + 1) * od]);
+            self.final_metrics[i] = self.metrics[i];
+            match (t.done_mode, t.autoreset) {
+                (DoneMode::Wait, _) => self.present[i] = false,
+                (DoneMode::Respawn, AutoresetMode::SameStep) => self.respawn(i),
+                (DoneMode::Respawn, _) => self.pending[i] = true,
+            }
+        }
+        if t.done_mode == DoneMode::Wait && self.present.iter().all(|p| !p) {
+            arena_done = true;
+            self.last_arena_metrics = Some(ArenaEpisodeMetrics {
+                all_reached: self.final_metrics.iter().all(|m| m.reached),
+                collisions: self.episode_collisions,
+                length: self.episode_step,
+            });
+            match t.autoreset {
+                AutoresetMode::SameStep => self.reset_episode(),
+                AutoresetMode::NextStep => self.arena_pending = true,
+                AutoresetMode::Disabled => self.arena_ended = true,
+            }
+        }
+        out.obs.copy_from_slice(&self.obs);
+        arena_done
+    }
+
+    /// Scans UAV `i`'s LiDAR and writes its observation into the arena's buffer, shifting the
+    /// history (or filling every history frame when `fresh`).
+    fn observe(&mut self, i: usize, fresh: bool) {
+        let t = Arc::clone(&self.t);
+        let cfg = &t.cfg;
+        let f = t.offsets;
+        let rays = t.rays.len();
+        let scene = Scene {
+            size: t.size,
+            obstacles: &self.obstacles,
+            static_bvh: &self.static_bvh,
+            static_ids: &self.static_ids,
+            moving_ids: &self.moving_ids,
+            uavs: &self.pos,
+            present: &self.present,
+            uav_radius: cfg.uav.radius,
+        };
+        let o = self.pos[i];
+        let max_range = cfg.lidar.max_range;
+        let ranges = &mut self.scratch_ranges;
+        if t.rays.planar {
+            scene.sections(o.z, i, &mut self.sections);
+            scan_planar(&t.rays.dirs, t.size, o, &self.sections, max_range, ranges);
+        } else {
+            for (r, d) in ranges.iter_mut().zip(&t.rays.dirs) {
+                *r = scene.cast(o, *d, max_range, i);
+            }
+        }
+        apply_imperfections(&cfg.lidar, &mut self.sensor_rng, ranges);
+        self.ranges[i * rays..(i + 1) * rays].copy_from_slice(ranges);
+
+        let od = t.obs_dim();
+        let fd = t.layout.frame_dim;
+        let obs = &mut self.obs[i * od..(i + 1) * od];
+        if !fresh && t.layout.history > 1 {
+            obs.copy_within(0..od - fd, fd);
+        }
+        let frame = &mut obs[..fd];
+        let dims = f.dims;
+        let to = self.target[i] - o;
+        let dist = to.length();
+        let dir = if dist > 1e-12 { to / dist } else { Vec3::ZERO };
+        let speed = cfg.uav.speed;
+        for k in 0..dims {
+            frame[f.target_direction + k] = dir[k] as f32;
+            frame[f.velocity + k] = (self.vel[i][k] / speed).clamp(-1.0, 1.0) as f32;
+            frame[f.last_action + k] = self.action[i][k].clamp(-1.0, 1.0) as f32;
+        }
+        frame[f.target_distance] = (dist / t.diag).min(1.0) as f32;
+        for (k, r) in ranges.iter().enumerate() {
+            frame[f.lidar + k] = (r / max_range) as f32;
+        }
+        if f.neighbors > 0 {
+            self.neighbors.clear();
+            for j in 0..self.pos.len() {
+                if j != i && self.present[j] {
+                    let d = (self.pos[j] - o).length();
+                    if d <= max_range {
+                        self.neighbors.push((d, j));
+                    }
+                }
+            }
+            // `sort_unstable_by` sorts in place and never allocates.
+            self.neighbors
+                .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            for slot in 0..f.neighbors {
+                let base = f.neighbor_states + slot * 2 * dims;
+                if let Some(&(_, j)) = self.neighbors.get(slot) {
+                    let rel = self.pos[j] - o;
+                    let rv = self.vel[j] - self.vel[i];
+                    for k in 0..dims {
+                        frame[base + k] = (rel[k] / max_range).clamp(-1.0, 1.0) as f32;
+                        frame[base + dims + k] = (rv[k] / (2.0 * speed)).clamp(-1.0, 1.0) as f32;
+                    }
+                    frame[f.neighbor_mask + slot] = 1.0;
+                } else {
+                    frame[base..base + 2 * dims].fill(0.0);
+                    frame[f.neighbor_mask + slot] = 0.0;
+                }
+            }
+        }
+        if fresh {
+            for h in 1..t.layout.history {
+                obs.copy_within(0..fd, h * fd);
+            }
+        }
+    }
+
+    /// Episodes that ended on the last step.
+    pub fn finished(&self) -> impl Iterator<Item = Finished<'_>> {
+        let od = self.t.obs_dim();
+        self.ended.iter().enumerate().filter_map(move |(i, e)| {
+            e.map(|end| Finished {
+                uav: i,
+                end,
+                metrics: &self.final_metrics[i],
+                final_observation: &self.final_obs[i * od..(i + 1) * od],
+            })
+        })
+    }
+
+    /// The metrics of the arena episode that ended on the last step, if one did.
+    pub fn finished_arena_episode(&self) -> Option<ArenaEpisodeMetrics> {
+        self.last_arena_metrics
+    }
+
+    /// The shared template.
+    pub fn template(&self) -> &Arc<Template> {
+        &self.t
+    }
+
+    /// UAV centres (metres).
+    pub fn positions(&self) -> &[Vec3] {
+        &self.pos
+    }
+
+    /// UAV velocities (m/s).
+    pub fn velocities(&self) -> &[Vec3] {
+        &self.vel
+    }
+
+    /// UAV targets.
+    pub fn targets(&self) -> &[Vec3] {
+        &self.target
+    }
+
+    /// Which UAVs are in the world.
+    pub fn present(&self) -> &[bool] {
+        &self.present
+    }
+
+    /// Obstacles at their current positions.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// Last measured LiDAR ranges of UAV `i` in metres, in ray order.
+    pub fn ranges(&self, i: usize) -> &[f64] {
+        let n = self.t.rays.len();
+        &self.ranges[i * n..(i + 1) * n]
+    }
+
+    /// The trail of UAV `i` in its current episode, oldest first.
+    pub fn trail(&self, i: usize) -> impl Iterator<Item = Vec3> + '_ {
+        let (head, len) = (self.trail_head[i], self.trail_len[i]);
+        (0..len).map(move |k| self.trails[i * TRAIL_CAPACITY + (head + k) % TRAIL_CAPACITY])
+    }
+
+    /// Steps since the arena episode started.
+    pub fn episode_step(&self) -> u32 {
+        self.episode_step
+    }
+
+    /// The scene as the LiDAR sees it, for tests and tools.
+    pub fn scene(&self) -> Scene<'_> {
+        Scene {
+            size: self.t.size,
+            obstacles: &self.obstacles,
+            static_bvh: &self.static_bvh,
+            static_ids: &self.static_ids,
+            moving_ids: &self.moving_ids,
+            uavs: &self.pos,
+            present: &self.present,
+            uav_radius: self.t.cfg.uav.radius,
+        }
+    }
+
+    /// The collision distance of UAV `i` to every other body: (walls, obstacles, UAV bodies).
+    pub fn clearances(&self, i: usize) -> (f64, f64, f64) {
+        let p = self.pos[i];
+        let obstacle = self
+            .obstacles
+            .iter()
+            .map(|ob| ob.shape.distance(ob.center, p))
+            .fold(f64::INFINITY, f64::min);
+        let uav = (0..self.pos.len())
+            .filter(|j| *j != i && self.present[*j])
+            .map(|j| (self.pos[j] - p).length() - self.t.cfg.uav.radius)
+            .fold(f64::INFINITY, f64::min);
+        (wall_distance(self.t.size, p), obstacle, uav)
+    }
+
+    /// Replaces the obstacles (tests and hand-made scenes): rebuilds the static BVH.
+    pub fn set_obstacles(&mut self, obstacles: Vec<Obstacle>) {
+        self.obstacles = obstacles;
+        self.index_obstacles();
+    }
+
+    /// Splits obstacles into static (indexed by the BVH) and moving ones. Runs at reset only.
+    fn index_obstacles(&mut self) {
+        self.static_ids.clear();
+        self.moving_ids.clear();
+        let mut leaves = Vec::new();
+        for (i, ob) in self.obstacles.iter().enumerate() {
+            if ob.is_moving() {
+                self.moving_ids.push(i as u32);
+            } else {
+                self.static_ids.push(i as u32);
+                let h = ob.shape.half_extents();
+                leaves.push(Aabb::new(ob.center - h, ob.center + h));
+            }
+        }
+        self.static_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves);
+    }
+
+    /// Places UAV `i` (tests and hand-made scenes).
+    pub fn set_uav(&mut self, i: usize, position: Vec3, target: Vec3) {
+        self.pos[i] = position;
+        self.target[i] = target;
+        self.prev_dist[i] = (target - position).length();
+    }
+}

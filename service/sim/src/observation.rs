@@ -1,0 +1,179 @@
+//! The observation layout: named segments with offsets and bounds, defined once here and sent
+//! to clients in the spec, so nobody hard-codes it.
+//!
+//! One frame (D = 2 for planar actions, 3 for spatial):
+//!
+//! | segment            | length      | bounds   | meaning                                           |
+//! |--------------------|-------------|----------|---------------------------------------------------|
+//! | `target_direction` | D           | [-1, 1]  | unit vector to the target (0 when on it)          |
+//! | `target_distance`  | 1           | [0, 1]   | distance to the target ÷ box diagonal             |
+//! | `velocity`         | D           | [-1, 1]  | own velocity ÷ cruise speed                       |
+//! | `last_action`      | D           | [-1, 1]  | the previous action, clipped to norm 1            |
+//! | `lidar`            | rays        | [0, 1]   | measured range ÷ max range, in ray order          |
+//! | `neighbor_states`  | k · 2D      | [-1, 1]  | per neighbour (nearest first): relative position ÷ LiDAR range, relative velocity ÷ (2 · speed) |
+//! | `neighbor_mask`    | k           | [0, 1]   | 1 where that neighbour slot is filled             |
+//!
+//! The neighbour segments exist only when `observation.neighbors = k > 0`; neighbours are the
+//! k nearest other UAVs in the world within LiDAR range. With `observation.history = H > 1`
+//! the observation is H frames, newest first; frame h's segments are named `t-h/<name>`.
+
+use crate::config::ScenarioConfig;
+
+/// One named slice of the observation vector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    /// Segment name (see the module table).
+    pub name: String,
+    /// First element.
+    pub offset: usize,
+    /// Number of elements.
+    pub len: usize,
+    /// Lower bound of every element.
+    pub low: f32,
+    /// Upper bound of every element.
+    pub high: f32,
+}
+
+/// The layout of one UAV's observation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObsLayout {
+    /// All segments of all frames, in offset order.
+    pub segments: Vec<Segment>,
+    /// Elements per frame.
+    pub frame_dim: usize,
+    /// Frames (history length).
+    pub history: usize,
+    /// Total elements: `frame_dim * history`.
+    pub dim: usize,
+}
+
+/// Offsets of the segments inside one frame, for the writer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct FrameOffsets {
+    pub dims: usize,
+    pub target_direction: usize,
+    pub target_distance: usize,
+    pub velocity: usize,
+    pub last_action: usize,
+    pub lidar: usize,
+    pub rays: usize,
+    pub neighbor_states: usize,
+    pub neighbor_mask: usize,
+    pub neighbors: usize,
+}
+
+impl FrameOffsets {
+    pub(crate) fn new(cfg: &ScenarioConfig) -> Self {
+        let dims = cfg.action.dims();
+        let rays = cfg.lidar.pattern.num_rays();
+        let neighbors = cfg.observation.neighbors as usize;
+        let target_direction = 0;
+        let target_distance = dims;
+        let velocity = target_distance + 1;
+        let last_action = velocity + dims;
+        let lidar = last_action + dims;
+        let neighbor_states = lidar + rays;
+        let neighbor_mask = neighbor_states + neighbors * 2 * dims;
+        Self {
+            dims,
+            target_direction,
+            target_distance,
+            velocity,
+            last_action,
+            lidar,
+            rays,
+            neighbor_states,
+            neighbor_mask,
+            neighbors,
+        }
+    }
+
+    pub(crate) fn frame_dim(&self) -> usize {
+        self.neighbor_mask + self.neighbors
+    }
+}
+
+impl ObsLayout {
+    /// The layout a scenario produces.
+    pub fn new(cfg: &ScenarioConfig) -> Self {
+        let f = FrameOffsets::new(cfg);
+        let mut frame = vec![
+            ("target_direction", f.target_direction, f.dims, -1.0, 1.0),
+            ("target_distance", f.target_distance, 1, 0.0, 1.0),
+            ("velocity", f.velocity, f.dims, -1.0, 1.0),
+            ("last_action", f.last_action, f.dims, -1.0, 1.0),
+            ("lidar", f.lidar, f.rays, 0.0, 1.0),
+        ];
+        if f.neighbors > 0 {
+            frame.push((
+                "neighbor_states",
+                f.neighbor_states,
+                f.neighbors * 2 * f.dims,
+                -1.0,
+                1.0,
+            ));
+            frame.push(("neighbor_mask", f.neighbor_mask, f.neighbors, 0.0, 1.0));
+        }
+        let frame_dim = f.frame_dim();
+        let history = cfg.observation.history.max(1) as usize;
+        let mut segments = Vec::with_capacity(frame.len() * history);
+        for h in 0..history {
+            for &(name, offset, len, low, high) in &frame {
+                segments.push(Segment {
+                    name: if h == 0 {
+                        name.to_string()
+                    } else {
+                        format!("t-{h}/{name}")
+                    },
+                    offset: h * frame_dim + offset,
+                    len,
+                    low,
+                    high,
+                });
+            }
+        }
+        Self {
+            segments,
+            frame_dim,
+            history,
+            dim: frame_dim * history,
+        }
+    }
+
+    /// The segment called `name`.
+    pub fn segment(&self, name: &str) -> Option<&Segment> {
+        self.segments.iter().find(|s| s.name == name)
+    }
+
+    /// Per-element lower and upper bounds, length `dim`.
+    pub fn bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        let mut low = vec![0.0; self.dim];
+        let mut high = vec![0.0; self.dim];
+        for s in &self.segments {
+            low[s.offset..s.offset + s.len].fill(s.low);
+            high[s.offset..s.offset + s.len].fill(s.high);
+        }
+        (low, high)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segments_tile_the_vector() {
+        let mut cfg = ScenarioConfig::default();
+        cfg.observation.neighbors = 2;
+        cfg.observation.history = 3;
+        let l = ObsLayout::new(&cfg);
+        let mut next = 0;
+        for s in &l.segments {
+            assert_eq!(s.offset, next, "{}", s.name);
+            next += s.len;
+        }
+        assert_eq!(next, l.dim);
+        assert_eq!(l.frame_dim, 2 + 1 + 2 + 2 + 64 + 2 * 4 + 2);
+        assert_eq!(l.segment("t-2/lidar").map(|s| s.offset), Some(2 * l.frame_dim + 7));
+    }
+}
