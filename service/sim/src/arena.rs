@@ -139,6 +139,8 @@ pub struct ArenaOutput<'a> {
     pub truncated: &'a mut [bool],
     /// `[U]`.
     pub active: &'a mut [bool],
+    /// `[U]`.
+    pub episode_start: &'a mut [bool],
 }
 
 /// One arena.
@@ -344,11 +346,14 @@ impl Arena {
         out.reward.fill(0.0);
         out.terminated.fill(false);
         out.truncated.fill(false);
+        out.episode_start.fill(false);
 
         if self.arena_pending {
+            // NEXT_STEP: this step is the reset; nobody acts.
             self.reset_episode();
             out.obs.copy_from_slice(&self.obs);
-            out.active.fill(true);
+            out.active.fill(false);
+            out.episode_start.fill(true);
             return false;
         }
         // RESPAWN + NEXT_STEP: slots that ended last step restart now and sit this step out.
@@ -356,6 +361,7 @@ impl Arena {
             self.respawned[i] = self.pending[i];
             if self.pending[i] {
                 self.respawn(i);
+                out.episode_start[i] = true;
             }
         }
 
@@ -488,7 +494,10 @@ impl Arena {
             self.final_metrics[i] = self.metrics[i];
             match (t.done_mode, t.autoreset) {
                 (DoneMode::Wait, _) => self.present[i] = false,
-                (DoneMode::Respawn, AutoresetMode::SameStep) => self.respawn(i),
+                (DoneMode::Respawn, AutoresetMode::SameStep) => {
+                    self.respawn(i);
+                    out.episode_start[i] = true;
+                }
                 (DoneMode::Respawn, _) => self.pending[i] = true,
             }
         }
@@ -500,7 +509,10 @@ impl Arena {
                 length: self.episode_step,
             });
             match t.autoreset {
-                AutoresetMode::SameStep => self.reset_episode(),
+                AutoresetMode::SameStep => {
+                    self.reset_episode();
+                    out.episode_start.fill(true);
+                }
                 AutoresetMode::NextStep => self.arena_pending = true,
                 AutoresetMode::Disabled => self.arena_ended = true,
             }

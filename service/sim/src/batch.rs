@@ -42,6 +42,9 @@ pub struct StepOutputs<'a> {
     pub truncated: &'a mut [bool],
     /// `[A, U]`: the UAV was in the world and acted on this step.
     pub active: &'a mut [bool],
+    /// `[A, U]`: the returned observation is the first of a new episode (an autoreset or a
+    /// respawn happened on this step).
+    pub episode_start: &'a mut [bool],
     /// `[A]`: the arena's episode ended on this step (WAIT mode).
     pub arena_done: &'a mut [bool],
 }
@@ -59,6 +62,8 @@ pub struct StepBuffers {
     pub truncated: Vec<bool>,
     /// `[A, U]`.
     pub active: Vec<bool>,
+    /// `[A, U]`.
+    pub episode_start: Vec<bool>,
     /// `[A]`.
     pub arena_done: Vec<bool>,
 }
@@ -74,6 +79,7 @@ impl StepBuffers {
             terminated: vec![false; a * u],
             truncated: vec![false; a * u],
             active: vec![false; a * u],
+            episode_start: vec![false; a * u],
             arena_done: vec![false; a],
         }
     }
@@ -86,6 +92,7 @@ impl StepBuffers {
             terminated: &mut self.terminated,
             truncated: &mut self.truncated,
             active: &mut self.active,
+            episode_start: &mut self.episode_start,
             arena_done: &mut self.arena_done,
         }
     }
@@ -98,7 +105,12 @@ pub struct ArenaBatch {
     arenas: Vec<Arena>,
 }
 
-fn check_len(name: &'static str, got: usize, expected: usize, shape: String) -> Result<(), StepError> {
+fn check_len(
+    name: &'static str,
+    got: usize,
+    expected: usize,
+    shape: String,
+) -> Result<(), StepError> {
     if got == expected {
         Ok(())
     } else {
@@ -187,7 +199,12 @@ impl ArenaBatch {
                 });
             }
         }
-        check_len("observations", obs.len(), a * u * od, self.shape(&format!(", obs_dim={od}")))?;
+        check_len(
+            "observations",
+            obs.len(),
+            a * u * od,
+            self.shape(&format!(", obs_dim={od}")),
+        )?;
         check_len("active", active.len(), a * u, self.shape(""))?;
         for &(i, s) in seeds {
             self.arenas[i].reseed(s);
@@ -213,14 +230,30 @@ impl ArenaBatch {
     /// Steps every arena with `actions` (`[A, U, act_dim]`, finite). Checks everything before
     /// changing anything: on error the batch is as it was.
     pub fn step(&mut self, actions: &[f32], out: StepOutputs<'_>) -> Result<(), StepError> {
-        let (a, u, od, ad) = (self.arenas.len(), self.t.uavs(), self.t.obs_dim(), self.t.act_dim());
-        check_len("actions", actions.len(), a * u * ad, self.shape(&format!(", act_dim={ad}")))?;
-        check_len("observations", out.obs.len(), a * u * od, self.shape(&format!(", obs_dim={od}")))?;
+        let (a, u, od, ad) = (
+            self.arenas.len(),
+            self.t.uavs(),
+            self.t.obs_dim(),
+            self.t.act_dim(),
+        );
+        check_len(
+            "actions",
+            actions.len(),
+            a * u * ad,
+            self.shape(&format!(", act_dim={ad}")),
+        )?;
+        check_len(
+            "observations",
+            out.obs.len(),
+            a * u * od,
+            self.shape(&format!(", obs_dim={od}")),
+        )?;
         for (name, len) in [
             ("rewards", out.reward.len()),
             ("terminated", out.terminated.len()),
             ("truncated", out.truncated.len()),
             ("active", out.active.len()),
+            ("episode_start", out.episode_start.len()),
         ] {
             check_len(name, len, a * u, self.shape(""))?;
         }
@@ -248,21 +281,25 @@ impl ArenaBatch {
             out.terminated.par_chunks_mut(u),
             out.truncated.par_chunks_mut(u),
             out.active.par_chunks_mut(u),
+            out.episode_start.par_chunks_mut(u),
             out.arena_done.par_iter_mut(),
         )
             .into_par_iter()
-            .for_each(|(arena, act, obs, reward, terminated, truncated, active, done)| {
-                *done = arena.step(
-                    act,
-                    ArenaOutput {
-                        obs,
-                        reward,
-                        terminated,
-                        truncated,
-                        active,
-                    },
-                );
-            });
+            .for_each(
+                |(arena, act, obs, reward, terminated, truncated, active, episode_start, done)| {
+                    *done = arena.step(
+                        act,
+                        ArenaOutput {
+                            obs,
+                            reward,
+                            terminated,
+                            truncated,
+                            active,
+                            episode_start,
+                        },
+                    );
+                },
+            );
         Ok(())
     }
 }

@@ -438,7 +438,10 @@ impl Check {
         if v[1] < v[0] {
             return Err(ConfigError::new(
                 path,
-                format!("must be [min, max] with min <= max, got [{}, {}]", v[0], v[1]),
+                format!(
+                    "must be [min, max] with min <= max, got [{}, {}]",
+                    v[0], v[1]
+                ),
             ));
         }
         Ok(())
@@ -470,7 +473,10 @@ impl ScenarioConfig {
         }
         Check::positive("dt", self.dt)?;
         if self.dt > 10.0 {
-            return Err(ConfigError::new("dt", format!("must be <= 10 s, got {}", self.dt)));
+            return Err(ConfigError::new(
+                "dt",
+                format!("must be <= 10 s, got {}", self.dt),
+            ));
         }
         Check::count("max_steps", self.max_steps, 1, 1_000_000)?;
 
@@ -507,7 +513,12 @@ impl ScenarioConfig {
             0,
             MAX_NEIGHBORS.min(u.count.saturating_sub(1)),
         )?;
-        Check::count("observation.history", self.observation.history, 1, MAX_HISTORY)?;
+        Check::count(
+            "observation.history",
+            self.observation.history,
+            1,
+            MAX_HISTORY,
+        )?;
         Ok(())
     }
 
@@ -537,7 +548,9 @@ impl ScenarioConfig {
                 if radius > fits {
                     return Err(ConfigError::new(
                         "layout.radius",
-                        format!("circle of radius {radius} m does not fit the box: must be <= {fits:.3}"),
+                        format!(
+                            "circle of radius {radius} m does not fit the box: must be <= {fits:.3}"
+                        ),
                     ));
                 }
                 // Neighbouring starts are 2R sin(π/n) apart; jitter can bring them closer.
@@ -605,7 +618,8 @@ impl ScenarioConfig {
 
     fn validate_obstacles(&self) -> Result<(), ConfigError> {
         let o = &self.obstacles;
-        let total = o.fixed.len() as u64 + o.random.static_count as u64 + o.random.moving_count as u64;
+        let total =
+            o.fixed.len() as u64 + o.random.static_count as u64 + o.random.moving_count as u64;
         if total > MAX_OBSTACLES as u64 {
             return Err(ConfigError::new(
                 "obstacles",
@@ -679,7 +693,10 @@ impl ScenarioConfig {
                     |_| {
                         ConfigError::new(
                             "lidar.pattern",
-                            format!("rows × cols = {} rays, at most {MAX_RAYS}", rows as u64 * cols as u64),
+                            format!(
+                                "rows × cols = {} rays, at most {MAX_RAYS}",
+                                rows as u64 * cols as u64
+                            ),
                         )
                     },
                 )?;
@@ -735,7 +752,9 @@ mod tests {
 
     #[test]
     fn default_is_valid() {
-        ScenarioConfig::default().validate().expect("default config is valid");
+        ScenarioConfig::default()
+            .validate()
+            .expect("default config is valid");
     }
 
     #[test]

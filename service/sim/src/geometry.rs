@@ -299,7 +299,10 @@ mod tests {
             );
             let ours = shape.distance(c, p);
             let theirs = parry_distance(&shape, c, p);
-            assert!((ours - theirs).abs() < 1e-9, "{shape:?} {c} {p}: {ours} vs {theirs}");
+            assert!(
+                (ours - theirs).abs() < 1e-9,
+                "{shape:?} {c} {p}: {ours} vs {theirs}"
+            );
         }
     }
 
@@ -334,7 +337,10 @@ mod tests {
                 .map(|s| (*s - p).length())
                 .fold(f64::INFINITY, f64::min);
             let ours = shape.distance(c, p);
-            assert!(ours <= brute + 1e-12 && brute - ours < 0.02, "{p}: {ours} vs {brute}");
+            assert!(
+                ours <= brute + 1e-12 && brute - ours < 0.02,
+                "{p}: {ours} vs {brute}"
+            );
         }
     }
 

@@ -321,10 +321,21 @@ mod tests {
         let mut sections = Vec::new();
         scene.sections(uavs[0].z, 0, &mut sections);
         let mut fast = vec![0.0; 360];
-        scan_planar(&pattern.dirs, scene.size, uavs[0], &sections, 12.0, &mut fast);
+        scan_planar(
+            &pattern.dirs,
+            scene.size,
+            uavs[0],
+            &sections,
+            12.0,
+            &mut fast,
+        );
         for (k, d) in pattern.dirs.iter().enumerate() {
             let general = scene.cast(uavs[0], *d, 12.0, 0);
-            assert!((general - fast[k]).abs() < 1e-7, "ray {k}: {general} vs {}", fast[k]);
+            assert!(
+                (general - fast[k]).abs() < 1e-7,
+                "ray {k}: {general} vs {}",
+                fast[k]
+            );
         }
         // The other UAV at 45° blocks ray 45 at 2√2 − 0.3 m.
         assert!((fast[45] - (8f64.sqrt() - 0.3)).abs() < 1e-9);
@@ -366,7 +377,10 @@ mod tests {
         assert_ne!(a, c);
         assert!(a.iter().all(|r| (0.0..=cfg.max_range).contains(r)));
         let dropped = a.iter().filter(|r| **r == cfg.max_range).count();
-        assert!((120..300).contains(&dropped), "{dropped} of 1000 at 20% dropout");
+        assert!(
+            (120..300).contains(&dropped),
+            "{dropped} of 1000 at 20% dropout"
+        );
         // Mean error of the kept rays ≈ bias (clipping at 0 skews a little upward).
         let kept: Vec<f64> = a
             .iter()

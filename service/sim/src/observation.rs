@@ -174,6 +174,9 @@ mod tests {
         }
         assert_eq!(next, l.dim);
         assert_eq!(l.frame_dim, 2 + 1 + 2 + 2 + 64 + 2 * 4 + 2);
-        assert_eq!(l.segment("t-2/lidar").map(|s| s.offset), Some(2 * l.frame_dim + 7));
+        assert_eq!(
+            l.segment("t-2/lidar").map(|s| s.offset),
+            Some(2 * l.frame_dim + 7)
+        );
     }
 }

@@ -49,7 +49,12 @@ impl Obstacle {
             MotionSpec::Patrol { waypoints, speed } => {
                 let mut points = Vec::with_capacity(waypoints.len().min(MAX_WAYPOINTS) + 1);
                 points.push(center);
-                points.extend(waypoints.iter().take(MAX_WAYPOINTS).map(|w| Vec3::from_array(*w)));
+                points.extend(
+                    waypoints
+                        .iter()
+                        .take(MAX_WAYPOINTS)
+                        .map(|w| Vec3::from_array(*w)),
+                );
                 Motion::Patrol {
                     points,
                     speed: *speed,
@@ -85,7 +90,11 @@ impl Obstacle {
             } => {
                 let to = points[*next] - self.center;
                 let len = to.length();
-                if len > 0.0 { to * (*speed / len) } else { Vec3::ZERO }
+                if len > 0.0 {
+                    to * (*speed / len)
+                } else {
+                    Vec3::ZERO
+                }
             }
             Motion::Bounce { velocity } => *velocity,
         }
@@ -212,7 +221,12 @@ mod tests {
     #[test]
     fn bounce_reflects_velocity_at_the_wall() {
         let size = Vec3::new(20.0, 20.0, 10.0);
-        let mut o = sphere([19.0, 10.0, 5.0], MotionSpec::Bounce { velocity: [10.0, 0.0, 0.0] });
+        let mut o = sphere(
+            [19.0, 10.0, 5.0],
+            MotionSpec::Bounce {
+                velocity: [10.0, 0.0, 0.0],
+            },
+        );
         o.advance(0.1, size);
         // Would reach 20.0; the wall at 19.5 reflects it back to 19.0.
         assert!((o.center.x - 19.0).abs() < 1e-9, "{}", o.center);

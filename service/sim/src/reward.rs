@@ -213,7 +213,11 @@ impl RewardConfig {
 
     /// `−collision_penalty` on a collision step.
     pub fn collision(&self, x: &RewardInputs) -> f64 {
-        if x.collided { -self.collision_penalty } else { 0.0 }
+        if x.collided {
+            -self.collision_penalty
+        } else {
+            0.0
+        }
     }
 }
 

@@ -184,28 +184,45 @@ fn merge(base: &mut Value, patch: Value) {
 fn json_error(e: serde_path_to_error::Error<serde_json::Error>) -> ConfigError {
     let path = e.path().to_string();
     let inner = e.into_inner();
-    ConfigError::new(if path == "." { String::new() } else { path }, inner.to_string())
+    ConfigError::new(
+        if path == "." { String::new() } else { path },
+        inner.to_string(),
+    )
 }
 
 /// Loads a scenario: the named preset (or the default, `paper-crossing`) with `overrides`
 /// merged on top, then validated.
-pub fn load(preset_name: Option<&str>, overrides: Option<Value>) -> Result<ScenarioConfig, ConfigError> {
-    let name = preset_name.filter(|n| !n.is_empty()).unwrap_or("paper-crossing");
+pub fn load(
+    preset_name: Option<&str>,
+    overrides: Option<Value>,
+) -> Result<ScenarioConfig, ConfigError> {
+    let name = preset_name
+        .filter(|n| !n.is_empty())
+        .unwrap_or("paper-crossing");
     let base_cfg = preset(name).ok_or_else(|| {
         let names: Vec<_> = PRESETS.iter().map(|p| p.name).collect();
-        ConfigError::new("preset", format!("unknown preset `{name}`; known: {}", names.join(", ")))
+        ConfigError::new(
+            "preset",
+            format!("unknown preset `{name}`; known: {}", names.join(", ")),
+        )
     })?;
     let mut cfg = match overrides {
         None => base_cfg,
         Some(mut patch) => {
             if !patch.is_object() {
-                return Err(ConfigError::new("", "the scenario config must be a JSON object"));
+                return Err(ConfigError::new(
+                    "",
+                    "the scenario config must be a JSON object",
+                ));
             }
             let mut base = serde_json::to_value(&base_cfg)
                 .map_err(|e| ConfigError::new("", format!("internal: {e}")))?;
             if let Some(p) = patch.pointer("/reward/preset").and_then(Value::as_str) {
                 let weights = RewardConfig::preset(p).ok_or_else(|| {
-                    ConfigError::new("reward.preset", format!("unknown reward preset `{p}`; known: paper, shaped"))
+                    ConfigError::new(
+                        "reward.preset",
+                        format!("unknown reward preset `{p}`; known: paper, shaped"),
+                    )
                 })?;
                 base["reward"] = serde_json::to_value(weights)
                     .map_err(|e| ConfigError::new("", format!("internal: {e}")))?;
@@ -276,21 +293,27 @@ mod tests {
         let e = from_json(r#"{"preset": "moon"}"#).expect_err("unknown preset");
         assert_eq!(e.path, "preset");
         assert!(e.message.contains("paper-crossing"));
-        let e = from_json(r#"{"lidar": {"pattern": {"type": "planar", "rays": 0}}}"#).expect_err("zero rays");
+        let e = from_json(r#"{"lidar": {"pattern": {"type": "planar", "rays": 0}}}"#)
+            .expect_err("zero rays");
         assert_eq!(e.path, "lidar.pattern.rays");
     }
 
     #[test]
     fn reward_preset_swaps_weights_then_applies_overrides() {
-        let cfg = from_json(r#"{"reward": {"preset": "shaped", "reach_reward": 50}}"#).expect("valid");
-        assert_eq!(cfg.reward.progress_weight, RewardConfig::shaped().progress_weight);
+        let cfg =
+            from_json(r#"{"reward": {"preset": "shaped", "reach_reward": 50}}"#).expect("valid");
+        assert_eq!(
+            cfg.reward.progress_weight,
+            RewardConfig::shaped().progress_weight
+        );
         assert_eq!(cfg.reward.reach_reward, 50.0);
         assert_eq!(cfg.reward.preset, "shaped");
     }
 
     #[test]
     fn toml_works_too() {
-        let cfg = from_toml("preset = \"swarm-16\"\nmax_steps = 100\n[uav]\nspeed = 1.5\n").expect("valid toml");
+        let cfg = from_toml("preset = \"swarm-16\"\nmax_steps = 100\n[uav]\nspeed = 1.5\n")
+            .expect("valid toml");
         assert_eq!(cfg.uav.count, 16);
         assert_eq!(cfg.max_steps, 100);
         assert_eq!(cfg.uav.speed, 1.5);

@@ -44,13 +44,25 @@ fn box_center(cfg: &ScenarioConfig) -> Vec3 {
 
 /// Margin of a candidate (start, target) against the occupancy: the smallest slack over every
 /// constraint, negative when one is violated.
-fn margin(cfg: &ScenarioConfig, start: Vec3, target: Vec3, occ: &Occupancy<'_>, skip: usize) -> f64 {
+fn margin(
+    cfg: &ScenarioConfig,
+    start: Vec3,
+    target: Vec3,
+    occ: &Occupancy<'_>,
+    skip: usize,
+) -> f64 {
     let spacing = match cfg.layout {
         LayoutConfig::Random { min_spacing, .. } => min_spacing.max(cfg.spawn_uav_spacing()),
         LayoutConfig::Circle { .. } => cfg.spawn_uav_spacing(),
     };
     let mut m = f64::INFINITY;
-    for (j, ((p, t), here)) in occ.uavs.iter().zip(occ.targets).zip(occ.present).enumerate() {
+    for (j, ((p, t), here)) in occ
+        .uavs
+        .iter()
+        .zip(occ.targets)
+        .zip(occ.present)
+        .enumerate()
+    {
         if j == skip || !*here {
             continue;
         }
@@ -200,7 +212,12 @@ pub(crate) fn place_obstacles(
     }
 }
 
-fn random_obstacle(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng, moving: bool, patrol: bool) -> Obstacle {
+fn random_obstacle(
+    cfg: &ScenarioConfig,
+    rng: &mut ChaCha8Rng,
+    moving: bool,
+    patrol: bool,
+) -> Obstacle {
     let r = &cfg.obstacles.random;
     let [sx, sy, sz] = cfg.world.size;
     let kind = r.kinds[rng.random_range(0..r.kinds.len())];
