@@ -1,0 +1,40 @@
+//! Server settings: limits and resources. The binary fills it from flags; tests build it.
+
+use std::time::Duration;
+
+/// What a server allows and uses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServerConfig {
+    /// Open sessions at most.
+    pub max_sessions: usize,
+    /// Arenas per session at most.
+    pub max_arenas_per_session: usize,
+    /// UAVs per arena at most.
+    pub max_uavs_per_arena: usize,
+    /// LiDAR rays per UAV at most.
+    pub max_lidar_rays: usize,
+    /// Obstacles per arena at most.
+    pub max_obstacles: usize,
+    /// Largest request or response message, bytes. A session whose Step responses could be
+    /// larger is refused at creation.
+    pub max_message_bytes: usize,
+    /// Sessions unused for this long are closed.
+    pub session_idle_timeout: Duration,
+    /// Threads of the rayon pool that steps arenas (0: one per core).
+    pub threads: usize,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            max_sessions: 64,
+            max_arenas_per_session: 4096,
+            max_uavs_per_arena: uav_sim::config::MAX_UAVS as usize,
+            max_lidar_rays: uav_sim::config::MAX_RAYS as usize,
+            max_obstacles: uav_sim::config::MAX_OBSTACLES as usize,
+            max_message_bytes: 64 << 20,
+            session_idle_timeout: Duration::from_secs(600),
+            threads: 0,
+        }
+    }
+}

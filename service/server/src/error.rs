@@ -1,0 +1,87 @@
+//! The server's errors and the one place they become gRPC statuses.
+
+use tonic::{Code, Status};
+use uav_env_proto::TensorError;
+use uav_sim::{ConfigError, StepError};
+
+/// Everything a request can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The session id is unknown or the session was closed (NOT_FOUND).
+    #[error("session `{0}` not found: it is unknown, was closed, or was reaped after being idle")]
+    SessionNotFound(String),
+    /// A request field is malformed (INVALID_ARGUMENT); the message names the field.
+    #[error("{field}: {message}")]
+    InvalidArgument {
+        /// Field path in the request.
+        field: String,
+        /// What is wrong and what is expected.
+        message: String,
+    },
+    /// The scenario config is invalid (INVALID_ARGUMENT), naming the config path.
+    #[error("scenario config: {0}")]
+    Config(#[from] ConfigError),
+    /// A server limit would be exceeded (RESOURCE_EXHAUSTED).
+    #[error("{0}")]
+    ResourceExhausted(String),
+    /// The call is not allowed in the session's current state (FAILED_PRECONDITION).
+    #[error("{0}")]
+    FailedPrecondition(String),
+    /// The server is shutting down (UNAVAILABLE).
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    /// A bug. The detail is logged, the client sees a generic message (INTERNAL).
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl ServiceError {
+    /// An INVALID_ARGUMENT for `field`.
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::InvalidArgument {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// An INVALID_ARGUMENT for a tensor field.
+    pub fn tensor(field: &str, e: TensorError) -> Self {
+        Self::invalid(field, e.to_string())
+    }
+
+    /// Its gRPC code.
+    pub fn code(&self) -> Code {
+        match self {
+            Self::SessionNotFound(_) => Code::NotFound,
+            Self::InvalidArgument { .. } | Self::Config(_) => Code::InvalidArgument,
+            Self::ResourceExhausted(_) => Code::ResourceExhausted,
+            Self::FailedPrecondition(_) => Code::FailedPrecondition,
+            Self::ShuttingDown => Code::Unavailable,
+            Self::Internal(_) => Code::Internal,
+        }
+    }
+}
+
+impl From<StepError> for ServiceError {
+    fn from(e: StepError) -> Self {
+        match &e {
+            StepError::BufferLength { name, .. } => Self::invalid(*name, e.to_string()),
+            StepError::NonFiniteAction { .. } => Self::invalid("actions", e.to_string()),
+            StepError::ArenaIndex { name, .. } => Self::invalid(*name, e.to_string()),
+            StepError::NotReset { .. } | StepError::EpisodeEnded { .. } => {
+                Self::FailedPrecondition(e.to_string())
+            }
+        }
+    }
+}
+
+impl From<ServiceError> for Status {
+    fn from(e: ServiceError) -> Self {
+        let code = e.code();
+        if let ServiceError::Internal(detail) = &e {
+            tracing::error!(%detail, "internal error");
+            return Status::internal("internal error; see the server log");
+        }
+        Status::new(code, e.to_string())
+    }
+}

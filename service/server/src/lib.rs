@@ -1,0 +1,139 @@
+//! `uav-env-server`: the gRPC service (`uav_env.v1.UavEnv`) that hosts batches of multi-UAV
+//! arenas for reinforcement-learning clients anywhere on the network.
+//!
+//! # A tour
+//! - [`config`]: [`ServerConfig`], the limits and the thread count.
+//! - [`registry`]: [`SessionRegistry`], the open sessions, each behind its own lock.
+//! - [`session`]: one session's batch and buffers; the synchronous Reset and Step.
+//! - [`service`]: the RPC handlers; short, they validate and delegate.
+//! - [`convert`]: the only module that knows both the sim's and the wire's types.
+//! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
+//!
+//! [`run`] serves on a listener the caller bound, until `shutdown` completes: the binary and the
+//! tests share it. Health (`grpc.health.v1.Health`) and reflection are served beside the API.
+
+pub mod config;
+pub mod convert;
+pub mod error;
+pub mod registry;
+pub mod service;
+pub mod session;
+
+use std::future::Future;
+use std::sync::Arc;
+
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tonic::transport::Server;
+use tonic::transport::server::TcpIncoming;
+use uav_env_proto::v1::uav_env_server::UavEnvServer;
+
+pub use config::ServerConfig;
+pub use error::ServiceError;
+pub use registry::SessionRegistry;
+pub use service::UavEnvService;
+
+/// Why the server could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The step thread pool could not start.
+    #[error("cannot build the step thread pool: {0}")]
+    Pool(#[from] rayon::ThreadPoolBuildError),
+    /// Reflection could not load the descriptors.
+    #[error("cannot build the reflection service: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    /// The transport failed.
+    #[error("transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+/// Serves `uav_env.v1.UavEnv`, health and reflection on `listener` until `shutdown` completes.
+/// Then health turns NOT_SERVING, streams end with UNAVAILABLE, in-flight unary calls finish,
+/// and it returns.
+pub async fn run(
+    config: ServerConfig,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), RunError> {
+    let config = Arc::new(config);
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(config.threads)
+            .thread_name(|i| format!("uav-step-{i}"))
+            .build()?,
+    );
+    let registry = Arc::new(SessionRegistry::new(config.max_sessions));
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let service = UavEnvService::new(
+        Arc::clone(&config),
+        Arc::clone(&registry),
+        pool,
+        stop_rx.clone(),
+    );
+
+    let (health_reporter, health) = tonic_health::server::health_reporter();
+    health_reporter
+        .set_serving::<UavEnvServer<UavEnvService>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(uav_env_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+
+    let reaper = tokio::spawn(reap_idle_sessions(
+        Arc::clone(&registry),
+        config.session_idle_timeout,
+        stop_rx,
+    ));
+
+    let max = config.max_message_bytes;
+    let api = UavEnvServer::new(service)
+        .max_decoding_message_size(max)
+        .max_encoding_message_size(max);
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let signal = async move {
+        shutdown.await;
+        tracing::info!("shutting down: health NOT_SERVING, draining in-flight calls");
+        health_reporter
+            .set_not_serving::<UavEnvServer<UavEnvService>>()
+            .await;
+        let _ = stop_tx.send(true);
+    };
+    let served = Server::builder()
+        .add_service(health)
+        .add_service(reflection)
+        .add_service(api)
+        .serve_with_incoming_shutdown(incoming, signal)
+        .await;
+    reaper.abort();
+    tracing::info!("server stopped");
+    Ok(served?)
+}
+
+/// Closes sessions idle for longer than `timeout`, checking a few times per timeout.
+async fn reap_idle_sessions(
+    registry: Arc<SessionRegistry>,
+    timeout: std::time::Duration,
+    mut stop: watch::Receiver<bool>,
+) {
+    let period = (timeout / 4).max(std::time::Duration::from_millis(10));
+    let mut tick = tokio::time::interval(period);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = stopped(&mut stop) => return,
+        }
+        if let Some(deadline) = tokio::time::Instant::now().checked_sub(timeout) {
+            let n = registry.reap_idle(deadline);
+            if n > 0 {
+                tracing::info!(closed = n, "reaped idle sessions");
+            }
+        }
+    }
+}
+
+/// Completes once the server is stopping.
+pub(crate) async fn stopped(stop: &mut watch::Receiver<bool>) {
+    // The guard `wait_for` returns is not `Send`; drop it here, before any caller awaits.
+    let _ = stop.wait_for(|s| *s).await;
+}

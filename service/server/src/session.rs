@@ -1,0 +1,240 @@
+//! One session: a batch of arenas plus its reusable buffers, and the synchronous Reset and Step
+//! that the service runs on the rayon pool.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use tokio::time::Instant;
+use uav_env_proto::v1 as pb;
+use uav_sim::{ArenaBatch, BatchOptions, ScenarioConfig, StepBuffers};
+
+use crate::convert;
+use crate::error::ServiceError;
+
+/// A session's identity, spec and statistics; its mutable state sits behind a lock in the
+/// registry entry.
+#[derive(Debug)]
+pub struct SessionInfo {
+    /// The unguessable id (32 hex digits, 128 random bits).
+    pub id: String,
+    /// Preset the scenario started from.
+    pub preset: String,
+    /// The spec sent to clients.
+    pub spec: pb::EnvSpec,
+    /// Wall-clock creation time, Unix milliseconds.
+    pub created_unix_ms: u64,
+    created: Instant,
+    /// Milliseconds after `created` of the last call.
+    last_used_ms: AtomicU64,
+    /// Step calls completed.
+    pub steps: AtomicU64,
+}
+
+impl SessionInfo {
+    /// Marks the session used now.
+    pub fn touch(&self) {
+        let ms = self.created.elapsed().as_millis() as u64;
+        self.last_used_ms.fetch_max(ms, Ordering::Relaxed);
+    }
+
+    /// When it was last used.
+    pub fn last_used(&self) -> Instant {
+        self.created + std::time::Duration::from_millis(self.last_used_ms.load(Ordering::Relaxed))
+    }
+
+    /// The wire summary.
+    pub fn summary(&self) -> pb::SessionInfo {
+        pb::SessionInfo {
+            session_id: self.id.clone(),
+            num_arenas: self.spec.num_arenas,
+            uavs_per_arena: self.spec.uavs_per_arena,
+            preset: self.preset.clone(),
+            created_unix_ms: self.created_unix_ms,
+            last_used_unix_ms: self.created_unix_ms + self.last_used_ms.load(Ordering::Relaxed),
+            steps: self.steps.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// A 128-bit random session id in hex.
+pub fn new_session_id() -> Result<String, ServiceError> {
+    let mut bytes = [0u8; 16];
+    getrandom::fill(&mut bytes).map_err(|e| ServiceError::Internal(format!("getrandom: {e}")))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// A session's mutable state. Calls on one session run one at a time (the registry's lock).
+#[derive(Debug)]
+pub struct SessionState {
+    batch: ArenaBatch,
+    out: StepBuffers,
+    actions: Vec<f32>,
+    step_index: u64,
+}
+
+fn tensor_err(field: &str) -> impl Fn(uav_env_proto::TensorError) -> ServiceError + '_ {
+    move |e| ServiceError::tensor(field, e)
+}
+
+impl SessionState {
+    /// Builds the batch of a validated scenario.
+    pub fn new(cfg: ScenarioConfig, options: BatchOptions) -> Result<Self, ServiceError> {
+        let batch = ArenaBatch::new(cfg, options)?;
+        let out = StepBuffers::new(&batch);
+        let t = batch.template();
+        let actions = vec![0.0; batch.num_arenas() * t.uavs() * t.act_dim()];
+        Ok(Self {
+            batch,
+            out,
+            actions,
+            step_index: 0,
+        })
+    }
+
+    /// The batch.
+    pub fn batch(&self) -> &ArenaBatch {
+        &self.batch
+    }
+
+    /// Step calls completed.
+    pub fn step_index(&self) -> u64 {
+        self.step_index
+    }
+
+    fn dims(&self) -> (u64, u64) {
+        (
+            self.batch.num_arenas() as u64,
+            self.batch.template().uavs() as u64,
+        )
+    }
+
+    /// Resets the arenas the request selects.
+    pub fn reset(&mut self, req: &pb::ResetRequest) -> Result<pb::ResetResponse, ServiceError> {
+        let a = self.batch.num_arenas();
+        let mask = match req.arena_mask.len() {
+            0 => None,
+            n if n == a => Some(req.arena_mask.as_slice()),
+            n => {
+                return Err(ServiceError::invalid(
+                    "arena_mask",
+                    format!(
+                        "has {n} entries; it must be empty (reset all) or have num_arenas = {a}"
+                    ),
+                ));
+            }
+        };
+        let mut seeds = Vec::with_capacity(req.seeds.len());
+        for (k, s) in req.seeds.iter().enumerate() {
+            if s.arena as usize >= a {
+                return Err(ServiceError::invalid(
+                    format!("seeds[{k}].arena"),
+                    format!("is {}, must be < num_arenas = {a}", s.arena),
+                ));
+            }
+            seeds.push((s.arena as usize, s.seed));
+        }
+        self.batch
+            .reset(mask, &seeds, &mut self.out.obs, &mut self.out.active)?;
+        let (a, u) = self.dims();
+        let od = self.batch.template().obs_dim() as u64;
+        Ok(pb::ResetResponse {
+            observations: Some(
+                pb::Tensor::from_f32(vec![a, u, od], &self.out.obs)
+                    .map_err(|e| ServiceError::Internal(e.to_string()))?,
+            ),
+            active: Some(
+                pb::Tensor::from_bool(vec![a, u], &self.out.active)
+                    .map_err(|e| ServiceError::Internal(e.to_string()))?,
+            ),
+            step_index: self.step_index,
+        })
+    }
+
+    /// Steps every arena with the request's actions.
+    pub fn step(&mut self, actions: Option<&pb::Tensor>) -> Result<pb::StepResponse, ServiceError> {
+        let (a, u) = self.dims();
+        let t = self.batch.template();
+        let (od, ad, dt) = (t.obs_dim() as u64, t.act_dim() as u64, t.cfg.dt);
+        let tensor = actions.ok_or_else(|| {
+            ServiceError::invalid(
+                "actions",
+                format!(
+                    "is missing; expected a float32 tensor of shape [A={a}, U={u}, act_dim={ad}]"
+                ),
+            )
+        })?;
+        if tensor.dtype != pb::DType::DtypeFloat32 as i32 {
+            return Err(ServiceError::invalid(
+                "actions.dtype",
+                format!(
+                    "is {}, expected DTYPE_FLOAT32",
+                    pb::DType::try_from(tensor.dtype)
+                        .map(|d| d.as_str_name().to_string())
+                        .unwrap_or_else(|_| tensor.dtype.to_string())
+                ),
+            ));
+        }
+        if tensor.shape != [a, u, ad] {
+            return Err(ServiceError::invalid(
+                "actions.shape",
+                format!(
+                    "is {:?}, expected [A={a}, U={u}, act_dim={ad}]",
+                    tensor.shape
+                ),
+            ));
+        }
+        tensor.validate().map_err(tensor_err("actions"))?;
+        for (dst, src) in self.actions.iter_mut().zip(tensor.data.chunks_exact(4)) {
+            *dst = f32::from_le_bytes([src[0], src[1], src[2], src[3]]);
+        }
+        self.batch.step(&self.actions, self.out.outputs())?;
+        self.step_index += 1;
+
+        let mut episode_ends = Vec::new();
+        for (i, arena) in self.batch.arenas().iter().enumerate() {
+            for f in arena.finished() {
+                episode_ends.push(convert::episode_end(i, &f, dt)?);
+            }
+        }
+        let internal = |e: uav_env_proto::TensorError| ServiceError::Internal(e.to_string());
+        let o = &self.out;
+        Ok(pb::StepResponse {
+            observations: Some(pb::Tensor::from_f32(vec![a, u, od], &o.obs).map_err(internal)?),
+            rewards: Some(pb::Tensor::from_f32(vec![a, u], &o.reward).map_err(internal)?),
+            terminated: Some(pb::Tensor::from_bool(vec![a, u], &o.terminated).map_err(internal)?),
+            truncated: Some(pb::Tensor::from_bool(vec![a, u], &o.truncated).map_err(internal)?),
+            active: Some(pb::Tensor::from_bool(vec![a, u], &o.active).map_err(internal)?),
+            arena_done: Some(pb::Tensor::from_bool(vec![a], &o.arena_done).map_err(internal)?),
+            episode_ends,
+            step_index: self.step_index,
+            episode_start: Some(
+                pb::Tensor::from_bool(vec![a, u], &o.episode_start).map_err(internal)?,
+            ),
+        })
+    }
+}
+
+/// Builds the info part of a new session.
+pub fn new_info(id: String, preset: String, spec: pb::EnvSpec) -> SessionInfo {
+    let created_unix_ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0);
+    SessionInfo {
+        id,
+        preset,
+        spec,
+        created_unix_ms,
+        created: Instant::now(),
+        last_used_ms: AtomicU64::new(0),
+        steps: AtomicU64::new(0),
+    }
+}
+
+/// Upper bound of a Step response's encoded size, in bytes: every tensor, plus the worst case
+/// where every UAV's episode ends on the same step.
+pub fn max_step_response_bytes(arenas: u64, uavs: u64, obs_dim: u64) -> u64 {
+    let slots = arenas * uavs;
+    let tensors = slots * obs_dim * 4 + slots * 4 + 4 * slots + arenas + 6 * 32;
+    let ends = slots * (obs_dim * 4 + 160);
+    tensors + ends + 1024
+}
