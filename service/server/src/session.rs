@@ -41,10 +41,11 @@ impl SessionInfo {
         self.created + std::time::Duration::from_millis(self.last_used_ms.load(Ordering::Relaxed))
     }
 
-    /// The wire summary.
+    /// The wire summary. The id is redacted to its first 8 hex digits: the full id is the
+    /// session's only credential, and ListSessions answers anyone.
     pub fn summary(&self) -> pb::SessionInfo {
         pb::SessionInfo {
-            session_id: self.id.clone(),
+            session_id: format!("{}…", &self.id[..8.min(self.id.len())]),
             num_arenas: self.spec.num_arenas,
             uavs_per_arena: self.spec.uavs_per_arena,
             preset: self.preset.clone(),

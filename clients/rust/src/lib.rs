@@ -1,0 +1,90 @@
+//! Typed async Rust client of **uav-env**, the gRPC service that hosts
+//! batched multi-UAV collision-avoidance reinforcement-learning arenas
+//! (protocol `uav_env.v1`, crate [`uav_env_proto`]).
+//!
+//! # A tour
+//! - [`Client`] ([`client`]): one HTTP/2 connection (tonic 0.14, TCP_NODELAY,
+//!   large flow-control windows and message limits), with a per-call
+//!   timeout ([`ClientOptions`]); `GetServerInfo`, `ListSessions`,
+//!   `CreateSession` ([`SessionOptions`]) and attaching to a session by id.
+//! - [`Session`] ([`session`]): a session id plus its
+//!   [`EnvSpec`](uav_env_proto::v1::EnvSpec); `reset`, `step`, `state`
+//!   (`GetArenaState`) and `close`.
+//! - [`StepStream`] ([`stream`]): Step over the bidirectional `StepStream`
+//!   RPC, one request and one response at a time.
+//! - [`ResetOutput`], [`StepOutput`], [`BatchShape`] ([`output`]): decoded
+//!   results.
+//! - [`ClientError`] ([`error`]): gRPC statuses keep their code and message.
+//! - [`LocalServer`] ([`local_server`]): runs a `uav-env-server` child
+//!   process on an ephemeral port for examples and tests.
+//!
+//! # Tensors
+//! Observations, rewards and flags are plain `Vec<f32>` / `Vec<bool>` in
+//! row-major order, with the dimensions in [`BatchShape`]: observations are
+//! `[A, U, obs_dim]` (A arenas, U UAVs per arena), per-UAV values `[A, U]`,
+//! per-arena values `[A]`, actions `[A, U, act_dim]`. UAV `u` of arena `a`
+//! is row `a * U + u` ([`BatchShape::row`], [`StepOutput::obs`]). The crate
+//! deliberately has no `ndarray` (or other array) dependency: a flat `Vec` is
+//! what the wire carries (little-endian bytes, decoded in one pass), what
+//! learners hand to their own tensor library, and it keeps the client's
+//! dependency tree small. Wrap it with `ndarray::ArrayView3::from_shape`
+//! where you need one.
+//!
+//! Every response tensor is checked against the session's shape and dtype
+//! ([`ClientError::Tensor`]); requests are not judged here: the server is
+//! the single authority on validity and answers `INVALID_ARGUMENT` with the
+//! field path and expected shape.
+//!
+//! # Example
+//! ```no_run
+//! use uav_env_client::{Client, LocalServer, SessionOptions};
+//!
+//! # #[tokio::main(flavor = "current_thread")]
+//! # async fn main() -> Result<(), uav_env_client::ClientError> {
+//! let server = LocalServer::start()?; // or connect to a running server
+//! let client = Client::connect(server.addr()).await?;
+//! let session = client
+//!     .create_session(SessionOptions { num_arenas: 4, seed: 7, ..SessionOptions::default() })
+//!     .await?;
+//! let target = session.obs_segment("target_direction").map(|s| s.offset as usize);
+//! let mut obs = session.reset(None, &[]).await?.observations;
+//! let (o, d) = (session.obs_dim(), session.act_dim());
+//! for _ in 0..100 {
+//!     // Fly straight at the target: the action is the target direction.
+//!     let actions: Vec<f32> = obs
+//!         .chunks(o)
+//!         .flat_map(|row| target.map_or(vec![0.0; d], |t| row[t..t + d].to_vec()))
+//!         .collect();
+//!     let out = session.step(&actions).await?;
+//!     for end in &out.episode_ends {
+//!         println!("arena {} uav {}: {:?}", end.arena, end.uav, end.metrics);
+//!     }
+//!     obs = out.observations;
+//! }
+//! session.close().await?;
+//! # Ok(()) }
+//! ```
+
+pub mod client;
+pub mod error;
+pub mod local_server;
+pub mod output;
+pub mod session;
+pub mod stream;
+
+pub use client::{Client, ClientOptions, SessionOptions};
+pub use error::{ClientError, Result};
+pub use local_server::{LocalServer, LocalServerOptions};
+pub use output::{BatchShape, ResetOutput, StepOutput};
+pub use session::Session;
+pub use stream::StepStream;
+
+/// The gRPC status code kept in [`ClientError::Status`].
+pub use tonic::Code;
+/// The protocol crate, re-exported so users need not depend on it directly.
+pub use uav_env_proto as proto;
+/// The proto types most users touch.
+pub use uav_env_proto::v1::{
+    AgentDoneMode, AutoresetMode, EnvSpec, EpisodeEnd, EpisodeMetrics, GetArenaStateResponse,
+    GetServerInfoResponse,
+};

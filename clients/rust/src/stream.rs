@@ -1,0 +1,218 @@
+//! [`StepStream`]: Step over the bidirectional `StepStream` RPC.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::time::Duration;
+
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::Streaming;
+use tonic::transport::Channel;
+use uav_env_proto::v1::uav_env_client::UavEnvClient;
+use uav_env_proto::v1::{StepRequest, StepResponse, Tensor};
+
+use crate::error::{ClientError, Result};
+use crate::output::{BatchShape, StepOutput, actions_tensor, decode_step};
+
+/// The not yet awaited `StepStream` call (it resolves once the server has
+/// answered with response headers).
+type PendingCall = Pin<
+    Box<
+        dyn Future<Output = Result<tonic::Response<Streaming<StepResponse>>, tonic::Status>> + Send,
+    >,
+>;
+
+enum State {
+    /// Opened, no request answered yet.
+    Pending(PendingCall),
+    /// The response stream is flowing.
+    Open(Streaming<StepResponse>),
+    /// Ended; the reason.
+    Closed(String),
+}
+
+/// A `StepStream` on one session: each [`StepStream::step`] sends one
+/// request and awaits its response (the RPC answers exactly once per
+/// request, in order).
+///
+/// Requests are fed to the gRPC request stream through a tokio mpsc channel.
+/// The call itself is only started by the first step, with the first request
+/// already queued, so it works whether the server sends its response headers
+/// at once or only with the first response.
+///
+/// An error status ends the stream on the server (earlier steps stay
+/// applied); after an error or a timeout every further step fails with
+/// [`ClientError::StreamClosed`]. Open a new stream with
+/// [`crate::Session::stream`] to continue.
+pub struct StepStream {
+    session_id: String,
+    shape: BatchShape,
+    timeout: Option<Duration>,
+    /// Feeds the request stream; dropping it half-closes the stream.
+    requests: Option<mpsc::Sender<StepRequest>>,
+    state: State,
+}
+
+impl std::fmt::Debug for StepStream {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = match &self.state {
+            State::Pending(_) => "pending",
+            State::Open(_) => "open",
+            State::Closed(_) => "closed",
+        };
+        f.debug_struct("StepStream")
+            .field("session_id", &self.session_id)
+            .field("shape", &self.shape)
+            .field("state", &state)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StepStream {
+    pub(crate) fn open(
+        mut client: UavEnvClient<Channel>,
+        session_id: String,
+        shape: BatchShape,
+        timeout: Option<Duration>,
+    ) -> Self {
+        // One request is in flight at a time, so a single slot suffices.
+        let (tx, rx) = mpsc::channel(1);
+        let call: PendingCall =
+            Box::pin(async move { client.step_stream(ReceiverStream::new(rx)).await });
+        Self {
+            session_id,
+            shape,
+            timeout,
+            requests: Some(tx),
+            state: State::Pending(call),
+        }
+    }
+
+    /// The session this stream steps.
+    #[must_use]
+    pub fn session_id(&self) -> &str {
+        &self.session_id
+    }
+
+    /// Whether the stream has ended (further steps fail).
+    #[must_use]
+    pub fn is_closed(&self) -> bool {
+        matches!(self.state, State::Closed(_))
+    }
+
+    /// Steps the session with `actions`, row-major `[A, U, D]`, exactly as
+    /// [`crate::Session::step`] does.
+    ///
+    /// # Errors
+    /// [`ClientError::Status`] with the server's status for this request
+    /// (the stream then ends), [`ClientError::Timeout`] after the per-call
+    /// timeout (the stream is then abandoned), [`ClientError::StreamClosed`]
+    /// once the stream has ended, [`ClientError::Tensor`] or
+    /// [`ClientError::Protocol`] for a malformed response.
+    pub async fn step(&mut self, actions: &[f32]) -> Result<StepOutput> {
+        self.step_tensor(actions_tensor(self.shape, actions)).await
+    }
+
+    /// Steps the session with a ready-made `actions` tensor.
+    ///
+    /// # Errors
+    /// As [`StepStream::step`].
+    pub async fn step_tensor(&mut self, actions: Tensor) -> Result<StepOutput> {
+        let request = StepRequest {
+            session_id: self.session_id.clone(),
+            actions: Some(actions),
+        };
+        let response = match self.timeout {
+            Some(after) => match tokio::time::timeout(after, self.exchange(request)).await {
+                Ok(response) => response,
+                Err(_) => {
+                    self.close_with(format!("a step timed out after {after:?}"));
+                    return Err(ClientError::Timeout {
+                        operation: "StepStream",
+                        after,
+                    });
+                }
+            },
+            None => self.exchange(request).await,
+        }?;
+        decode_step(self.shape, response)
+    }
+
+    /// Half-closes the request stream and waits for the server to end the
+    /// response stream.
+    ///
+    /// # Errors
+    /// [`ClientError::Status`] if the server ends the stream with an error,
+    /// [`ClientError::Timeout`].
+    pub async fn close(mut self) -> Result<()> {
+        self.requests = None;
+        let State::Open(mut responses) =
+            std::mem::replace(&mut self.state, State::Closed(String::new()))
+        else {
+            // Never started (nothing to wait for) or already ended.
+            return Ok(());
+        };
+        let drain = async move {
+            while responses.message().await?.is_some() {}
+            Ok::<(), ClientError>(())
+        };
+        match self.timeout {
+            Some(after) => {
+                tokio::time::timeout(after, drain)
+                    .await
+                    .map_err(|_| ClientError::Timeout {
+                        operation: "StepStream close",
+                        after,
+                    })?
+            }
+            None => drain.await,
+        }
+    }
+
+    fn close_with(&mut self, reason: String) {
+        self.requests = None;
+        self.state = State::Closed(reason);
+    }
+
+    /// Sends one request and receives its response.
+    async fn exchange(&mut self, request: StepRequest) -> Result<StepResponse> {
+        if let State::Closed(reason) = &self.state {
+            return Err(ClientError::StreamClosed(reason.clone()));
+        }
+        let sent = match &self.requests {
+            Some(tx) => tx.send(request).await.is_ok(),
+            None => false,
+        };
+        if let State::Pending(call) = &mut self.state {
+            match call.await {
+                Ok(response) => self.state = State::Open(response.into_inner()),
+                Err(status) => {
+                    self.close_with(format!("the server refused the stream: {status}"));
+                    return Err(status.into());
+                }
+            }
+        }
+        let State::Open(responses) = &mut self.state else {
+            return Err(ClientError::StreamClosed("stream state lost".to_owned()));
+        };
+        match responses.message().await {
+            Ok(Some(response)) if sent => Ok(response),
+            Ok(Some(_)) => {
+                self.close_with("response without a request".to_owned());
+                Err(ClientError::Protocol(
+                    "StepStream answered a request that was not sent".to_owned(),
+                ))
+            }
+            Ok(None) => {
+                self.close_with("the server ended the stream".to_owned());
+                Err(ClientError::StreamClosed(
+                    "the server ended the stream".to_owned(),
+                ))
+            }
+            Err(status) => {
+                self.close_with(format!("ended by status {status}"));
+                Err(status.into())
+            }
+        }
+    }
+}

@@ -1,0 +1,132 @@
+//! Shared helpers of the contract tests: spawn the real server binary on port 0, connect the
+//! generated client, and build requests.
+//!
+//! The tests talk to the wire through the generated `UavEnvClient`, not the typed client, so
+//! they check exactly what any language's client sees.
+
+use tonic::transport::Channel;
+use uav_env_client::{LocalServer, LocalServerOptions};
+use uav_env_proto::v1 as pb;
+use uav_env_proto::v1::uav_env_client::UavEnvClient;
+
+/// A running server and a raw client connected to it.
+pub struct Harness {
+    /// The child process (killed on drop).
+    pub server: LocalServer,
+    /// The generated client.
+    pub client: UavEnvClient<Channel>,
+}
+
+/// Starts a server with `args` and connects to it.
+pub async fn start(args: &[&str]) -> Harness {
+    let server = LocalServer::start_with(LocalServerOptions {
+        extra_args: args.iter().map(Into::into).collect(),
+        ..LocalServerOptions::default()
+    })
+    .expect("start uav-env-server (build it first: cargo build -p uav-env-server)");
+    let client = connect(server.addr()).await;
+    Harness { server, client }
+}
+
+/// A raw client to `addr`.
+pub async fn connect(addr: &str) -> UavEnvClient<Channel> {
+    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .expect("endpoint")
+        .tcp_nodelay(true)
+        .connect()
+        .await
+        .expect("connect");
+    UavEnvClient::new(channel)
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20)
+}
+
+/// A CreateSession request for `preset` with sensible modes.
+pub fn create(preset: &str, num_arenas: u32, seed: u64) -> pb::CreateSessionRequest {
+    pb::CreateSessionRequest {
+        preset: preset.into(),
+        config_json: String::new(),
+        num_arenas,
+        seed,
+        autoreset_mode: pb::AutoresetMode::SameStep as i32,
+        agent_done_mode: pb::AgentDoneMode::Wait as i32,
+    }
+}
+
+/// One UAV flying from (18, 10) to (2, 10) in an empty box: it reaches its target in about
+/// 80 steps when it flies straight.
+pub fn single_uav(autoreset: pb::AutoresetMode, done: pb::AgentDoneMode) -> pb::CreateSessionRequest {
+    pb::CreateSessionRequest {
+        preset: "open".into(),
+        config_json: r#"{"uav": {"count": 1}, "layout": {"type": "circle", "radius": 8, "jitter": 0, "random_rotation": false}}"#.into(),
+        num_arenas: 1,
+        seed: 5,
+        autoreset_mode: autoreset as i32,
+        agent_done_mode: done as i32,
+    }
+}
+
+/// Creates a session; returns its id and spec.
+pub async fn session(client: &mut UavEnvClient<Channel>, req: pb::CreateSessionRequest) -> (String, pb::EnvSpec) {
+    let r = client.create_session(req).await.expect("create session").into_inner();
+    (r.session_id, r.spec.expect("spec"))
+}
+
+/// A float32 tensor.
+pub fn f32_tensor(shape: &[u64], values: &[f32]) -> pb::Tensor {
+    pb::Tensor::from_f32(shape.to_vec(), values).expect("tensor")
+}
+
+/// A Step request with `values` as `[A, U, act_dim]` actions.
+pub fn step_req(id: &str, spec: &pb::EnvSpec, values: &[f32]) -> pb::StepRequest {
+    let shape = [spec.num_arenas as u64, spec.uavs_per_arena as u64, spec.act_dim as u64];
+    pb::StepRequest {
+        session_id: id.into(),
+        actions: Some(f32_tensor(&shape, values)),
+    }
+}
+
+/// Reset request for every arena.
+pub fn reset_all(id: &str) -> pb::ResetRequest {
+    pb::ResetRequest {
+        session_id: id.into(),
+        arena_mask: Vec::new(),
+        seeds: Vec::new(),
+    }
+}
+
+/// Actions pointing every UAV at its target, read from the `target_direction` segment.
+pub fn toward_targets(spec: &pb::EnvSpec, obs: &[f32]) -> Vec<f32> {
+    let seg = spec
+        .obs_layout
+        .iter()
+        .find(|s| s.name == "target_direction")
+        .expect("target_direction segment");
+    let (od, ad) = (spec.obs_dim as usize, spec.act_dim as usize);
+    obs.chunks(od)
+        .flat_map(|o| o[seg.offset as usize..seg.offset as usize + ad].to_vec())
+        .collect()
+}
+
+/// The status code and message of a failed call.
+pub fn err<T: std::fmt::Debug>(r: Result<tonic::Response<T>, tonic::Status>) -> (tonic::Code, String) {
+    let s = r.expect_err("call should fail");
+    (s.code(), s.message().to_string())
+}
+
+/// Every output tensor of a step response as bytes, for byte-wise comparison.
+pub fn step_bytes(r: &pb::StepResponse) -> Vec<u8> {
+    let mut b = Vec::new();
+    for t in [&r.observations, &r.rewards, &r.terminated, &r.truncated, &r.active, &r.arena_done, &r.episode_start]
+        .into_iter()
+        .flatten()
+    {
+        b.extend_from_slice(&t.data);
+    }
+    for e in &r.episode_ends {
+        if let Some(f) = &e.final_observation {
+            b.extend_from_slice(&f.data);
+        }
+    }
+    b
+}
