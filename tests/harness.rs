@@ -55,7 +55,10 @@ pub fn create(preset: &str, num_arenas: u32, seed: u64) -> pb::CreateSessionRequ
 
 /// One UAV flying from (18, 10) to (2, 10) in an empty box: it reaches its target in about
 /// 80 steps when it flies straight.
-pub fn single_uav(autoreset: pb::AutoresetMode, done: pb::AgentDoneMode) -> pb::CreateSessionRequest {
+pub fn single_uav(
+    autoreset: pb::AutoresetMode,
+    done: pb::AgentDoneMode,
+) -> pb::CreateSessionRequest {
     pb::CreateSessionRequest {
         preset: "open".into(),
         config_json: r#"{"uav": {"count": 1}, "layout": {"type": "circle", "radius": 8, "jitter": 0, "random_rotation": false}}"#.into(),
@@ -67,8 +70,15 @@ pub fn single_uav(autoreset: pb::AutoresetMode, done: pb::AgentDoneMode) -> pb::
 }
 
 /// Creates a session; returns its id and spec.
-pub async fn session(client: &mut UavEnvClient<Channel>, req: pb::CreateSessionRequest) -> (String, pb::EnvSpec) {
-    let r = client.create_session(req).await.expect("create session").into_inner();
+pub async fn session(
+    client: &mut UavEnvClient<Channel>,
+    req: pb::CreateSessionRequest,
+) -> (String, pb::EnvSpec) {
+    let r = client
+        .create_session(req)
+        .await
+        .expect("create session")
+        .into_inner();
     (r.session_id, r.spec.expect("spec"))
 }
 
@@ -79,7 +89,11 @@ pub fn f32_tensor(shape: &[u64], values: &[f32]) -> pb::Tensor {
 
 /// A Step request with `values` as `[A, U, act_dim]` actions.
 pub fn step_req(id: &str, spec: &pb::EnvSpec, values: &[f32]) -> pb::StepRequest {
-    let shape = [spec.num_arenas as u64, spec.uavs_per_arena as u64, spec.act_dim as u64];
+    let shape = [
+        spec.num_arenas as u64,
+        spec.uavs_per_arena as u64,
+        spec.act_dim as u64,
+    ];
     pb::StepRequest {
         session_id: id.into(),
         actions: Some(f32_tensor(&shape, values)),
@@ -109,7 +123,9 @@ pub fn toward_targets(spec: &pb::EnvSpec, obs: &[f32]) -> Vec<f32> {
 }
 
 /// The status code and message of a failed call.
-pub fn err<T: std::fmt::Debug>(r: Result<tonic::Response<T>, tonic::Status>) -> (tonic::Code, String) {
+pub fn err<T: std::fmt::Debug>(
+    r: Result<tonic::Response<T>, tonic::Status>,
+) -> (tonic::Code, String) {
     let s = r.expect_err("call should fail");
     (s.code(), s.message().to_string())
 }
@@ -117,9 +133,17 @@ pub fn err<T: std::fmt::Debug>(r: Result<tonic::Response<T>, tonic::Status>) -> 
 /// Every output tensor of a step response as bytes, for byte-wise comparison.
 pub fn step_bytes(r: &pb::StepResponse) -> Vec<u8> {
     let mut b = Vec::new();
-    for t in [&r.observations, &r.rewards, &r.terminated, &r.truncated, &r.active, &r.arena_done, &r.episode_start]
-        .into_iter()
-        .flatten()
+    for t in [
+        &r.observations,
+        &r.rewards,
+        &r.terminated,
+        &r.truncated,
+        &r.active,
+        &r.arena_done,
+        &r.episode_start,
+    ]
+    .into_iter()
+    .flatten()
     {
         b.extend_from_slice(&t.data);
     }

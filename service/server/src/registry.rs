@@ -156,3 +156,90 @@ fn remember_closed(inner: &mut Inner, id: &str) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use super::*;
+    use crate::session::{new_info, new_session_id};
+    use uav_sim::{AutoresetMode, BatchOptions, DoneMode, scenario};
+
+    fn state() -> SessionState {
+        let cfg = scenario::preset("paper-crossing").expect("preset");
+        SessionState::new(
+            cfg,
+            BatchOptions {
+                num_arenas: 1,
+                seed: 0,
+                done_mode: DoneMode::Wait,
+                autoreset: AutoresetMode::SameStep,
+            },
+        )
+        .expect("state")
+    }
+
+    fn add(r: &SessionRegistry) -> String {
+        let id = new_session_id().expect("id");
+        r.insert(
+            new_info(id.clone(), "paper-crossing".into(), Default::default()),
+            state(),
+        )
+        .expect("insert");
+        id
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn idle_sessions_are_reaped_and_used_ones_kept() {
+        let r = SessionRegistry::new(8);
+        let idle = add(&r);
+        let busy = add(&r);
+        let timeout = Duration::from_secs(60);
+        for _ in 0..3 {
+            tokio::time::advance(Duration::from_secs(25)).await;
+            r.get(&busy).expect("busy is open");
+            let deadline = Instant::now() - timeout;
+            r.reap_idle(deadline);
+        }
+        assert!(
+            matches!(r.get(&idle), Err(ServiceError::SessionNotFound(_))),
+            "75 s idle > 60 s"
+        );
+        assert!(r.get(&busy).is_ok());
+        // A reaped session closes idempotently.
+        r.close(&idle).expect("closing a reaped session succeeds");
+        assert!(matches!(
+            r.close("feedfacefeedfacefeedfacefeedface"),
+            Err(ServiceError::SessionNotFound(_))
+        ));
+    }
+
+    #[tokio::test]
+    async fn the_session_limit_is_enforced_and_freed_by_close() {
+        let r = SessionRegistry::new(2);
+        let a = add(&r);
+        add(&r);
+        let full = r.insert(
+            new_info(
+                new_session_id().expect("id"),
+                "p".into(),
+                Default::default(),
+            ),
+            state(),
+        );
+        assert!(matches!(full, Err(ServiceError::ResourceExhausted(_))));
+        r.close(&a).expect("close");
+        add(&r);
+        assert_eq!(r.len(), 2);
+    }
+
+    #[test]
+    fn ids_are_128_bit_hex_and_distinct() {
+        let ids: HashSet<String> = (0..1000).map(|_| new_session_id().expect("id")).collect();
+        assert_eq!(ids.len(), 1000);
+        assert!(
+            ids.iter()
+                .all(|i| i.len() == 32 && i.chars().all(|c| c.is_ascii_hexdigit()))
+        );
+    }
+}

@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Sets everything up, then runs the main job against a local server it starts itself:
+# trains a small PPO policy and prints its evaluation next to the heuristic baselines.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh
+if [ -x .venv/bin/uav-env-train ]; then
+  .venv/bin/uav-env-train --preset quick --scenario paper-crossing --out runs/quickstart
+  .venv/bin/uav-env-eval --model runs/quickstart/final_model.zip --episodes 50 --baselines
+else
+  # Until the Python training commands exist: the heuristic baselines over the network.
+  cargo run --release -q -p uav-env-client --example heuristic -- --episodes 20
+fi
