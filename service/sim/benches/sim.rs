@@ -1,1 +1,155 @@
-fn main() {}
+//! Simulation throughput on `scenario::benchmark_scenario()` (paper-crossing, 64 planar rays,
+//! 4 UAVs, 8 static + 2 moving obstacles).
+//!
+//! - `planar_lidar`: one 64-ray scan from a UAV of a reset arena, by the planar fast path and by
+//!   the general parry path; throughput in rays.
+//! - `arena_step`: one arena stepping seeded random actions on one thread; throughput in
+//!   arena-steps.
+//! - `batch_256`: 256 arenas on 1 and 2 rayon threads; the ratio is the scaling figure.
+//!
+//! `cargo bench -p uav-sim -- --warm-up-time 1 --measurement-time 3`. Figures go to
+//! BENCHMARKS.md.
+
+#![allow(missing_docs)]
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uav_sim::geometry::Section;
+use uav_sim::lidar::scan_planar;
+use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
+
+/// Seeded uniform actions in [-1, 1] for `steps` batch steps.
+fn random_actions(len: usize, steps: usize, seed: u64) -> Vec<Vec<f32>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..steps)
+        .map(|_| (0..len).map(|_| rng.random_range(-1.0..1.0)).collect())
+        .collect()
+}
+
+fn batch(num_arenas: usize) -> ArenaBatch {
+    ArenaBatch::new(
+        scenario::benchmark_scenario(),
+        BatchOptions {
+            num_arenas,
+            seed: 7,
+            done_mode: DoneMode::Wait,
+            autoreset: AutoresetMode::SameStep,
+        },
+    )
+    .expect("the benchmark scenario is valid")
+}
+
+fn planar_lidar(c: &mut Criterion) {
+    let mut b = batch(1);
+    let mut out = StepBuffers::new(&b);
+    b.reset(None, &[], &mut out.obs, &mut out.active)
+        .expect("reset");
+    let arena = b.arena(0).expect("one arena");
+    let t = b.template().clone();
+    let scene = arena.scene();
+    let origins = arena.positions().to_vec();
+    let sections: Vec<Vec<Section>> = (0..origins.len())
+        .map(|i| {
+            let mut s = Vec::new();
+            scene.sections(origins[i].z, i, &mut s);
+            s
+        })
+        .collect();
+    let (dirs, size, max_range) = (&t.rays.dirs, t.size, t.cfg.lidar.max_range);
+    let mut ranges = vec![0.0; dirs.len()];
+
+    let mut g = c.benchmark_group("planar_lidar");
+    g.throughput(Throughput::Elements(dirs.len() as u64));
+    let mut k = 0;
+    g.bench_function("fast_path_64", |bench| {
+        bench.iter(|| {
+            k = (k + 1) % origins.len();
+            scan_planar(
+                dirs,
+                size,
+                black_box(origins[k]),
+                &sections[k],
+                max_range,
+                &mut ranges,
+            );
+            black_box(&ranges);
+        })
+    });
+    g.bench_function("sections_and_fast_path_64", |bench| {
+        let mut s = Vec::with_capacity(64);
+        bench.iter(|| {
+            k = (k + 1) % origins.len();
+            let o = black_box(origins[k]);
+            scene.sections(o.z, k, &mut s);
+            scan_planar(dirs, size, o, &s, max_range, &mut ranges);
+            black_box(&ranges);
+        })
+    });
+    g.bench_function("parry_cast_64", |bench| {
+        bench.iter(|| {
+            k = (k + 1) % origins.len();
+            let o = black_box(origins[k]);
+            for (r, d) in ranges.iter_mut().zip(dirs) {
+                *r = scene.cast(o, *d, max_range, k);
+            }
+            black_box(&ranges);
+        })
+    });
+    g.finish();
+}
+
+/// Steps `b` through a cycle of pre-drawn action sets inside `pool`.
+fn bench_batch(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    num_arenas: usize,
+    threads: usize,
+) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
+    let mut b = batch(num_arenas);
+    let t = b.template().clone();
+    let mut out = StepBuffers::new(&b);
+    b.reset(None, &[], &mut out.obs, &mut out.active)
+        .expect("reset");
+    let actions = random_actions(num_arenas * t.uavs() * t.act_dim(), 97, 11);
+    let mut k = 0;
+    g.throughput(Throughput::Elements(num_arenas as u64));
+    // The timed loop runs on a pool thread: one `install` per sample, not per step, so the
+    // figure is the step itself rather than the hand-off into the pool.
+    g.bench_function(name, |bench| {
+        bench.iter_custom(|iters| {
+            pool.install(|| {
+                let start = Instant::now();
+                for _ in 0..iters {
+                    k = (k + 1) % actions.len();
+                    b.step(&actions[k], out.outputs()).expect("step");
+                    black_box(&out.obs);
+                }
+                start.elapsed()
+            })
+        })
+    });
+}
+
+fn arena_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("arena_step");
+    bench_batch(&mut g, "1_arena_1_thread", 1, 1);
+    g.finish();
+}
+
+fn batch_256(c: &mut Criterion) {
+    let mut g = c.benchmark_group("batch_256");
+    bench_batch(&mut g, "1_thread", 256, 1);
+    bench_batch(&mut g, "2_threads", 256, 2);
+    g.finish();
+}
+
+criterion_group!(benches, planar_lidar, arena_step, batch_256);
+criterion_main!(benches);

@@ -15,13 +15,13 @@
 use std::sync::Arc;
 
 use parry3d_f64::bounding_volume::Aabb;
-use parry3d_f64::partitioning::{Bvh, BvhBuildStrategy};
+use parry3d_f64::partitioning::{Bvh, BvhBuildStrategy, BvhWorkspace};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{ActionMode, ScenarioConfig};
-use crate::geometry::{Section, Vec3, wall_distance};
-use crate::lidar::{RayPattern, Scene, apply_imperfections, scan_planar};
+use crate::geometry::{Shape, Vec3, wall_distance};
+use crate::lidar::{PlanarSolid, RayPattern, Scene, apply_imperfections, scan_planar_table};
 use crate::metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd, EpisodeMetrics};
 use crate::observation::{FrameOffsets, ObsLayout};
 use crate::obstacle::Obstacle;
@@ -143,14 +143,38 @@ pub struct ArenaOutput<'a> {
     pub episode_start: &'a mut [bool],
 }
 
-/// One arena.
+/// One arena: the shared template and the arena's own state.
+///
+/// They are separate fields so that a step can borrow the template while it mutates the
+/// state, without cloning the `Arc`: its counter is one atomic shared by every arena of a
+/// batch, and bumping it from several threads on every step makes them contend for it.
 #[derive(Debug)]
 pub struct Arena {
     t: Arc<Template>,
+    s: State,
+}
+
+/// parry's BVH build scratch, kept so that rebuilding the static BVH at a reset reuses its
+/// buffers.
+#[derive(Default)]
+struct BvhScratch(BvhWorkspace);
+
+impl std::fmt::Debug for BvhScratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("BvhScratch")
+    }
+}
+
+/// Everything of an arena that changes. Every buffer is sized at construction (or on the first
+/// reset), so steps, respawns and resets allocate nothing once an arena has warmed up.
+#[derive(Debug)]
+struct State {
     layout_rng: ChaCha8Rng,
     sensor_rng: ChaCha8Rng,
     obstacles: Vec<Obstacle>,
     static_bvh: Bvh,
+    bvh_scratch: BvhScratch,
+    bvh_leaves: Vec<Aabb>,
     static_ids: Vec<u32>,
     moving_ids: Vec<u32>,
     pos: Vec<Vec3>,
@@ -171,7 +195,13 @@ pub struct Arena {
     trails: Vec<Vec3>,
     trail_len: Vec<usize>,
     trail_head: Vec<usize>,
-    sections: Vec<Section>,
+    /// Planar LiDAR solids: the obstacles' cross-sections at altitude `solids_z` first (shared
+    /// by every UAV at that altitude), then the other UAVs' of the UAV being scanned.
+    solids: Vec<PlanarSolid>,
+    /// How many of `solids` are obstacles.
+    obstacle_solids: usize,
+    /// The altitude of the cached obstacle cross-sections; `None` after obstacles moved.
+    solids_z: Option<f64>,
     neighbors: Vec<(f64, usize)>,
     scratch_ranges: Vec<f64>,
     was_reset: bool,
@@ -192,6 +222,161 @@ fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
 impl Arena {
     /// A new arena that must be reset before it steps. `seed` seeds its RNG streams.
     pub fn new(t: Arc<Template>, seed: u64) -> Self {
+        Self {
+            s: State::new(&t, seed),
+            t,
+        }
+    }
+
+    /// Restarts the RNG streams from `seed` (the next reset draws from them).
+    pub fn reseed(&mut self, seed: u64) {
+        self.s.layout_rng = stream(seed, 0);
+        self.s.sensor_rng = stream(seed, 1);
+    }
+
+    /// Starts a new arena episode: fresh starts, targets and obstacles. Writes `[U, obs_dim]`
+    /// observations into `obs`.
+    pub fn reset(&mut self, obs: &mut [f32]) {
+        // An explicit reset forgets the last step's ended episodes; an autoreset keeps them,
+        // so they are still reported for the step that ended them.
+        self.s.ended.fill(None);
+        self.s.last_arena_metrics = None;
+        self.s.reset_episode(&self.t);
+        obs.copy_from_slice(&self.s.obs);
+    }
+
+    /// Whether Step may be called.
+    pub fn readiness(&self) -> Readiness {
+        if !self.s.was_reset {
+            Readiness::NotReset
+        } else if self.s.arena_ended {
+            Readiness::Ended
+        } else {
+            Readiness::Ready
+        }
+    }
+
+    /// Whether the arena's episode has ended and it waits for a reset (explicit, or the next
+    /// step's under NEXT_STEP autoreset).
+    pub fn awaiting_reset(&self) -> bool {
+        self.s.arena_pending || self.s.arena_ended
+    }
+
+    /// Copies the current `[U, obs_dim]` observations into `obs`.
+    pub fn current_observation(&self, obs: &mut [f32]) {
+        obs.copy_from_slice(&self.s.obs);
+    }
+
+    /// Advances one step. `actions` is `[U, act_dim]`, finite (the batch checks). Returns
+    /// whether the arena's episode ended on this step (WAIT mode only).
+    pub fn step(&mut self, actions: &[f32], out: ArenaOutput<'_>) -> bool {
+        self.s.step(&self.t, actions, out)
+    }
+
+    /// Episodes that ended on the last step.
+    pub fn finished(&self) -> impl Iterator<Item = Finished<'_>> {
+        let od = self.t.obs_dim();
+        let s = &self.s;
+        s.ended.iter().enumerate().filter_map(move |(i, e)| {
+            e.map(|end| Finished {
+                uav: i,
+                end,
+                metrics: &s.final_metrics[i],
+                final_observation: &s.final_obs[i * od..(i + 1) * od],
+            })
+        })
+    }
+
+    /// The metrics of the arena episode that ended on the last step, if one did.
+    pub fn finished_arena_episode(&self) -> Option<ArenaEpisodeMetrics> {
+        self.s.last_arena_metrics
+    }
+
+    /// The shared template.
+    pub fn template(&self) -> &Arc<Template> {
+        &self.t
+    }
+
+    /// UAV centres (metres).
+    pub fn positions(&self) -> &[Vec3] {
+        &self.s.pos
+    }
+
+    /// UAV velocities (m/s).
+    pub fn velocities(&self) -> &[Vec3] {
+        &self.s.vel
+    }
+
+    /// UAV targets.
+    pub fn targets(&self) -> &[Vec3] {
+        &self.s.target
+    }
+
+    /// Which UAVs are in the world.
+    pub fn present(&self) -> &[bool] {
+        &self.s.present
+    }
+
+    /// Obstacles at their current positions.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.s.obstacles
+    }
+
+    /// Last measured LiDAR ranges of UAV `i` in metres, in ray order.
+    pub fn ranges(&self, i: usize) -> &[f64] {
+        let n = self.t.rays.len();
+        &self.s.ranges[i * n..(i + 1) * n]
+    }
+
+    /// The trail of UAV `i` in its current episode, oldest first.
+    pub fn trail(&self, i: usize) -> impl Iterator<Item = Vec3> + '_ {
+        let s = &self.s;
+        let (head, len) = (s.trail_head[i], s.trail_len[i]);
+        (0..len).map(move |k| s.trails[i * TRAIL_CAPACITY + (head + k) % TRAIL_CAPACITY])
+    }
+
+    /// Steps since the arena episode started.
+    pub fn episode_step(&self) -> u32 {
+        self.s.episode_step
+    }
+
+    /// The scene as the LiDAR sees it, for tests and tools.
+    pub fn scene(&self) -> Scene<'_> {
+        self.s.scene(&self.t)
+    }
+
+    /// The collision distance of UAV `i` to every other body: (walls, obstacles, UAV bodies).
+    pub fn clearances(&self, i: usize) -> (f64, f64, f64) {
+        let s = &self.s;
+        let p = s.pos[i];
+        let obstacle = s
+            .obstacles
+            .iter()
+            .map(|ob| ob.shape.distance(ob.center, p))
+            .fold(f64::INFINITY, f64::min);
+        let uav = (0..s.pos.len())
+            .filter(|j| *j != i && s.present[*j])
+            .map(|j| (s.pos[j] - p).length() - self.t.cfg.uav.radius)
+            .fold(f64::INFINITY, f64::min);
+        (wall_distance(self.t.size, p), obstacle, uav)
+    }
+
+    /// Replaces the obstacles (tests and hand-made scenes): rebuilds the static BVH.
+    pub fn set_obstacles(&mut self, obstacles: Vec<Obstacle>) {
+        self.s.obstacles = obstacles;
+        self.s.index_obstacles();
+    }
+
+    /// Places UAV `i` (tests and hand-made scenes).
+    pub fn set_uav(&mut self, i: usize, position: Vec3, target: Vec3) {
+        self.s.pos[i] = position;
+        self.s.target[i] = target;
+        self.s.prev_dist[i] = (target - position).length();
+    }
+}
+
+impl State {
+    fn new(t: &Template, seed: u64) -> Self {
         let u = t.uavs();
         let rays = t.rays.len();
         let od = t.obs_dim();
@@ -202,6 +387,8 @@ impl Arena {
             sensor_rng: stream(seed, 1),
             obstacles: Vec::with_capacity(cap_obstacles),
             static_bvh: Bvh::new(),
+            bvh_scratch: BvhScratch::default(),
+            bvh_leaves: Vec::with_capacity(cap_obstacles),
             static_ids: Vec::with_capacity(cap_obstacles),
             moving_ids: Vec::with_capacity(cap_obstacles),
             pos: vec![Vec3::ZERO; u],
@@ -222,7 +409,9 @@ impl Arena {
             trails: vec![Vec3::ZERO; u * TRAIL_CAPACITY],
             trail_len: vec![0; u],
             trail_head: vec![0; u],
-            sections: Vec::with_capacity(cap_obstacles + u),
+            solids: Vec::with_capacity(cap_obstacles + u),
+            obstacle_solids: 0,
+            solids_z: None,
             neighbors: Vec::with_capacity(u),
             scratch_ranges: vec![0.0; rays],
             was_reset: false,
@@ -231,25 +420,23 @@ impl Arena {
             episode_step: 0,
             episode_collisions: 0,
             last_arena_metrics: None,
-            t,
         }
     }
 
-    /// Restarts the RNG streams from `seed` (the next reset draws from them).
-    pub fn reseed(&mut self, seed: u64) {
-        self.layout_rng = stream(seed, 0);
-        self.sensor_rng = stream(seed, 1);
+    fn scene<'a>(&'a self, t: &Template) -> Scene<'a> {
+        Scene {
+            size: t.size,
+            obstacles: &self.obstacles,
+            static_bvh: &self.static_bvh,
+            static_ids: &self.static_ids,
+            moving_ids: &self.moving_ids,
+            uavs: &self.pos,
+            present: &self.present,
+            uav_radius: t.cfg.uav.radius,
+        }
     }
 
-    /// Starts a new arena episode: fresh starts, targets and obstacles. Writes `[U, obs_dim]`
-    /// observations into `obs`.
-    pub fn reset(&mut self, obs: &mut [f32]) {
-        self.reset_episode();
-        obs.copy_from_slice(&self.obs);
-    }
-
-    fn reset_episode(&mut self) {
-        let t = Arc::clone(&self.t);
+    fn reset_episode(&mut self, t: &Template) {
         let cfg = &t.cfg;
         place_all_uavs(
             cfg,
@@ -274,9 +461,8 @@ impl Arena {
         self.was_reset = true;
         self.episode_step = 0;
         self.episode_collisions = 0;
-        self.ended.fill(None);
         for i in 0..t.uavs() {
-            self.observe(i, true);
+            self.observe(t, i, true);
         }
     }
 
@@ -293,8 +479,7 @@ impl Arena {
         self.push_trail(i);
     }
 
-    fn respawn(&mut self, i: usize) {
-        let t = Arc::clone(&self.t);
+    fn respawn(&mut self, t: &Template, i: usize) {
         let occ = Occupancy {
             uavs: &self.pos,
             present: &self.present,
@@ -305,7 +490,7 @@ impl Arena {
         self.pos[i] = s;
         self.target[i] = g;
         self.start_uav_episode(i);
-        self.observe(i, true);
+        self.observe(t, i, true);
     }
 
     fn push_trail(&mut self, i: usize) {
@@ -318,26 +503,7 @@ impl Arena {
         }
     }
 
-    /// Whether Step may be called.
-    pub fn readiness(&self) -> Readiness {
-        if !self.was_reset {
-            Readiness::NotReset
-        } else if self.arena_ended {
-            Readiness::Ended
-        } else {
-            Readiness::Ready
-        }
-    }
-
-    /// Copies the current `[U, obs_dim]` observations into `obs`.
-    pub fn current_observation(&self, obs: &mut [f32]) {
-        obs.copy_from_slice(&self.obs);
-    }
-
-    /// Advances one step. `actions` is `[U, act_dim]`, finite (the batch checks). Returns
-    /// whether the arena's episode ended on this step (WAIT mode only).
-    pub fn step(&mut self, actions: &[f32], out: ArenaOutput<'_>) -> bool {
-        let t = Arc::clone(&self.t);
+    fn step(&mut self, t: &Template, actions: &[f32], out: ArenaOutput<'_>) -> bool {
         let cfg = &t.cfg;
         let u = t.uavs();
         let ad = t.act_dim();
@@ -350,7 +516,7 @@ impl Arena {
 
         if self.arena_pending {
             // NEXT_STEP: this step is the reset; nobody acts.
-            self.reset_episode();
+            self.reset_episode(t);
             out.obs.copy_from_slice(&self.obs);
             out.active.fill(false);
             out.episode_start.fill(true);
@@ -360,14 +526,17 @@ impl Arena {
         for i in 0..u {
             self.respawned[i] = self.pending[i];
             if self.pending[i] {
-                self.respawn(i);
+                self.respawn(t, i);
                 out.episode_start[i] = true;
             }
         }
 
         self.episode_step += 1;
-        for ob in &mut self.obstacles {
-            ob.advance(cfg.dt, t.size);
+        if !self.moving_ids.is_empty() {
+            for &k in &self.moving_ids {
+                self.obstacles[k as usize].advance(cfg.dt, t.size);
+            }
+            self.solids_z = None;
         }
 
         let speed = cfg.uav.speed;
@@ -480,7 +649,7 @@ impl Arena {
 
         for i in 0..u {
             if self.present[i] && !self.respawned[i] {
-                self.observe(i, false);
+                self.observe(t, i, false);
             }
         }
 
@@ -495,7 +664,7 @@ impl Arena {
             match (t.done_mode, t.autoreset) {
                 (DoneMode::Wait, _) => self.present[i] = false,
                 (DoneMode::Respawn, AutoresetMode::SameStep) => {
-                    self.respawn(i);
+                    self.respawn(t, i);
                     out.episode_start[i] = true;
                 }
                 (DoneMode::Respawn, _) => self.pending[i] = true,
@@ -510,7 +679,7 @@ impl Arena {
             });
             match t.autoreset {
                 AutoresetMode::SameStep => {
-                    self.reset_episode();
+                    self.reset_episode(t);
                     out.episode_start.fill(true);
                 }
                 AutoresetMode::NextStep => self.arena_pending = true,
@@ -523,32 +692,38 @@ impl Arena {
 
     /// Scans UAV `i`'s LiDAR and writes its observation into the arena's buffer, shifting the
     /// history (or filling every history frame when `fresh`).
-    fn observe(&mut self, i: usize, fresh: bool) {
-        let t = Arc::clone(&self.t);
+    fn observe(&mut self, t: &Template, i: usize, fresh: bool) {
         let cfg = &t.cfg;
         let f = t.offsets;
         let rays = t.rays.len();
-        let scene = Scene {
-            size: t.size,
-            obstacles: &self.obstacles,
-            static_bvh: &self.static_bvh,
-            static_ids: &self.static_ids,
-            moving_ids: &self.moving_ids,
-            uavs: &self.pos,
-            present: &self.present,
-            uav_radius: cfg.uav.radius,
-        };
         let o = self.pos[i];
         let max_range = cfg.lidar.max_range;
-        let ranges = &mut self.scratch_ranges;
         if t.rays.planar {
-            scene.sections(o.z, i, &mut self.sections);
-            scan_planar(&t.rays.dirs, t.size, o, &self.sections, max_range, ranges);
+            self.planar_solids(t, o.z, i);
+            scan_planar_table(
+                t.rays.table(),
+                t.size,
+                o,
+                &self.solids,
+                max_range,
+                &mut self.scratch_ranges,
+            );
         } else {
-            for (r, d) in ranges.iter_mut().zip(&t.rays.dirs) {
+            let scene = Scene {
+                size: t.size,
+                obstacles: &self.obstacles,
+                static_bvh: &self.static_bvh,
+                static_ids: &self.static_ids,
+                moving_ids: &self.moving_ids,
+                uavs: &self.pos,
+                present: &self.present,
+                uav_radius: cfg.uav.radius,
+            };
+            for (r, d) in self.scratch_ranges.iter_mut().zip(&t.rays.dirs) {
                 *r = scene.cast(o, *d, max_range, i);
             }
         }
+        let ranges = &mut self.scratch_ranges;
         apply_imperfections(&cfg.lidar, &mut self.sensor_rng, ranges);
         self.ranges[i * rays..(i + 1) * rays].copy_from_slice(ranges);
 
@@ -609,127 +784,59 @@ impl Arena {
         }
     }
 
-    /// Episodes that ended on the last step.
-    pub fn finished(&self) -> impl Iterator<Item = Finished<'_>> {
-        let od = self.t.obs_dim();
-        self.ended.iter().enumerate().filter_map(move |(i, e)| {
-            e.map(|end| Finished {
-                uav: i,
-                end,
-                metrics: &self.final_metrics[i],
-                final_observation: &self.final_obs[i * od..(i + 1) * od],
-            })
-        })
-    }
-
-    /// The metrics of the arena episode that ended on the last step, if one did.
-    pub fn finished_arena_episode(&self) -> Option<ArenaEpisodeMetrics> {
-        self.last_arena_metrics
-    }
-
-    /// The shared template.
-    pub fn template(&self) -> &Arc<Template> {
-        &self.t
-    }
-
-    /// UAV centres (metres).
-    pub fn positions(&self) -> &[Vec3] {
-        &self.pos
-    }
-
-    /// UAV velocities (m/s).
-    pub fn velocities(&self) -> &[Vec3] {
-        &self.vel
-    }
-
-    /// UAV targets.
-    pub fn targets(&self) -> &[Vec3] {
-        &self.target
-    }
-
-    /// Which UAVs are in the world.
-    pub fn present(&self) -> &[bool] {
-        &self.present
-    }
-
-    /// Obstacles at their current positions.
-    pub fn obstacles(&self) -> &[Obstacle] {
-        &self.obstacles
-    }
-
-    /// Last measured LiDAR ranges of UAV `i` in metres, in ray order.
-    pub fn ranges(&self, i: usize) -> &[f64] {
-        let n = self.t.rays.len();
-        &self.ranges[i * n..(i + 1) * n]
-    }
-
-    /// The trail of UAV `i` in its current episode, oldest first.
-    pub fn trail(&self, i: usize) -> impl Iterator<Item = Vec3> + '_ {
-        let (head, len) = (self.trail_head[i], self.trail_len[i]);
-        (0..len).map(move |k| self.trails[i * TRAIL_CAPACITY + (head + k) % TRAIL_CAPACITY])
-    }
-
-    /// Steps since the arena episode started.
-    pub fn episode_step(&self) -> u32 {
-        self.episode_step
-    }
-
-    /// The scene as the LiDAR sees it, for tests and tools.
-    pub fn scene(&self) -> Scene<'_> {
-        Scene {
-            size: self.t.size,
-            obstacles: &self.obstacles,
-            static_bvh: &self.static_bvh,
-            static_ids: &self.static_ids,
-            moving_ids: &self.moving_ids,
-            uavs: &self.pos,
-            present: &self.present,
-            uav_radius: self.t.cfg.uav.radius,
+    /// Fills `solids` with the cross-sections at altitude `z` of every solid but UAV `skip`,
+    /// in [`Scene::sections`]' order. The obstacles' part is computed once per altitude and
+    /// step and shared by every UAV flying at it (all of them, in the paper's setup).
+    fn planar_solids(&mut self, t: &Template, z: f64, skip: usize) {
+        if self.solids_z != Some(z) {
+            self.solids.clear();
+            for ob in &self.obstacles {
+                if let Some(s) = ob.shape.section(ob.center, z) {
+                    self.solids.push(PlanarSolid::new(s));
+                }
+            }
+            self.obstacle_solids = self.solids.len();
+            self.solids_z = Some(z);
+        }
+        self.solids.truncate(self.obstacle_solids);
+        let ball = Shape::Sphere {
+            radius: t.cfg.uav.radius,
+        };
+        for (j, (c, p)) in self.pos.iter().zip(&self.present).enumerate() {
+            if j != skip && *p {
+                if let Some(s) = ball.section(*c, z) {
+                    self.solids.push(PlanarSolid::new(s));
+                }
+            }
         }
     }
 
-    /// The collision distance of UAV `i` to every other body: (walls, obstacles, UAV bodies).
-    pub fn clearances(&self, i: usize) -> (f64, f64, f64) {
-        let p = self.pos[i];
-        let obstacle = self
-            .obstacles
-            .iter()
-            .map(|ob| ob.shape.distance(ob.center, p))
-            .fold(f64::INFINITY, f64::min);
-        let uav = (0..self.pos.len())
-            .filter(|j| *j != i && self.present[*j])
-            .map(|j| (self.pos[j] - p).length() - self.t.cfg.uav.radius)
-            .fold(f64::INFINITY, f64::min);
-        (wall_distance(self.t.size, p), obstacle, uav)
-    }
-
-    /// Replaces the obstacles (tests and hand-made scenes): rebuilds the static BVH.
-    pub fn set_obstacles(&mut self, obstacles: Vec<Obstacle>) {
-        self.obstacles = obstacles;
-        self.index_obstacles();
-    }
-
     /// Splits obstacles into static (indexed by the BVH) and moving ones. Runs at reset only.
+    /// With as many static obstacles as last time (always, within one scenario) the BVH is
+    /// rebuilt in its own buffers; a ray's nearest hit does not depend on the tree's shape.
     fn index_obstacles(&mut self) {
         self.static_ids.clear();
         self.moving_ids.clear();
-        let mut leaves = Vec::new();
+        self.bvh_leaves.clear();
         for (i, ob) in self.obstacles.iter().enumerate() {
             if ob.is_moving() {
                 self.moving_ids.push(i as u32);
             } else {
                 self.static_ids.push(i as u32);
                 let h = ob.shape.half_extents();
-                leaves.push(Aabb::new(ob.center - h, ob.center + h));
+                self.bvh_leaves.push(Aabb::new(ob.center - h, ob.center + h));
             }
         }
-        self.static_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves);
-    }
-
-    /// Places UAV `i` (tests and hand-made scenes).
-    pub fn set_uav(&mut self, i: usize, position: Vec3, target: Vec3) {
-        self.pos[i] = position;
-        self.target[i] = target;
-        self.prev_dist[i] = (target - position).length();
+        self.solids_z = None;
+        let n = self.bvh_leaves.len();
+        if n > 0 && self.static_bvh.leaf_count() as usize == n {
+            for (j, aabb) in self.bvh_leaves.iter().enumerate() {
+                self.static_bvh.insert_or_update_partially(*aabb, j as u32, 0.0);
+            }
+            self.static_bvh
+                .rebuild(&mut self.bvh_scratch.0, BvhBuildStrategy::Binned);
+        } else {
+            self.static_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &self.bvh_leaves);
+        }
     }
 }

@@ -105,11 +105,12 @@ pub struct ArenaBatch {
     arenas: Vec<Arena>,
 }
 
+/// Checks a buffer length. `shape` builds the message only on error: a step must not allocate.
 fn check_len(
     name: &'static str,
     got: usize,
     expected: usize,
-    shape: String,
+    shape: impl FnOnce() -> String,
 ) -> Result<(), StepError> {
     if got == expected {
         Ok(())
@@ -118,7 +119,7 @@ fn check_len(
             name,
             got,
             expected,
-            shape,
+            shape: shape(),
         })
     }
 }
@@ -188,7 +189,7 @@ impl ArenaBatch {
     ) -> Result<(), StepError> {
         let (a, u, od) = (self.arenas.len(), self.t.uavs(), self.t.obs_dim());
         if let Some(m) = mask {
-            check_len("arena_mask", m.len(), a, format!("[A={a}]"))?;
+            check_len("arena_mask", m.len(), a, || format!("[A={a}]"))?;
         }
         for &(i, _) in seeds {
             if i >= a {
@@ -203,9 +204,9 @@ impl ArenaBatch {
             "observations",
             obs.len(),
             a * u * od,
-            self.shape(&format!(", obs_dim={od}")),
+            || self.shape(&format!(", obs_dim={od}")),
         )?;
-        check_len("active", active.len(), a * u, self.shape(""))?;
+        check_len("active", active.len(), a * u, || self.shape(""))?;
         for &(i, s) in seeds {
             self.arenas[i].reseed(s);
         }
@@ -240,13 +241,13 @@ impl ArenaBatch {
             "actions",
             actions.len(),
             a * u * ad,
-            self.shape(&format!(", act_dim={ad}")),
+            || self.shape(&format!(", act_dim={ad}")),
         )?;
         check_len(
             "observations",
             out.obs.len(),
             a * u * od,
-            self.shape(&format!(", obs_dim={od}")),
+            || self.shape(&format!(", obs_dim={od}")),
         )?;
         for (name, len) in [
             ("rewards", out.reward.len()),
@@ -255,9 +256,9 @@ impl ArenaBatch {
             ("active", out.active.len()),
             ("episode_start", out.episode_start.len()),
         ] {
-            check_len(name, len, a * u, self.shape(""))?;
+            check_len(name, len, a * u, || self.shape(""))?;
         }
-        check_len("arena_done", out.arena_done.len(), a, format!("[A={a}]"))?;
+        check_len("arena_done", out.arena_done.len(), a, || format!("[A={a}]"))?;
         if let Some(k) = actions.iter().position(|x| !x.is_finite()) {
             return Err(StepError::NonFiniteAction {
                 arena: k / (u * ad),

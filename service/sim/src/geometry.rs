@@ -193,6 +193,13 @@ pub fn ray_circle(o: [f64; 2], d: [f64; 2], center: [f64; 2], radius: f64) -> Op
     if c <= 0.0 {
         return Some(0.0);
     }
+    circle_entry(rel, c, d)
+}
+
+/// The root of [`ray_circle`] for an origin outside the disc: `rel` = centre − origin and
+/// `c` = |rel|² − r² > 0, both independent of the ray, so a scan computes them once per disc.
+#[inline]
+pub fn circle_entry(rel: [f64; 2], c: f64, d: [f64; 2]) -> Option<f64> {
     let b = rel[0] * d[0] + rel[1] * d[1];
     if b <= 0.0 {
         return None;
@@ -207,6 +214,19 @@ pub fn ray_circle(o: [f64; 2], d: [f64; 2], center: [f64; 2], radius: f64) -> Op
 /// Planar ray against an axis-aligned rectangle (slab test): entry distance or `None`.
 #[inline]
 pub fn ray_rect(o: [f64; 2], d: [f64; 2], min: [f64; 2], max: [f64; 2]) -> Option<f64> {
+    ray_rect_inv(o, d, [1.0 / d[0], 1.0 / d[1]], min, max)
+}
+
+/// [`ray_rect`] with the reciprocals `inv = [1 / d.x, 1 / d.y]` precomputed (a ray pattern
+/// computes them once); the result is bit-identical.
+#[inline]
+pub fn ray_rect_inv(
+    o: [f64; 2],
+    d: [f64; 2],
+    inv: [f64; 2],
+    min: [f64; 2],
+    max: [f64; 2],
+) -> Option<f64> {
     let mut t_near = 0.0_f64;
     let mut t_far = f64::INFINITY;
     for k in 0..2 {
@@ -215,8 +235,7 @@ pub fn ray_rect(o: [f64; 2], d: [f64; 2], min: [f64; 2], max: [f64; 2]) -> Optio
                 return None;
             }
         } else {
-            let inv = 1.0 / d[k];
-            let (mut t0, mut t1) = ((min[k] - o[k]) * inv, (max[k] - o[k]) * inv);
+            let (mut t0, mut t1) = ((min[k] - o[k]) * inv[k], (max[k] - o[k]) * inv[k]);
             if t0 > t1 {
                 std::mem::swap(&mut t0, &mut t1);
             }

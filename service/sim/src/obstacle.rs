@@ -73,6 +73,58 @@ impl Obstacle {
         }
     }
 
+    /// Becomes the obstacle of `spec` at its initial state, as [`Obstacle::from_spec`] builds
+    /// it, reusing this one's patrol polyline buffer (resets allocate nothing in steady state).
+    pub(crate) fn assign_spec(&mut self, spec: &ObstacleSpec) {
+        let center = Vec3::from_array(spec.center);
+        self.shape = spec.shape.into();
+        self.center = center;
+        match &spec.motion {
+            MotionSpec::Patrol { waypoints, speed } => {
+                let waypoints = waypoints
+                    .iter()
+                    .take(MAX_WAYPOINTS)
+                    .map(|w| Vec3::from_array(*w));
+                self.set_patrol(waypoints, *speed);
+            }
+            MotionSpec::Static => self.motion = Motion::Static,
+            MotionSpec::Bounce { velocity } => {
+                self.motion = Motion::Bounce {
+                    velocity: Vec3::from_array(*velocity),
+                }
+            }
+        }
+    }
+
+    /// Sets a patrol from the current centre through `waypoints` at `speed`, heading for the
+    /// first waypoint; reuses the polyline buffer when the motion already is a patrol.
+    pub(crate) fn set_patrol(&mut self, waypoints: impl ExactSizeIterator<Item = Vec3>, speed: f64) {
+        let center = self.center;
+        if let Motion::Patrol { points, .. } = &mut self.motion {
+            points.clear();
+        } else {
+            self.motion = Motion::Patrol {
+                points: Vec::with_capacity(waypoints.len() + 1),
+                speed,
+                next: 1,
+                forward: true,
+            };
+        }
+        if let Motion::Patrol {
+            points,
+            speed: s,
+            next,
+            forward,
+        } = &mut self.motion
+        {
+            points.push(center);
+            points.extend(waypoints);
+            *s = speed;
+            *next = 1;
+            *forward = true;
+        }
+    }
+
     /// Whether it moves.
     pub fn is_moving(&self) -> bool {
         !matches!(self.motion, Motion::Static)

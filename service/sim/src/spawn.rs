@@ -176,7 +176,8 @@ pub(crate) fn place_all_uavs(
 }
 
 /// Builds the obstacles of a fresh episode: the fixed ones, then the random ones, clear of every
-/// start and target.
+/// start and target. Rewrites `out` in place: the obstacles of the last episode lend their
+/// buffers, so a reset allocates nothing once the arena has had one.
 pub(crate) fn place_obstacles(
     cfg: &ScenarioConfig,
     rng: &mut ChaCha8Rng,
@@ -184,14 +185,21 @@ pub(crate) fn place_obstacles(
     targets: &[Vec3],
     out: &mut Vec<Obstacle>,
 ) {
-    out.clear();
-    out.extend(cfg.obstacles.fixed.iter().map(Obstacle::from_spec));
     let r = &cfg.obstacles.random;
-    let keep = r.clearance + cfg.collision.d_limit;
     let total = r.static_count + r.moving_count;
+    out.truncate(cfg.obstacles.fixed.len() + total as usize);
+    let mut slot = 0;
+    for spec in &cfg.obstacles.fixed {
+        match out.get_mut(slot) {
+            Some(ob) => ob.assign_spec(spec),
+            None => out.push(Obstacle::from_spec(spec)),
+        }
+        slot += 1;
+    }
+    let keep = r.clearance + cfg.collision.d_limit;
     for k in 0..total {
         let moving = k >= r.static_count;
-        let mut best: Option<(Obstacle, f64)> = None;
+        let mut best: Option<(Drawn, f64)> = None;
         for _ in 0..TRIES {
             let ob = random_obstacle(cfg, rng, moving, (k - r.static_count.min(k)) % 2 == 0);
             let m = starts
@@ -207,17 +215,56 @@ pub(crate) fn place_obstacles(
             }
         }
         if let Some((ob, _)) = best {
-            out.push(ob);
+            if slot == out.len() {
+                out.push(Obstacle {
+                    shape: ob.shape,
+                    center: ob.center,
+                    motion: Motion::Static,
+                });
+            }
+            ob.write(&mut out[slot]);
+            slot += 1;
+        }
+    }
+    out.truncate(slot);
+}
+
+/// A random obstacle as drawn, before it is written into an arena's obstacle list: plain data,
+/// so rejection sampling allocates nothing.
+#[derive(Debug, Clone, Copy)]
+struct Drawn {
+    shape: Shape,
+    center: Vec3,
+    motion: DrawnMotion,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum DrawnMotion {
+    Static,
+    /// Back and forth between the centre and `other`.
+    Patrol {
+        other: Vec3,
+        speed: f64,
+    },
+    Bounce {
+        velocity: Vec3,
+    },
+}
+
+impl Drawn {
+    /// Makes `ob` this obstacle, reusing its buffers.
+    fn write(&self, ob: &mut Obstacle) {
+        ob.shape = self.shape;
+        ob.center = self.center;
+        match self.motion {
+            DrawnMotion::Static => ob.motion = Motion::Static,
+            DrawnMotion::Patrol { other, speed } => ob.set_patrol(std::iter::once(other), speed),
+            DrawnMotion::Bounce { velocity } => ob.motion = Motion::Bounce { velocity },
         }
     }
 }
 
-fn random_obstacle(
-    cfg: &ScenarioConfig,
-    rng: &mut ChaCha8Rng,
-    moving: bool,
-    patrol: bool,
-) -> Obstacle {
+fn random_obstacle(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng, moving: bool, patrol: bool) -> Drawn {
     let r = &cfg.obstacles.random;
     let [sx, sy, sz] = cfg.world.size;
     let kind = r.kinds[rng.random_range(0..r.kinds.len())];
@@ -252,25 +299,20 @@ fn random_obstacle(
     };
     let center = xy(rng);
     let motion = if !moving {
-        Motion::Static
+        DrawnMotion::Static
     } else {
         let speed = uniform(rng, r.speed);
         if patrol {
             let other = xy(rng);
-            Motion::Patrol {
-                points: vec![center, other],
-                speed,
-                next: 1,
-                forward: true,
-            }
+            DrawnMotion::Patrol { other, speed }
         } else {
             let a = rng.random_range(0.0..std::f64::consts::TAU);
-            Motion::Bounce {
+            DrawnMotion::Bounce {
                 velocity: Vec3::new(a.cos() * speed, a.sin() * speed, 0.0),
             }
         }
     };
-    Obstacle {
+    Drawn {
         shape,
         center,
         motion,
