@@ -17,9 +17,27 @@ pub struct Harness {
     pub client: UavEnvClient<Channel>,
 }
 
+/// The server binary under test: `UAV_ENV_SERVER` if set, else the one of this build profile
+/// in the workspace target dir (so a stale binary of another profile is never picked up).
+pub fn server_binary() -> std::path::PathBuf {
+    if let Some(p) = std::env::var_os("UAV_ENV_SERVER") {
+        return p.into();
+    }
+    let profile = if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    };
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"));
+    target.join(profile).join("uav-env-server")
+}
+
 /// Starts a server with `args` and connects to it.
 pub async fn start(args: &[&str]) -> Harness {
     let server = LocalServer::start_with(LocalServerOptions {
+        binary: Some(server_binary()),
         extra_args: args.iter().map(Into::into).collect(),
         ..LocalServerOptions::default()
     })

@@ -8,7 +8,7 @@ use uav_env_contract_tests::*;
 
 #[tokio::test]
 async fn sigterm_turns_health_off_finishes_and_exits_zero() {
-    let binary = uav_env_client::LocalServer::find_binary().expect("server binary");
+    let binary = server_binary();
     let mut child = Command::new(binary)
         .args(["--port", "0", "--host", "127.0.0.1"])
         .stdout(Stdio::piped())
