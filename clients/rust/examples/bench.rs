@@ -11,7 +11,10 @@
 //! 2. the throughput of a batched Step of `--arenas` arenas in agent-steps/s
 //!    (arenas × UAVs × steps / s), unary and streaming;
 //! 3. the in-process `uav-sim` ceiling for the same batch (`ArenaBatch`,
-//!    same seed and modes, no network, no encoding).
+//!    same seed and modes, no network, no encoding), and the same plus the
+//!    protobuf codec work of a Step (server tensors, encode, decode, client
+//!    conversion), which splits the remote gap into serialization and
+//!    transport.
 //!
 //! ```text
 //! cargo build --release -p uav-env-server
@@ -56,6 +59,11 @@ struct Args {
     /// Base seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Rounds of all measurements; the best round of each is reported
+    /// (lowest p50 latency, highest throughput), which filters out
+    /// interference from other processes on a shared machine.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
 }
 
 /// Writes straight-to-target actions for every UAV into `actions`.
@@ -151,7 +159,17 @@ impl Run {
     }
 }
 
-fn in_process(args: &Args) -> anyhow::Result<f64> {
+/// The in-process ceiling in agent-steps/s. With `codec`, every step also
+/// does what the wire adds on top of the simulation, without the network:
+/// the server's response tensors (`Tensor::from_f32`/`from_bool`), the
+/// protobuf encoding, its decoding (from a `Bytes` buffer, as tonic does)
+/// and the client's conversion back to `Vec<f32>`/`Vec<bool>`. The gap
+/// between the two rows is the serialization cost; the rest of the gap to
+/// the remote rows is transport (HTTP/2, loopback TCP, wake-ups).
+fn in_process(args: &Args, codec: bool) -> anyhow::Result<f64> {
+    use prost::Message;
+    use uav_env_client::proto::v1::{StepResponse, Tensor};
+
     let cfg = scenario::preset(&args.preset).context("unknown preset")?;
     let mut batch = ArenaBatch::new(
         cfg,
@@ -168,22 +186,167 @@ fn in_process(args: &Args) -> anyhow::Result<f64> {
         .segment("target_direction")
         .context("no target_direction segment")?
         .offset;
+    let (a, u, od) = (
+        batch.num_arenas() as u64,
+        t.uavs() as u64,
+        t.obs_dim() as u64,
+    );
     let mut out = StepBuffers::new(&batch);
     batch.reset(None, &[], &mut out.obs, &mut out.active)?;
     let mut actions = vec![0.0f32; batch.num_arenas() * t.uavs() * t.act_dim()];
+    let mut obs = out.obs.clone();
     let mut started = Instant::now();
     for k in 0..args.warmup + args.batch_steps {
         if k == args.warmup {
             started = Instant::now();
         }
-        straight(&out.obs, t.obs_dim(), target, t.act_dim(), &mut actions);
+        straight(&obs, t.obs_dim(), target, t.act_dim(), &mut actions);
         batch.step(&actions, out.outputs())?;
+        if !codec {
+            obs.copy_from_slice(&out.obs);
+            continue;
+        }
+        let response = StepResponse {
+            observations: Some(Tensor::from_f32(vec![a, u, od], &out.obs)?),
+            rewards: Some(Tensor::from_f32(vec![a, u], &out.reward)?),
+            terminated: Some(Tensor::from_bool(vec![a, u], &out.terminated)?),
+            truncated: Some(Tensor::from_bool(vec![a, u], &out.truncated)?),
+            active: Some(Tensor::from_bool(vec![a, u], &out.active)?),
+            arena_done: Some(Tensor::from_bool(vec![a], &out.arena_done)?),
+            episode_ends: Vec::new(),
+            step_index: k as u64,
+            episode_start: Some(Tensor::from_bool(vec![a, u], &out.episode_start)?),
+        };
+        let wire = prost::bytes::Bytes::from(response.encode_to_vec());
+        let decoded = StepResponse::decode(wire)?;
+        let tensor = |t: Option<Tensor>| t.context("missing tensor");
+        obs = tensor(decoded.observations)?.to_f32_vec()?;
+        std::hint::black_box(tensor(decoded.rewards)?.to_f32_vec()?);
+        for flags in [
+            decoded.terminated,
+            decoded.truncated,
+            decoded.active,
+            decoded.arena_done,
+            decoded.episode_start,
+        ] {
+            std::hint::black_box(tensor(flags)?.to_bool_vec()?);
+        }
     }
     let agents = batch.num_arenas() * t.uavs();
     Ok((agents * args.batch_steps) as f64 / started.elapsed().as_secs_f64())
 }
 
-#[tokio::main]
+/// Latency summary of one run, microseconds.
+#[derive(Debug, Clone, Copy)]
+struct Latency {
+    p50: f64,
+    p99: f64,
+    mean: f64,
+}
+
+impl Latency {
+    fn of(mut samples: Vec<Duration>) -> Self {
+        let (p50, p99, mean) = percentiles(&mut samples);
+        Self { p50, p99, mean }
+    }
+
+    /// The run with the lower median.
+    fn best(self, other: Option<Self>) -> Self {
+        match other {
+            Some(o) if o.p50 <= self.p50 => o,
+            _ => self,
+        }
+    }
+}
+
+/// Throughput summary of one batched run.
+#[derive(Debug, Clone, Copy)]
+struct Throughput {
+    agent_steps_per_s: f64,
+    p50_step_ms: f64,
+}
+
+impl Throughput {
+    fn of(agents: usize, steps: usize, wall: Duration, latencies: Vec<Duration>) -> Self {
+        Self {
+            agent_steps_per_s: (agents * steps) as f64 / wall.as_secs_f64(),
+            p50_step_ms: Latency::of(latencies).p50 / 1e3,
+        }
+    }
+
+    /// The faster run.
+    fn best(self, other: Option<Self>) -> Self {
+        match other {
+            Some(o) if o.agent_steps_per_s >= self.agent_steps_per_s => o,
+            _ => self,
+        }
+    }
+}
+
+/// Best-of-rounds results.
+#[derive(Debug, Default)]
+struct Results {
+    unary: Option<Latency>,
+    stream: Option<Latency>,
+    batch_unary: Option<Throughput>,
+    batch_stream: Option<Throughput>,
+    in_process: Option<f64>,
+    in_process_codec: Option<f64>,
+}
+
+/// One round of every measurement. The streams are opened per round; the
+/// sessions keep running across rounds.
+async fn round(
+    args: &Args,
+    single: &mut Run,
+    batched: &mut Run,
+    results: &mut Results,
+) -> anyhow::Result<()> {
+    // (a) 1-arena round trips.
+    let mut unary = Stepper::Unary(single.session.clone());
+    let (lat, _) = single
+        .go(&mut unary, args.warmup, args.latency_steps)
+        .await?;
+    results.unary = Some(Latency::of(lat).best(results.unary));
+    let mut stream = Stepper::Stream(single.session.stream());
+    let (lat, _) = single
+        .go(&mut stream, args.warmup, args.latency_steps)
+        .await?;
+    results.stream = Some(Latency::of(lat).best(results.stream));
+    if let Stepper::Stream(s) = stream {
+        s.close().await?;
+    }
+
+    // (b) batched throughput.
+    let agents = batched.session.shape().num_agents();
+    let mut unary = Stepper::Unary(batched.session.clone());
+    let (lat, wall) = batched
+        .go(&mut unary, args.warmup, args.batch_steps)
+        .await?;
+    results.batch_unary =
+        Some(Throughput::of(agents, args.batch_steps, wall, lat).best(results.batch_unary));
+    let mut stream = Stepper::Stream(batched.session.stream());
+    let (lat, wall) = batched
+        .go(&mut stream, args.warmup, args.batch_steps)
+        .await?;
+    results.batch_stream =
+        Some(Throughput::of(agents, args.batch_steps, wall, lat).best(results.batch_stream));
+    if let Stepper::Stream(s) = stream {
+        s.close().await?;
+    }
+
+    // (c) in-process ceiling (the server is idle meanwhile).
+    let local = in_process(args, false)?;
+    results.in_process = Some(results.in_process.map_or(local, |r| r.max(local)));
+    let codec = in_process(args, true)?;
+    results.in_process_codec = Some(results.in_process_codec.map_or(codec, |r| r.max(codec)));
+    Ok(())
+}
+
+// One client task, so a current-thread runtime: the response wakes the
+// stepping task on the thread that read it, without a cross-thread hand-off
+// (that saves ~30-50 µs per round trip on a 2-core machine).
+#[tokio::main(flavor = "current_thread")]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let _server;
@@ -198,43 +361,33 @@ async fn main() -> anyhow::Result<()> {
         }
     };
     let client = Client::connect(&addr).await?;
-
-    // (a) 1-arena round trips.
-    let mut run = Run::new(&client, &args, 1).await?;
-    let mut unary = Stepper::Unary(run.session.clone());
-    let (mut lat_unary, _) = run.go(&mut unary, args.warmup, args.latency_steps).await?;
-    let mut stream = Stepper::Stream(run.session.stream());
-    let (mut lat_stream, _) = run.go(&mut stream, args.warmup, args.latency_steps).await?;
-    if let Stepper::Stream(s) = stream {
-        s.close().await?;
+    let mut single = Run::new(&client, &args, 1).await?;
+    let mut batched = Run::new(&client, &args, args.arenas).await?;
+    let mut results = Results::default();
+    for _ in 0..args.rounds.max(1) {
+        round(&args, &mut single, &mut batched, &mut results).await?;
     }
-    run.session.close().await?;
-    let (u50, u99, umean) = percentiles(&mut lat_unary);
-    let (s50, s99, smean) = percentiles(&mut lat_stream);
-
-    // (b) batched throughput.
-    let mut run = Run::new(&client, &args, args.arenas).await?;
-    let agents = run.session.shape().num_agents();
-    let mut unary = Stepper::Unary(run.session.clone());
-    let (lat_b_unary, wall_unary) = run.go(&mut unary, args.warmup, args.batch_steps).await?;
-    let mut stream = Stepper::Stream(run.session.stream());
-    let (lat_b_stream, wall_stream) = run.go(&mut stream, args.warmup, args.batch_steps).await?;
-    if let Stepper::Stream(s) = stream {
-        s.close().await?;
-    }
-    run.session.close().await?;
-    let rate = |wall: Duration| (agents * args.batch_steps) as f64 / wall.as_secs_f64();
-    let (rate_unary, rate_stream) = (rate(wall_unary), rate(wall_stream));
-    let (b_unary50, _, _) = percentiles(&mut lat_b_unary.clone());
-    let (b_stream50, _, _) = percentiles(&mut lat_b_stream.clone());
-
-    // (c) in-process ceiling (the server is idle now).
-    let rate_local = in_process(&args)?;
+    single.session.close().await?;
+    batched.session.close().await?;
+    let (Some(unary), Some(stream), Some(b_unary), Some(b_stream), Some(local), Some(codec)) = (
+        results.unary,
+        results.stream,
+        results.batch_unary,
+        results.batch_stream,
+        results.in_process,
+        results.in_process_codec,
+    ) else {
+        anyhow::bail!("no round ran");
+    };
+    let agents = batched.session.shape().num_agents();
 
     let cores = std::thread::available_parallelism().map_or(0, usize::from);
     println!(
-        "preset {:?}, seed {}, {} cores shared by client and server",
-        args.preset, args.seed, cores
+        "preset {:?}, seed {}, {} cores shared by client and server, best of {} rounds",
+        args.preset,
+        args.seed,
+        cores,
+        args.rounds.max(1)
     );
     println!();
     println!(
@@ -245,34 +398,37 @@ async fn main() -> anyhow::Result<()> {
         "  {:<10} {:>10} {:>10} {:>10}",
         "transport", "p50 µs", "p99 µs", "mean µs"
     );
-    println!("  {:<10} {u50:>10.1} {u99:>10.1} {umean:>10.1}", "unary");
-    println!("  {:<10} {s50:>10.1} {s99:>10.1} {smean:>10.1}", "stream");
+    for (name, l) in [("unary", unary), ("stream", stream)] {
+        println!(
+            "  {name:<10} {:>10.1} {:>10.1} {:>10.1}",
+            l.p50, l.p99, l.mean
+        );
+    }
     println!();
     println!(
-        "{} arenas × 4 UAVs batched Step, {} steps:",
-        args.arenas, args.batch_steps
+        "{} arenas × {} UAVs batched Step, {} steps:",
+        args.arenas,
+        batched.session.uavs_per_arena(),
+        args.batch_steps
     );
     println!(
         "  {:<12} {:>16} {:>12} {:>14}",
         "mode", "agent-steps/s", "p50 step ms", "vs in-process"
     );
-    println!(
-        "  {:<12} {rate_unary:>16.0} {:>12.3} {:>13.1}%",
-        "unary",
-        b_unary50 / 1e3,
-        100.0 * rate_unary / rate_local
-    );
-    println!(
-        "  {:<12} {rate_stream:>16.0} {:>12.3} {:>13.1}%",
-        "stream",
-        b_stream50 / 1e3,
-        100.0 * rate_stream / rate_local
-    );
-    println!(
-        "  {:<12} {rate_local:>16.0} {:>12.3} {:>13.1}%",
-        "in-process",
-        1e3 * agents as f64 / rate_local,
-        100.0
-    );
+    for (name, t) in [("unary", b_unary), ("stream", b_stream)] {
+        println!(
+            "  {name:<12} {:>16.0} {:>12.3} {:>13.1}%",
+            t.agent_steps_per_s,
+            t.p50_step_ms,
+            100.0 * t.agent_steps_per_s / local
+        );
+    }
+    for (name, rate) in [("in-proc+codec", codec), ("in-process", local)] {
+        println!(
+            "  {name:<13} {rate:>15.0} {:>12.3} {:>13.1}%",
+            1e3 * agents as f64 / rate,
+            100.0 * rate / local
+        );
+    }
     Ok(())
 }

@@ -7,9 +7,8 @@
 //!   large flow-control windows and message limits), with a per-call
 //!   timeout ([`ClientOptions`]); `GetServerInfo`, `ListSessions`,
 //!   `CreateSession` ([`SessionOptions`]) and attaching to a session by id.
-//! - [`Session`] ([`session`]): a session id plus its
-//!   [`EnvSpec`](uav_env_proto::v1::EnvSpec); `reset`, `step`, `state`
-//!   (`GetArenaState`) and `close`.
+//! - [`Session`] ([`session`]): a session id plus its [`EnvSpec`];
+//!   `reset`, `step`, `state` (`GetArenaState`) and `close`.
 //! - [`StepStream`] ([`stream`]): Step over the bidirectional `StepStream`
 //!   RPC, one request and one response at a time.
 //! - [`ResetOutput`], [`StepOutput`], [`BatchShape`] ([`output`]): decoded

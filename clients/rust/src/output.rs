@@ -6,7 +6,7 @@ use uav_env_proto::v1::{EnvSpec, EpisodeEnd, ResetResponse, StepResponse, Tensor
 use crate::error::{ClientError, Result};
 
 /// The dimensions of a session's batch, taken from its
-/// [`EnvSpec`](uav_env_proto::v1::EnvSpec).
+/// [`EnvSpec`].
 ///
 /// Per-UAV tensors are row-major `[A, U, ...]`: UAV `u` of arena `a` is
 /// row `a * uavs_per_arena + u`.

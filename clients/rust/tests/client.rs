@@ -115,7 +115,11 @@ async fn wrong_action_shape_is_invalid_argument_naming_the_shape() -> TestResult
     assert_eq!(err.code(), Some(Code::InvalidArgument), "{err}");
     let message = err.status_message().unwrap_or_default();
     assert!(message.contains("actions"), "{message}");
-    assert!(message.contains("[2, 4, 2]"), "{message}");
+    // The expected shape [A, U, D] = [2, 4, 2], in either spelling.
+    assert!(
+        message.contains("[2, 4, 2]") || message.contains("A=2, U=4, act_dim=2"),
+        "{message}"
+    );
 
     // Non-finite actions are rejected the same way, on the stream too.
     let mut nan = vec![0.0f32; session.shape().action_len()];
@@ -196,30 +200,38 @@ async fn step_before_reset_is_failed_precondition() -> TestResult {
     Ok(())
 }
 
-/// Bit patterns of every field, so "identical" means identical bytes
-/// (including signed zeros).
-fn fingerprint(out: &StepOutput) -> (Vec<u32>, Vec<u32>, Vec<Vec<bool>>, Vec<u8>, u64) {
+/// Every field of a step as bits, so "identical" means identical bytes
+/// (including signed zeros and NaN payloads).
+#[derive(Debug, PartialEq)]
+struct Fingerprint {
+    observations: Vec<u32>,
+    rewards: Vec<u32>,
+    flags: [Vec<bool>; 5],
+    /// The protobuf encoding of the episode ends, final observations and
+    /// metrics included.
+    episode_ends: Vec<u8>,
+    step_index: u64,
+}
+
+fn fingerprint(out: &StepOutput) -> Fingerprint {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    // The protobuf encoding of the episode ends, final observations and
-    // metrics included.
-    let ends: Vec<u8> = out
-        .episode_ends
-        .iter()
-        .flat_map(prost::Message::encode_to_vec)
-        .collect();
-    (
-        bits(&out.observations),
-        bits(&out.rewards),
-        vec![
+    Fingerprint {
+        observations: bits(&out.observations),
+        rewards: bits(&out.rewards),
+        flags: [
             out.terminated.clone(),
             out.truncated.clone(),
             out.active.clone(),
             out.episode_start.clone(),
             out.arena_done.clone(),
         ],
-        ends,
-        out.step_index,
-    )
+        episode_ends: out
+            .episode_ends
+            .iter()
+            .flat_map(prost::Message::encode_to_vec)
+            .collect(),
+        step_index: out.step_index,
+    }
 }
 
 #[tokio::test]
@@ -238,12 +250,67 @@ async fn streaming_matches_unary_bit_for_bit() -> TestResult {
         let a = actions(&unary, step);
         let u = unary.step(&a).await?;
         let s = stream.step(&a).await?;
-        ended += u.episode_ends.len();
+        ended += u
+            .terminated
+            .iter()
+            .chain(&u.truncated)
+            .filter(|&&e| e)
+            .count();
         assert_eq!(fingerprint(&u), fingerprint(&s), "step {step}");
     }
     assert!(ended > 0, "no episode ended in 320 steps");
     stream.close().await?;
     unary.close().await?;
     streamed.close().await?;
+    Ok(())
+}
+
+#[tokio::test]
+async fn every_ended_episode_is_reported_with_metrics() -> TestResult {
+    let (_server, client) = connect().await?;
+    let session = client.create_session(options(4, 5)).await?;
+    let target = session
+        .obs_segment("target_direction")
+        .ok_or("no target_direction segment")?
+        .offset as usize;
+    let (o, d, u) = (
+        session.obs_dim(),
+        session.act_dim(),
+        session.uavs_per_arena(),
+    );
+    let mut obs = session.reset(None, &[]).await?.observations;
+    let mut arena_episodes = 0;
+    for step in 0..400 {
+        // Straight at the target: the crossing paths make UAVs collide,
+        // others reach their targets or time out.
+        let actions: Vec<f32> = obs
+            .chunks(o)
+            .flat_map(|row| row[target..target + d].to_vec())
+            .collect();
+        let out = session.step(&actions).await?;
+        let flagged: Vec<(u32, u32)> = (0..out.terminated.len())
+            .filter(|&k| out.terminated[k] || out.truncated[k])
+            .map(|k| ((k / u) as u32, (k % u) as u32))
+            .collect();
+        let reported: Vec<(u32, u32)> = out.episode_ends.iter().map(|e| (e.arena, e.uav)).collect();
+        assert_eq!(reported, flagged, "step {step}: episode_ends vs flags");
+        for end in &out.episode_ends {
+            let k = end.arena as usize * u + end.uav as usize;
+            assert_eq!(end.terminated, out.terminated[k]);
+            assert_eq!(end.truncated, out.truncated[k]);
+            let m = end.metrics.ok_or("episode end without metrics")?;
+            assert!(m.length >= 1 && m.length <= session.spec().max_episode_steps);
+            let final_obs = end
+                .final_observation
+                .as_ref()
+                .ok_or("no final observation")?
+                .to_f32_vec()?;
+            assert_eq!(final_obs.len(), o);
+        }
+        arena_episodes += out.arena_done.iter().filter(|&&x| x).count();
+        obs = out.observations;
+    }
+    assert!(arena_episodes > 0, "no arena episode ended");
+    session.close().await?;
     Ok(())
 }

@@ -99,7 +99,11 @@ pub async fn run(
             .await;
         let _ = stop_tx.send(true);
     };
+    // Large flow-control windows: a batched Step response is hundreds of kilobytes, and the
+    // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
     let served = Server::builder()
+        .initial_stream_window_size(Some(8 << 20))
+        .initial_connection_window_size(Some(16 << 20))
         .add_service(health)
         .add_service(reflection)
         .add_service(api)
