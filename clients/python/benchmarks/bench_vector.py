@@ -1,0 +1,132 @@
+"""End-to-end throughput and latency of `VectorClient.step` against local servers.
+
+    python benchmarks/bench_vector.py                      # A = 1, 64, 256; prints markdown
+    python benchmarks/bench_vector.py --arenas 1 256 --steps 500 --json results.json
+
+Scenario: paper-crossing (4 UAVs, 64 LiDAR rays), RESPAWN + SAME_STEP so arenas never stop,
+random actions drawn once up front. For every arena count it measures unary Step and
+StepStream on one server, and both again over two local servers (the arenas split between
+them; skipped for A = 1). Each configuration runs
+`--warmup` untimed steps, then `--steps` timed ones; "agent-steps/s" is A·U·steps / elapsed and
+"p50"/"p99" are per-step latencies. The servers are `uav-env-server` processes found as
+LocalServer finds them (release build first); all of them share this machine's cores with
+the client.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from uav_env import LocalServer, VectorClient
+from uav_env.server import find_server_binary
+
+
+def bench(addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: int) -> dict:
+    with VectorClient(
+        addresses,
+        preset="paper-crossing",
+        num_arenas=arenas,
+        seed=seed,
+        autoreset="same_step",
+        done_mode="respawn",
+        stream=stream,
+    ) as env:
+        u, d = env.uavs_per_arena, env.act_dim
+        assert env.spec.lidar.num_rays == 64 and u == 4
+        rng = np.random.default_rng(seed)
+        actions = rng.uniform(-1, 1, size=(16, arenas, u, d)).astype(np.float32)
+        env.reset()
+        for i in range(warmup):
+            env.step(actions[i % 16])
+        latencies = np.empty(steps)
+        start = time.perf_counter()
+        for i in range(steps):
+            t0 = time.perf_counter()
+            env.step(actions[i % 16])
+            latencies[i] = time.perf_counter() - t0
+        elapsed = time.perf_counter() - start
+    return {
+        "arenas": arenas,
+        "uavs": u,
+        "agents": arenas * u,
+        "transport": "stream" if stream else "unary",
+        "servers": len(addresses),
+        "steps": steps,
+        "agent_steps_per_s": arenas * u * steps / elapsed,
+        "steps_per_s": steps / elapsed,
+        "p50_us": float(np.percentile(latencies, 50) * 1e6),
+        "p99_us": float(np.percentile(latencies, 99) * 1e6),
+        "mean_us": float(statistics.fmean(latencies) * 1e6),
+    }
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [
+        "| arenas (A) | agents (A·U) | transport | servers | agent-steps/s | steps/s | p50 | p99 |",
+        "|---:|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['arenas']} | {r['agents']} | {r['transport']} | {r['servers']} "
+            f"| {r['agent_steps_per_s']:,.0f} | {r['steps_per_s']:,.0f} "
+            f"| {_us(r['p50_us'])} | {_us(r['p99_us'])} |"
+        )
+    return "\n".join(lines)
+
+
+def _us(value: float) -> str:
+    return f"{value:,.0f} µs" if value < 10_000 else f"{value / 1000:,.1f} ms"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--arenas", type=int, nargs="+", default=[1, 64, 256])
+    parser.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
+    parser.add_argument("--warmup", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--binary", help="uav-env-server to run (default: as LocalServer finds it)")
+    parser.add_argument("--server-threads", type=int, default=0, help="--threads of each server")
+    parser.add_argument("--no-two-servers", action="store_true")
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
+    args = parser.parse_args(argv)
+
+    binary = Path(args.binary) if args.binary else find_server_binary()
+    server_args = ["--threads", str(args.server_threads)]
+    print(
+        f"server: {binary}\nmachine: {platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}, numpy {np.__version__}\n",
+        file=sys.stderr,
+    )
+    rows = []
+    with LocalServer(binary, args=server_args) as one, LocalServer(binary, args=server_args) as two:
+        for arenas in args.arenas:
+            configs = [([one.address], False), ([one.address], True)]
+            if not args.no_two_servers and arenas > 1:
+                configs += [([one.address, two.address], False), ([one.address, two.address], True)]
+            for addresses, stream in configs:
+                row = bench(addresses, arenas, stream, args.steps, args.warmup, args.seed)
+                rows.append(row)
+                print(
+                    f"A={arenas:4d} {row['transport']:6s} servers={len(addresses)}: "
+                    f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs",
+                    file=sys.stderr,
+                )
+    print(markdown(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""PettingZoo adapter: `UavParallelEnv`, one arena whose UAVs are the agents ``uav_0`` … .
+
+The arena runs in WAIT mode without autoreset: an agent whose episode ends (target reached,
+fatal collision, or the step limit) leaves the world and `agents`; the episode is over when
+`agents` is empty, and `reset` starts the next one. Infos of an agent on its last step hold its
+EpisodeMetrics under ``"metrics"``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from .connection import DEFAULT_TIMEOUT
+from .render import render as render_arena_of
+from .vector import Address, Config, VectorClient
+
+
+class UavParallelEnv(ParallelEnv):
+    """The UAVs of one arena as a PettingZoo `ParallelEnv` (see the module docstring)."""
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "uav_env_v0",
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        address: Address | Sequence[Address] = None,
+        *,
+        preset: str = "paper-crossing",
+        config: Config = None,
+        seed: int = 0,
+        render_mode: str | None = None,
+        render_width: int = 512,
+        stream: bool = False,
+        timeout: float = DEFAULT_TIMEOUT,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError("render_mode must be 'rgb_array' or None")
+        self.client = VectorClient(
+            address,
+            preset=preset,
+            config=config,
+            num_arenas=1,
+            seed=seed,
+            autoreset="disabled",
+            done_mode="wait",
+            stream=stream,
+            timeout=timeout,
+        )
+        u = self.client.uavs_per_arena
+        self.possible_agents = [f"uav_{i}" for i in range(u)]
+        self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        self.observation_spaces = {a: self.client.observation_space for a in self.possible_agents}
+        self.action_spaces = {a: self.client.action_space for a in self.possible_agents}
+        self.render_mode = render_mode
+        self.render_width = render_width
+        dt = self.client.spec.dt_s
+        self.metadata = {**type(self).metadata, "render_fps": max(1, round(1 / dt)) if dt else 10}
+        self._zero_actions = np.zeros((1, u, self.client.act_dim), dtype=np.float32)
+        self._last_obs: np.ndarray | None = None
+        obs_space = self.client.observation_space
+        self.state_space = spaces.Box(
+            low=np.tile(obs_space.low, u), high=np.tile(obs_space.high, u), dtype=np.float32
+        )
+
+    def observation_space(self, agent: str):
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str):
+        return self.action_spaces[agent]
+
+    @property
+    def layout(self):
+        """Named slices of the observation vector (see `uav_env.spaces.ObservationLayout`)."""
+        return self.client.layout
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        obs, active = self.client.reset(seeds=None if seed is None else {0: seed})
+        self._last_obs = obs[0]
+        self.agents = [a for a in self.possible_agents if active[0, self._index[a]]]
+        return (
+            {a: np.array(obs[0, self._index[a]]) for a in self.agents},
+            {a: {} for a in self.agents},
+        )
+
+    def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"no action for live agents {missing}")
+        batch = self._zero_actions.copy()
+        for agent in self.agents:
+            batch[0, self._index[agent]] = actions[agent]
+        r = self.client.step(batch)
+        self._last_obs = r.obs[0]
+        live = self.agents
+        obs, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
+        for agent in live:
+            i = self._index[agent]
+            obs[agent] = np.array(r.obs[0, i])
+            rewards[agent] = float(r.reward[0, i])
+            terminations[agent] = bool(r.terminated[0, i])
+            truncations[agent] = bool(r.truncated[0, i])
+            infos[agent] = {}
+        for end in r.episode_ends:
+            agent = self.possible_agents[end.uav]
+            if agent in infos:
+                infos[agent]["metrics"] = end.metrics
+        self.agents = [a for a in live if not (terminations[a] or truncations[a])]
+        return obs, rewards, terminations, truncations, infos
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        return render_arena_of(self.client, 0, width=self.render_width)
+
+    def state(self) -> np.ndarray:
+        """Global state: every UAV's current observation, concatenated in slot order."""
+        if self._last_obs is None:
+            raise RuntimeError("call reset() before state()")
+        return np.array(self._last_obs.reshape(-1))
+
+    def close(self) -> None:
+        self.client.close()

@@ -1,0 +1,140 @@
+"""Top-down RGB frames of one arena, drawn from a GetArenaState snapshot with PIL.
+
+North (+y) is up, east (+x) right; heights are ignored. Drawn back to front: the world box, the
+UAVs' trails, the obstacles (boxes as rectangles, cylinders and spheres as circles; moving ones
+darker), the LiDAR rays (which end on the surfaces they hit, marked red), each UAV's target (a
+cross in the UAV's colour) and the UAVs (filled discs of their collision radius; hollow once
+out of the world).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from ._proto import uav_env_pb2
+
+if TYPE_CHECKING:
+    from .vector import VectorClient
+
+#: Distinct colours for UAV slots, cycled for more than ten.
+UAV_COLOURS = (
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+)
+_BACKGROUND = (250, 250, 247)
+_BORDER = (40, 40, 40)
+_STATIC_OBSTACLE = (120, 120, 120)
+_MOVING_OBSTACLE = (70, 70, 95)
+_RAY = (205, 215, 230)
+_RAY_HIT = (230, 60, 60)
+
+
+def _lighten(colour: tuple[int, int, int], amount: float) -> tuple[int, int, int]:
+    r, g, b = colour
+    return (
+        int(r + (255 - r) * amount),
+        int(g + (255 - g) * amount),
+        int(b + (255 - b) * amount),
+    )
+
+
+def render_arena(
+    state: uav_env_pb2.GetArenaStateResponse, *, width: int = 512, margin: int = 8
+) -> np.ndarray:
+    """An RGB frame of the arena: uint8 array [H, W, 3], W = `width`, H by the box's aspect."""
+    world_x = state.world_size_m.x or 1.0
+    world_y = state.world_size_m.y or 1.0
+    scale = (width - 2 * margin) / world_x
+    height = round(world_y * scale) + 2 * margin
+    image = Image.new("RGB", (width, height), _BACKGROUND)
+    draw = ImageDraw.Draw(image)
+
+    def px(x: float, y: float) -> tuple[float, float]:
+        return (margin + x * scale, height - margin - y * scale)
+
+    def circle(x: float, y: float, radius_m: float, **style) -> None:
+        cx, cy = px(x, y)
+        r = max(radius_m * scale, 1.5)
+        draw.ellipse((cx - r, cy - r, cx + r, cy + r), **style)
+
+    draw.rectangle((*px(0, world_y), *px(world_x, 0)), outline=_BORDER, width=2)
+
+    for slot, trail in enumerate(state.trails):
+        points = [px(p.x, p.y) for p in trail.points]
+        if len(points) >= 2:
+            colour = _lighten(UAV_COLOURS[slot % len(UAV_COLOURS)], 0.45)
+            draw.line(points, fill=colour, width=2, joint="curve")
+
+    for obstacle in state.obstacles:
+        fill = _MOVING_OBSTACLE if obstacle.moving else _STATIC_OBSTACLE
+        p = obstacle.position
+        kind = obstacle.WhichOneof("shape")
+        if kind == "box":
+            h = obstacle.box.half_extents_m
+            draw.rectangle((*px(p.x - h.x, p.y + h.y), *px(p.x + h.x, p.y - h.y)), fill=fill)
+        elif kind == "cylinder":
+            circle(p.x, p.y, obstacle.cylinder.radius_m, fill=fill)
+        elif kind == "sphere":
+            circle(p.x, p.y, obstacle.sphere.radius_m, fill=fill)
+        # Unknown future shapes are skipped, as the contract asks.
+
+    hit_dot = max(1.5, 0.06 * scale)
+    for slot, scan in enumerate(state.lidar):
+        if slot >= len(state.uavs) or not scan.hits:
+            continue
+        origin = px(state.uavs[slot].position.x, state.uavs[slot].position.y)
+        for end, hit in zip(scan.hits, scan.hit, strict=False):
+            tip = px(end.x, end.y)
+            draw.line((origin, tip), fill=_RAY, width=1)
+            if hit:
+                draw.ellipse(
+                    (tip[0] - hit_dot, tip[1] - hit_dot, tip[0] + hit_dot, tip[1] + hit_dot),
+                    fill=_RAY_HIT,
+                )
+
+    cross = max(4.0, 0.25 * scale)
+    for slot, uav in enumerate(state.uavs):
+        colour = UAV_COLOURS[slot % len(UAV_COLOURS)]
+        tx, ty = px(uav.target.x, uav.target.y)
+        draw.line((tx - cross, ty - cross, tx + cross, ty + cross), fill=colour, width=2)
+        draw.line((tx - cross, ty + cross, tx + cross, ty - cross), fill=colour, width=2)
+    for slot, uav in enumerate(state.uavs):
+        colour = UAV_COLOURS[slot % len(UAV_COLOURS)]
+        if uav.active:
+            circle(uav.position.x, uav.position.y, uav.radius_m, fill=colour, outline=_BORDER)
+        else:
+            circle(uav.position.x, uav.position.y, uav.radius_m, outline=colour, width=2)
+
+    return np.asarray(image, dtype=np.uint8)
+
+
+def tile(frames: list[np.ndarray], columns: int | None = None) -> np.ndarray:
+    """Frames of equal shape laid out in a grid (row-major), e.g. to show several arenas."""
+    if not frames:
+        raise ValueError("no frames to tile")
+    columns = columns or int(np.ceil(np.sqrt(len(frames))))
+    rows = -(-len(frames) // columns)
+    h, w, c = frames[0].shape
+    grid = np.full((rows * h, columns * w, c), 255, dtype=np.uint8)
+    for i, frame in enumerate(frames):
+        r, k = divmod(i, columns)
+        grid[r * h : (r + 1) * h, k * w : (k + 1) * w] = frame
+    return grid
+
+
+def render(
+    client: VectorClient, arena: int = 0, *, width: int = 512, trails: bool = True
+) -> np.ndarray:
+    """Fetches arena `arena` of `client` (GetArenaState, with trails) and draws it."""
+    return render_arena(client.arena_state(arena, trails=trails), width=width)

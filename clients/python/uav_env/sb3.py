@@ -1,0 +1,163 @@
+"""Stable-Baselines3 adapter: `UavVecEnv`, one VecEnv slot per UAV (A arenas × U UAVs).
+
+The arenas run in RESPAWN mode with SAME_STEP autoreset, which is SB3's own VecEnv contract:
+when a slot's episode ends, `step_wait` already returns the next episode's first observation,
+``done`` is True, and the ended episode's last observation is in
+``infos[i]["terminal_observation"]``, with ``infos[i]["TimeLimit.truncated"]`` telling a
+step-limit cut-off from a true terminal state (``infos[i]["metrics"]`` holds EpisodeMetrics).
+
+SB3 calls `get_attr`, `set_attr` and `env_method` on individual sub-environments. Here the slots
+share one remote batch, so each slot is represented by a small `UavSlot` object carrying its
+indices, spaces and `render()`; attributes set with `set_attr` live on those objects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from .connection import DEFAULT_TIMEOUT
+from .render import render as render_arena_of
+from .vector import Address, Config, VectorClient
+
+
+class UavSlot:
+    """Stand-in for sub-environment `index` (arena `arena`, UAV `uav`) of a `UavVecEnv`."""
+
+    def __init__(self, venv: UavVecEnv, index: int) -> None:
+        self._venv = venv
+        self.index = index
+        self.arena, self.uav = divmod(index, venv.uavs_per_arena)
+        self.observation_space = venv.observation_space
+        self.action_space = venv.action_space
+        self.render_mode = venv.render_mode_requested
+        self.metadata = {"render_modes": ["rgb_array"]}
+
+    def render(self) -> np.ndarray | None:
+        """A frame of this slot's arena (rgb_array mode), else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        return render_arena_of(self._venv.client, self.arena, width=self._venv.render_width)
+
+    def __repr__(self) -> str:
+        return f"UavSlot(index={self.index}, arena={self.arena}, uav={self.uav})"
+
+
+class UavVecEnv(VecEnv):
+    """A·U UAV slots of `VectorClient` arenas as an SB3 VecEnv (slot i = arena i // U, UAV i % U).
+
+    `seed(s)` gives slot i the seed s + i for the next reset, as SB3 does; an arena takes the
+    seed of its first slot.
+    """
+
+    def __init__(
+        self,
+        address: Address | Sequence[Address] = None,
+        *,
+        num_arenas: int = 1,
+        preset: str = "paper-crossing",
+        config: Config = None,
+        seed: int = 0,
+        render_mode: str | None = None,
+        render_width: int = 512,
+        stream: bool = False,
+        timeout: float = DEFAULT_TIMEOUT,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError("render_mode must be 'rgb_array' or None")
+        self.client = VectorClient(
+            address,
+            preset=preset,
+            config=config,
+            num_arenas=num_arenas,
+            seed=seed,
+            autoreset="same_step",
+            done_mode="respawn",
+            stream=stream,
+            timeout=timeout,
+        )
+        self.num_arenas = self.client.num_arenas
+        self.uavs_per_arena = self.client.uavs_per_arena
+        self.render_mode_requested = render_mode
+        self.render_width = render_width
+        n = self.num_arenas * self.uavs_per_arena
+        # The base class reads sub-environment attributes, so the spaces and slots come first.
+        self.observation_space = self.client.observation_space
+        self.action_space = self.client.action_space
+        self.slots = [UavSlot(self, i) for i in range(n)]
+        super().__init__(n, self.client.observation_space, self.client.action_space)
+        self._actions: np.ndarray | None = None
+
+    @property
+    def layout(self):
+        """Named slices of the observation vector (see `uav_env.spaces.ObservationLayout`)."""
+        return self.client.layout
+
+    def reset(self) -> np.ndarray:
+        seeds = [self._seeds[a * self.uavs_per_arena] for a in range(self.num_arenas)]
+        obs, _ = self.client.reset(seeds=None if all(s is None for s in seeds) else seeds)
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return np.array(obs.reshape(self.num_envs, -1))
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float32).reshape(
+            self.num_arenas, self.uavs_per_arena, -1
+        )
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() without step_async()")
+        r = self.client.step(self._actions)
+        self._actions = None
+        n = self.num_envs
+        dones = (r.terminated | r.truncated).reshape(n)
+        infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        for end in r.episode_ends:
+            infos[end.arena * self.uavs_per_arena + end.uav] = {
+                "terminal_observation": np.array(end.final_observation),
+                "TimeLimit.truncated": end.truncated and not end.terminated,
+                "metrics": end.metrics,
+            }
+        return np.array(r.obs.reshape(n, -1)), r.reward.reshape(n).copy(), dones, infos
+
+    def close(self) -> None:
+        self.client.close()
+
+    # -- per-slot access -----------------------------------------------------------------------
+
+    def _slots(self, indices: VecEnvIndices) -> list[UavSlot]:
+        picked: Iterable[int] = self._get_indices(indices)
+        return [self.slots[i] for i in picked]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(slot, attr_name) for slot in self._slots(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        for slot in self._slots(indices):
+            setattr(slot, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
+        return [
+            getattr(slot, method_name)(*method_args, **method_kwargs)
+            for slot in self._slots(indices)
+        ]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._slots(indices)]
+
+    def get_images(self) -> list[np.ndarray | None]:
+        """One frame per slot (slots of one arena share their arena's frame)."""
+        frames: dict[int, np.ndarray | None] = {}
+        out = []
+        for slot in self.slots:
+            if slot.arena not in frames:
+                frames[slot.arena] = slot.render()
+            out.append(frames[slot.arena])
+        return out

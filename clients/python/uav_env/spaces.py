@@ -1,0 +1,131 @@
+"""EnvSpec → Gymnasium spaces and the observation layout: the one place spaces are built.
+
+Bounds come from the spec (`obs_low`/`obs_high`, `action_low`/`action_high`), never from local
+constants, so the client follows whatever scenario the server runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from ._proto import spec_pb2
+
+
+def observation_space(spec: spec_pb2.EnvSpec) -> spaces.Box:
+    """Box of one UAV's observation: shape (obs_dim,), float32, bounds from the spec."""
+    low = np.asarray(spec.obs_low, dtype=np.float32)
+    high = np.asarray(spec.obs_high, dtype=np.float32)
+    _check_len("obs_low/obs_high", low, high, spec.obs_dim)
+    return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def action_space(spec: spec_pb2.EnvSpec) -> spaces.Box:
+    """Box of one UAV's action: shape (act_dim,), float32, bounds from the spec."""
+    low = np.asarray(spec.action_low, dtype=np.float32)
+    high = np.asarray(spec.action_high, dtype=np.float32)
+    _check_len("action_low/action_high", low, high, spec.act_dim)
+    return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def batched_box(box: spaces.Box, *leading: int) -> spaces.Box:
+    """`box` repeated over leading batch dimensions, e.g. (A, U) → shape (A, U, *box.shape)."""
+    shape = (*leading, *box.shape)
+    return spaces.Box(
+        low=np.broadcast_to(box.low, shape).copy(),
+        high=np.broadcast_to(box.high, shape).copy(),
+        dtype=box.dtype,
+    )
+
+
+def _check_len(name: str, low: np.ndarray, high: np.ndarray, dim: int) -> None:
+    if low.shape != (dim,) or high.shape != (dim,):
+        raise ValueError(f"spec {name} have {low.size}/{high.size} values, expected {dim}")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A named slice of the observation vector (mirrors ObservationSegment)."""
+
+    name: str
+    offset: int
+    length: int
+    frame: int
+    low: np.ndarray
+    high: np.ndarray
+    description: str
+
+    @property
+    def slice(self) -> slice:
+        """Slice of the observation's last axis holding this segment."""
+        return slice(self.offset, self.offset + self.length)
+
+
+class ObservationLayout:
+    """The observation layout of a spec, by segment name.
+
+    layout = ObservationLayout(spec)
+    lidar = obs[..., layout["lidar"]]        # a slice, usable on any batch shape
+    layout.segment("lidar").description
+    """
+
+    def __init__(self, spec: spec_pb2.EnvSpec) -> None:
+        self.obs_dim = spec.obs_dim
+        self.history_frames = max(spec.history_frames, 1)
+        self.frame_dim = spec.frame_dim or spec.obs_dim
+        self.segments: tuple[Segment, ...] = tuple(
+            Segment(
+                name=s.name,
+                offset=s.offset,
+                length=s.length,
+                frame=s.frame,
+                low=np.asarray(s.low, dtype=np.float32),
+                high=np.asarray(s.high, dtype=np.float32),
+                description=s.description,
+            )
+            for s in spec.obs_layout
+        )
+        self._by_name = {s.name: s for s in self.segments}
+        end = 0
+        for s in self.segments:
+            if s.offset != end:
+                raise ValueError(f"obs_layout segment {s.name!r} starts at {s.offset}, not {end}")
+            end = s.offset + s.length
+        if end != spec.obs_dim:
+            raise ValueError(f"obs_layout covers {end} elements, obs_dim is {spec.obs_dim}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Segment names in offset order."""
+        return tuple(s.name for s in self.segments)
+
+    def segment(self, name: str) -> Segment:
+        """The segment called `name`; KeyError listing the known names otherwise."""
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(
+                f"no observation segment {name!r}; known: {list(self._by_name)}"
+            ) from None
+
+    def __getitem__(self, name: str) -> slice:
+        return self.segment(name).slice
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._by_name
+
+    def __iter__(self):
+        return iter(self.segments)
+
+    def __len__(self) -> int:
+        return len(self.segments)
+
+    def split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """Views of `obs` (any batch shape, last axis obs_dim) per segment name."""
+        return {s.name: obs[..., s.slice] for s in self.segments}
+
+    def __repr__(self) -> str:
+        parts = ", ".join(f"{s.name}[{s.offset}:{s.offset + s.length}]" for s in self.segments)
+        return f"ObservationLayout({parts})"

@@ -1,0 +1,577 @@
+"""`VectorClient`: A arenas of U UAVs each, on one or several servers, stepped as one batch.
+
+This is the single core every adapter (Gymnasium, PettingZoo, SB3, TorchRL) wraps. Arrays go in
+and out as numpy: observations [A, U, O] float32, per-UAV flags [A, U] bool, actions [A, U, D].
+
+Several servers: the A arenas are split as evenly as possible (the first servers take one extra
+arena each), server k holding the global arenas [offset_k, offset_k + n_k) in a session seeded
+with seed + offset_k. The server seeds arena i of a session with session seed + i, so every
+arena gets the same seed, and therefore the same episodes, as if one server held them all. Each
+step issues one RPC per server, all in flight at once (unary calls on a small thread pool, or
+one StepStream per server), and concatenates the responses in server order.
+
+Returned arrays are read-only views of the received bytes (or of their concatenation): copy
+before writing into them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import grpc
+import numpy as np
+
+from . import tensors
+from ._proto import spec_pb2, tensor_pb2, uav_env_pb2
+from .connection import DEFAULT_TIMEOUT, Connection, StepStream, connect
+from .errors import InvalidArgument, UavEnvError
+from .spaces import ObservationLayout, action_space, observation_space
+
+AUTORESET_MODES = {
+    "next_step": spec_pb2.AUTORESET_MODE_NEXT_STEP,
+    "same_step": spec_pb2.AUTORESET_MODE_SAME_STEP,
+    "disabled": spec_pb2.AUTORESET_MODE_DISABLED,
+}
+DONE_MODES = {"wait": spec_pb2.AGENT_DONE_MODE_WAIT, "respawn": spec_pb2.AGENT_DONE_MODE_RESPAWN}
+_U64 = 1 << 64
+
+Address = str | Connection | None
+Config = Mapping[str, Any] | str | os.PathLike[str] | None
+
+
+@dataclass(frozen=True)
+class EpisodeEnd:
+    """The end of one UAV episode, as reported by the step that ended it."""
+
+    arena: int
+    """Global arena index, 0 .. num_arenas-1."""
+    uav: int
+    """UAV slot within the arena."""
+    terminated: bool
+    truncated: bool
+    final_observation: np.ndarray
+    """float32 [O]: the episode's last observation (under SAME_STEP not in StepResult.obs)."""
+    metrics: dict[str, Any]
+    """EpisodeMetrics as a dict: episode_return, length, reached, collided, collision_kind
+    ("uav", "obstacle", "wall" or None), collisions, min_separation_m, min_clearance_m,
+    path_length_m, straight_line_m, path_efficiency, energy, time_to_goal_s (None unless
+    reached)."""
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Everything one step returns for the whole batch (A arenas, U UAV slots)."""
+
+    obs: np.ndarray
+    """float32 [A, U, O]."""
+    reward: np.ndarray
+    """float32 [A, U]; 0 where the UAV was not active."""
+    terminated: np.ndarray
+    """bool [A, U]."""
+    truncated: np.ndarray
+    """bool [A, U]."""
+    active: np.ndarray
+    """bool [A, U]: the UAV's action was applied during this step."""
+    episode_start: np.ndarray
+    """bool [A, U]: obs[a, u] is the first observation of an episode started by this step."""
+    arena_done: np.ndarray
+    """bool [A]: the arena's episode ended on this step (WAIT mode only)."""
+    episode_ends: list[EpisodeEnd] = field(default_factory=list)
+    """One entry per UAV episode that ended on this step, ordered by (arena, uav)."""
+
+
+def load_config(config: Config) -> tuple[str | None, dict[str, Any]]:
+    """Reads scenario overrides: a dict, a JSON object text, or a .json/.toml file.
+
+    Returns (preset named inside it under the key "preset" or None, remaining overrides).
+    """
+    if config is None:
+        return None, {}
+    if isinstance(config, Mapping):
+        data = dict(config)
+    else:
+        text = os.fspath(config)
+        if isinstance(config, str) and text.lstrip().startswith("{"):
+            data = json.loads(text)
+        else:
+            path = Path(text)
+            if path.suffix == ".toml":
+                if sys.version_info >= (3, 11):
+                    import tomllib
+                else:  # pragma: no cover
+                    import tomli as tomllib
+                data = tomllib.loads(path.read_text())
+            elif path.suffix == ".json":
+                data = json.loads(path.read_text())
+            else:
+                raise ValueError(f"config file must end in .json or .toml: {path}")
+    if not isinstance(data, dict):
+        raise ValueError(f"config must be a JSON/TOML object, got {type(data).__name__}")
+    preset = data.pop("preset", None)
+    return preset, data
+
+
+def split_arenas(num_arenas: int, num_servers: int) -> list[int]:
+    """Arena counts per server: as even as possible, the first servers taking the extra ones."""
+    base, extra = divmod(num_arenas, num_servers)
+    return [base + (1 if k < extra else 0) for k in range(num_servers)]
+
+
+def metrics_to_dict(metrics: uav_env_pb2.EpisodeMetrics) -> dict[str, Any]:
+    """EpisodeMetrics as a plain dict (unset optional fields as None, enums as lower-case names)."""
+    out: dict[str, Any] = {}
+    for f in metrics.DESCRIPTOR.fields:
+        if f.has_presence and not metrics.HasField(f.name):
+            out[f.name] = None
+        elif f.name == "collision_kind":
+            kind = metrics.collision_kind
+            out[f.name] = (
+                None
+                if kind == uav_env_pb2.COLLISION_KIND_UNSPECIFIED
+                else uav_env_pb2.CollisionKind.Name(kind).removeprefix("COLLISION_KIND_").lower()
+            )
+        else:
+            out[f.name] = getattr(metrics, f.name)
+    return out
+
+
+@dataclass
+class _Part:
+    """The share of the batch held by one server: global arenas [offset, offset + count)."""
+
+    connection: Connection
+    session_id: str
+    offset: int
+    count: int
+    spec: spec_pb2.EnvSpec
+    stream: StepStream | None = None
+    obs: np.ndarray | None = None
+    active: np.ndarray | None = None
+
+
+class VectorClient:
+    """A batch of `num_arenas` arenas on one or several servers, with numpy in and out.
+
+    address: None (start an embedded LocalServer), "host:port", a Connection, or a list of
+        those, to spread the arenas over several servers.
+    preset / config: the scenario: a preset name, and overrides as a dict, JSON text or a
+        .json/.toml file (a "preset" key inside the overrides names the base preset).
+    seed: arena i (global index) is seeded with seed + i.
+    autoreset: "same_step", "next_step" or "disabled" (see AutoresetMode in spec.proto).
+    done_mode: "wait" (a done UAV leaves the world until its arena resets) or "respawn".
+    stream: step over one StepStream per server instead of unary Step calls.
+    timeout: deadline in seconds of every call.
+    """
+
+    def __init__(
+        self,
+        address: Address | Sequence[Address] = None,
+        *,
+        preset: str | None = "paper-crossing",
+        config: Config = None,
+        num_arenas: int = 1,
+        seed: int = 0,
+        autoreset: str = "same_step",
+        done_mode: str = "wait",
+        stream: bool = False,
+        timeout: float = DEFAULT_TIMEOUT,
+    ) -> None:
+        if num_arenas < 1:
+            raise ValueError(f"num_arenas must be at least 1, got {num_arenas}")
+        try:
+            autoreset_mode = AUTORESET_MODES[autoreset.lower()]
+        except KeyError:
+            raise ValueError(f"autoreset must be one of {list(AUTORESET_MODES)}") from None
+        try:
+            done = DONE_MODES[done_mode.lower()]
+        except KeyError:
+            raise ValueError(f"done_mode must be one of {list(DONE_MODES)}") from None
+        config_preset, overrides = load_config(config)
+        preset = config_preset or preset or ""
+        self.autoreset = autoreset.lower()
+        self.done_mode = done_mode.lower()
+        self.stream = stream
+        self.seed = seed
+        self._num_arenas = num_arenas
+        self._parts: list[_Part] = []
+        self._owned: list[Connection] = []
+        self._closed = False
+        self._pool: ThreadPoolExecutor | None = None
+        try:
+            connections = self._open_connections(address, timeout)
+            if stream:
+                for c in connections:
+                    if "step_stream" not in c.server_info().capabilities:
+                        raise UavEnvError(
+                            grpc.StatusCode.UNIMPLEMENTED,
+                            f"server {c.address} does not offer StepStream",
+                        )
+            else:
+                # An idempotent call first: it waits (with retries) for a server still starting.
+                for c in connections:
+                    c.server_info()
+            offset = 0
+            for connection, count in zip(
+                connections, split_arenas(num_arenas, len(connections)), strict=True
+            ):
+                if count == 0:
+                    continue
+                request = uav_env_pb2.CreateSessionRequest(
+                    preset=preset,
+                    config_json=json.dumps(overrides) if overrides else "",
+                    num_arenas=count,
+                    seed=(seed + offset) % _U64,
+                    autoreset_mode=autoreset_mode,
+                    agent_done_mode=done,
+                )
+                response = connection.call("CreateSession", request)
+                self._parts.append(
+                    _Part(connection, response.session_id, offset, count, response.spec)
+                )
+                offset += count
+            self._spec = self._merge_specs()
+            if len(self._parts) > 1:
+                self._pool = ThreadPoolExecutor(
+                    max_workers=len(self._parts) - 1, thread_name_prefix="uav-env-rpc"
+                )
+        except BaseException:
+            self.close()
+            raise
+        self.layout = ObservationLayout(self._spec)
+        #: Space of one UAV's observation.
+        self.observation_space = observation_space(self._spec)
+        #: Space of one UAV's action.
+        self.action_space = action_space(self._spec)
+
+    def _open_connections(self, address: Any, timeout: float) -> list[Connection]:
+        items = list(address) if isinstance(address, (list, tuple)) else [address]
+        if not items:
+            raise ValueError("at least one address is needed")
+        connections = []
+        for item in items:
+            if isinstance(item, Connection):
+                connections.append(item)
+            else:
+                connection = connect(item, timeout=timeout)
+                self._owned.append(connection)
+                connections.append(connection)
+        return connections
+
+    def _merge_specs(self) -> spec_pb2.EnvSpec:
+        first = self._parts[0].spec
+        for part in self._parts[1:]:
+            s = part.spec
+            if (s.uavs_per_arena, s.obs_dim, s.act_dim) != (
+                first.uavs_per_arena,
+                first.obs_dim,
+                first.act_dim,
+            ) or s.scenario_json != first.scenario_json:
+                raise UavEnvError(
+                    grpc.StatusCode.FAILED_PRECONDITION,
+                    f"server {part.connection.address} runs a different scenario than "
+                    f"{self._parts[0].connection.address}",
+                )
+        spec = spec_pb2.EnvSpec()
+        spec.CopyFrom(first)
+        spec.num_arenas = self._num_arenas
+        spec.seed = self.seed % _U64
+        return spec
+
+    # -- description ---------------------------------------------------------------------------
+
+    @property
+    def spec(self) -> spec_pb2.EnvSpec:
+        """The batch's EnvSpec (num_arenas is the total over all servers)."""
+        return self._spec
+
+    @property
+    def num_arenas(self) -> int:
+        """A: number of arenas in the batch."""
+        return self._num_arenas
+
+    @property
+    def uavs_per_arena(self) -> int:
+        """U: UAV slots per arena."""
+        return self._spec.uavs_per_arena
+
+    @property
+    def obs_dim(self) -> int:
+        """O: length of one UAV's observation."""
+        return self._spec.obs_dim
+
+    @property
+    def act_dim(self) -> int:
+        """D: length of one UAV's action."""
+        return self._spec.act_dim
+
+    @property
+    def session_ids(self) -> list[str]:
+        """Session id on each server, in server order."""
+        return [p.session_id for p in self._parts]
+
+    @property
+    def connections(self) -> list[Connection]:
+        """The connection to each server holding arenas, in server order."""
+        return [p.connection for p in self._parts]
+
+    @property
+    def arena_offsets(self) -> list[int]:
+        """Global index of the first arena on each server."""
+        return [p.offset for p in self._parts]
+
+    # -- reset ---------------------------------------------------------------------------------
+
+    def reset(
+        self,
+        mask: Sequence[bool] | np.ndarray | None = None,
+        seeds: int | Sequence[int | None] | Mapping[int, int] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Starts new episodes and returns (obs [A, U, O] float32, active [A, U] bool).
+
+        mask: bool [A] selecting the arenas to reset; None resets every arena. Arenas not
+            selected keep their state, and their rows are the observations last returned.
+        seeds: new seeds for reset arenas: an int s (arena i gets s + i), a sequence of A
+            entries (None keeps an arena's own random stream), or {arena: seed}.
+        """
+        self._check_open()
+        selected = self._arena_mask(mask)
+        seed_of = self._arena_seeds(seeds, selected)
+        calls = []
+        for part in self._parts:
+            local = selected[part.offset : part.offset + part.count]
+            if not local.any():
+                if part.obs is None:
+                    raise InvalidArgument(
+                        message=f"arena_mask: arenas {part.offset}..{part.offset + part.count - 1}"
+                        " were never reset; select them in the first reset"
+                    )
+                continue
+            request = uav_env_pb2.ResetRequest(session_id=part.session_id)
+            if not local.all():
+                request.arena_mask.extend(local.tolist())
+            for arena, seed in seed_of.items():
+                if part.offset <= arena < part.offset + part.count:
+                    request.seeds.add(arena=arena - part.offset, seed=seed % _U64)
+            calls.append((part, request))
+        for (part, _), response in zip(calls, self._unary_all("Reset", calls), strict=True):
+            part.obs = tensors.decode(response.observations)
+            part.active = tensors.decode_bool(response.active)
+        return (
+            _concat([p.obs for p in self._parts]),  # type: ignore[misc]
+            _concat([p.active for p in self._parts]),  # type: ignore[misc]
+        )
+
+    def _arena_mask(self, mask: Any) -> np.ndarray:
+        if mask is None:
+            return np.ones(self._num_arenas, dtype=bool)
+        selected = np.asarray(mask, dtype=bool)
+        if selected.shape != (self._num_arenas,):
+            raise InvalidArgument(
+                message=f"arena_mask: expected {self._num_arenas} entries, got shape "
+                f"{list(selected.shape)}"
+            )
+        return selected
+
+    def _arena_seeds(self, seeds: Any, selected: np.ndarray) -> dict[int, int]:
+        if seeds is None:
+            return {}
+        if isinstance(seeds, (int, np.integer)):
+            return {int(i): int(seeds) + int(i) for i in np.flatnonzero(selected)}
+        if isinstance(seeds, Mapping):
+            seed_of = {int(a): int(s) for a, s in seeds.items()}
+        else:
+            seeds = list(seeds)
+            if len(seeds) != self._num_arenas:
+                raise InvalidArgument(
+                    message=f"seeds: expected {self._num_arenas} entries, got {len(seeds)}"
+                )
+            seed_of = {i: int(s) for i, s in enumerate(seeds) if s is not None}
+        for arena in seed_of:
+            if not 0 <= arena < self._num_arenas:
+                raise InvalidArgument(
+                    message=f"seeds: arena {arena} out of range 0..{self._num_arenas - 1}"
+                )
+            if not selected[arena]:
+                raise InvalidArgument(message=f"seeds: arena {arena} is not selected by the mask")
+        return seed_of
+
+    # -- step ----------------------------------------------------------------------------------
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Applies actions [A, U, D] (float32; inactive UAVs' rows are ignored but must be
+        finite) to every arena and advances the batch by one step."""
+        self._check_open()
+        actions = np.ascontiguousarray(actions, dtype="<f4")
+        expected = (self._num_arenas, self.uavs_per_arena, self.act_dim)
+        if actions.shape != expected:
+            a, u, d = expected  # the server's wording, so both checks read alike
+            raise InvalidArgument(
+                message=f"actions.shape: is {list(actions.shape)}, "
+                f"expected [A={a}, U={u}, act_dim={d}]"
+            )
+        requests = []
+        for part in self._parts:
+            chunk = actions[part.offset : part.offset + part.count]
+            tensor = tensor_pb2.Tensor(
+                dtype=tensor_pb2.DTYPE_FLOAT32, shape=chunk.shape, data=chunk.tobytes()
+            )
+            requests.append(uav_env_pb2.StepRequest(session_id=part.session_id, actions=tensor))
+        if self.stream:
+            responses = self._stream_all(requests)
+        else:
+            responses = self._unary_all("Step", list(zip(self._parts, requests, strict=True)))
+        return self._combine(responses)
+
+    def _combine(self, responses: list[uav_env_pb2.StepResponse]) -> StepResult:
+        obs, reward, terminated, truncated, active, start, arena_done = ([] for _ in range(7))
+        ends: list[EpisodeEnd] = []
+        for part, r in zip(self._parts, responses, strict=True):
+            part.obs = tensors.decode(r.observations)
+            part.active = tensors.decode_bool(r.active)
+            obs.append(part.obs)
+            active.append(part.active)
+            reward.append(tensors.decode(r.rewards))
+            terminated.append(tensors.decode_bool(r.terminated))
+            truncated.append(tensors.decode_bool(r.truncated))
+            start.append(tensors.decode_bool(r.episode_start))
+            arena_done.append(tensors.decode_bool(r.arena_done))
+            ends.extend(
+                EpisodeEnd(
+                    arena=e.arena + part.offset,
+                    uav=e.uav,
+                    terminated=e.terminated,
+                    truncated=e.truncated,
+                    final_observation=tensors.decode(e.final_observation),
+                    metrics=metrics_to_dict(e.metrics),
+                )
+                for e in r.episode_ends
+            )
+        return StepResult(
+            obs=_concat(obs),
+            reward=_concat(reward),
+            terminated=_concat(terminated),
+            truncated=_concat(truncated),
+            active=_concat(active),
+            episode_start=_concat(start),
+            arena_done=_concat(arena_done),
+            episode_ends=ends,
+        )
+
+    def _unary_all(self, method: str, calls: list[tuple[_Part, Any]]) -> list[Any]:
+        """One unary call per (part, request), all in flight at once; responses in call order.
+
+        The last call runs on this thread and the others on a small pool: a blocking gRPC call
+        releases the GIL while it waits, and measured on 2 cores this beats gRPC's own futures
+        (whose completion goes through an extra polling thread) by 20-35% at A = 256.
+        """
+        *others, (last_part, last_request) = calls
+        if not others:
+            return [last_part.connection.call(method, last_request)]
+        assert self._pool is not None
+        futures = [self._pool.submit(p.connection.call, method, r) for p, r in others]
+        error: UavEnvError | None = None
+        try:
+            last = last_part.connection.call(method, last_request)
+        except UavEnvError as e:
+            error, last = e, None
+        results = []
+        for f in futures:  # wait for every call, even after a failure, then raise the first
+            try:
+                results.append(f.result())
+            except UavEnvError as e:
+                error = error or e
+        if error is not None:
+            raise error
+        return [*results, last]
+
+    def _stream_all(self, requests: list[uav_env_pb2.StepRequest]) -> list[Any]:
+        for part, request in zip(self._parts, requests, strict=True):
+            if part.stream is None or part.stream.broken:
+                part.stream = part.connection.step_stream()
+            part.stream.send(request)
+        results, error = [], None
+        for part in self._parts:
+            assert part.stream is not None
+            try:
+                results.append(part.stream.receive())
+            except UavEnvError as e:
+                error = error or e
+        if error is not None:
+            # Streams that did answer stay usable, failed ones reopen on the next step.
+            raise error
+        return results
+
+    # -- inspection ----------------------------------------------------------------------------
+
+    def arena_state(
+        self, arena: int, trails: bool = False, max_trail_points: int = 0
+    ) -> uav_env_pb2.GetArenaStateResponse:
+        """The physical state of global arena `arena` (GetArenaState), e.g. for rendering."""
+        self._check_open()
+        if not 0 <= arena < self._num_arenas:
+            raise InvalidArgument(message=f"arena: {arena} out of range 0..{self._num_arenas - 1}")
+        part = next(p for p in self._parts if p.offset <= arena < p.offset + p.count)
+        state = part.connection.arena_state(
+            part.session_id, arena - part.offset, trails=trails, max_trail_points=max_trail_points
+        )
+        state.arena = arena
+        return state
+
+    # -- lifetime ------------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise UavEnvError(grpc.StatusCode.FAILED_PRECONDITION, "VectorClient is closed")
+
+    @property
+    def closed(self) -> bool:
+        """True once close() ran."""
+        return self._closed
+
+    def close(self) -> None:
+        """Closes the sessions and the connections (and embedded servers) this client opened."""
+        if self._closed:
+            return
+        self._closed = True
+        for part in self._parts:
+            if part.stream is not None:
+                part.stream.close()
+            try:
+                part.connection.close_session(part.session_id)
+            except UavEnvError:
+                pass  # the server is gone or already reaped the session: nothing left to free
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        for connection in self._owned:
+            connection.close()
+        self._owned.clear()
+
+    def __enter__(self) -> VectorClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        servers = ", ".join(p.connection.address for p in self._parts)
+        return (
+            f"VectorClient(A={self._num_arenas}, U={self.uavs_per_arena}, "
+            f"O={self.obs_dim}, D={self.act_dim}, servers=[{servers}])"
+        )
+
+
+def _concat(arrays: list[np.ndarray]) -> np.ndarray:
+    """Arrays of consecutive arena ranges as one read-only batch (no copy for one server)."""
+    if len(arrays) == 1:
+        return arrays[0]
+    out = np.concatenate(arrays, axis=0)
+    out.flags.writeable = False
+    return out
