@@ -149,10 +149,10 @@ impl SessionRegistry {
 fn remember_closed(inner: &mut Inner, id: &str) {
     if inner.closed.insert(id.to_string()) {
         inner.closed_order.push_back(id.to_string());
-        if inner.closed_order.len() > CLOSED_MEMORY {
-            if let Some(old) = inner.closed_order.pop_front() {
-                inner.closed.remove(&old);
-            }
+        if inner.closed_order.len() > CLOSED_MEMORY
+            && let Some(old) = inner.closed_order.pop_front()
+        {
+            inner.closed.remove(&old);
         }
     }
 }
