@@ -803,10 +803,11 @@ impl State {
             radius: t.cfg.uav.radius,
         };
         for (j, (c, p)) in self.pos.iter().zip(&self.present).enumerate() {
-            if j != skip && *p {
-                if let Some(s) = ball.section(*c, z) {
-                    self.solids.push(PlanarSolid::new(s));
-                }
+            if j != skip
+                && *p
+                && let Some(s) = ball.section(*c, z)
+            {
+                self.solids.push(PlanarSolid::new(s));
             }
         }
     }
@@ -824,14 +825,16 @@ impl State {
             } else {
                 self.static_ids.push(i as u32);
                 let h = ob.shape.half_extents();
-                self.bvh_leaves.push(Aabb::new(ob.center - h, ob.center + h));
+                self.bvh_leaves
+                    .push(Aabb::new(ob.center - h, ob.center + h));
             }
         }
         self.solids_z = None;
         let n = self.bvh_leaves.len();
         if n > 0 && self.static_bvh.leaf_count() as usize == n {
             for (j, aabb) in self.bvh_leaves.iter().enumerate() {
-                self.static_bvh.insert_or_update_partially(*aabb, j as u32, 0.0);
+                self.static_bvh
+                    .insert_or_update_partially(*aabb, j as u32, 0.0);
             }
             self.static_bvh
                 .rebuild(&mut self.bvh_scratch.0, BvhBuildStrategy::Binned);

@@ -200,12 +200,9 @@ impl ArenaBatch {
                 });
             }
         }
-        check_len(
-            "observations",
-            obs.len(),
-            a * u * od,
-            || self.shape(&format!(", obs_dim={od}")),
-        )?;
+        check_len("observations", obs.len(), a * u * od, || {
+            self.shape(&format!(", obs_dim={od}"))
+        })?;
         check_len("active", active.len(), a * u, || self.shape(""))?;
         for &(i, s) in seeds {
             self.arenas[i].reseed(s);
@@ -237,18 +234,12 @@ impl ArenaBatch {
             self.t.obs_dim(),
             self.t.act_dim(),
         );
-        check_len(
-            "actions",
-            actions.len(),
-            a * u * ad,
-            || self.shape(&format!(", act_dim={ad}")),
-        )?;
-        check_len(
-            "observations",
-            out.obs.len(),
-            a * u * od,
-            || self.shape(&format!(", obs_dim={od}")),
-        )?;
+        check_len("actions", actions.len(), a * u * ad, || {
+            self.shape(&format!(", act_dim={ad}"))
+        })?;
+        check_len("observations", out.obs.len(), a * u * od, || {
+            self.shape(&format!(", obs_dim={od}"))
+        })?;
         for (name, len) in [
             ("rewards", out.reward.len()),
             ("terminated", out.terminated.len()),

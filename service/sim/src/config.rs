@@ -128,6 +128,7 @@ pub enum LayoutConfig {
 /// Static and moving obstacles.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
+#[derive(Default)]
 pub struct ObstaclesConfig {
     /// Obstacles placed exactly as given, in every episode.
     pub fixed: Vec<ObstacleSpec>,
@@ -342,15 +343,6 @@ impl Default for UavConfig {
             speed: 2.0,
             max_accel: None,
             altitude: [2.5, 2.5],
-        }
-    }
-}
-
-impl Default for ObstaclesConfig {
-    fn default() -> Self {
-        Self {
-            fixed: Vec::new(),
-            random: RandomObstacles::default(),
         }
     }
 }
@@ -771,8 +763,10 @@ mod tests {
         c.uav.count = 40;
         assert_eq!(err_path(&c), "uav.count");
 
-        let mut c = ScenarioConfig::default();
-        c.dt = f64::NAN;
+        let c = ScenarioConfig {
+            dt: f64::NAN,
+            ..ScenarioConfig::default()
+        };
         assert_eq!(err_path(&c), "dt");
 
         let mut c = ScenarioConfig::default();
@@ -791,11 +785,13 @@ mod tests {
         c.uav.altitude = [0.1, 0.1];
         assert_eq!(err_path(&c), "uav.altitude");
 
-        let mut c = ScenarioConfig::default();
-        c.layout = LayoutConfig::Circle {
-            radius: 30.0,
-            jitter: 0.0,
-            random_rotation: false,
+        let c = ScenarioConfig {
+            layout: LayoutConfig::Circle {
+                radius: 30.0,
+                jitter: 0.0,
+                random_rotation: false,
+            },
+            ..ScenarioConfig::default()
         };
         assert_eq!(err_path(&c), "layout.radius");
 
@@ -810,8 +806,10 @@ mod tests {
 
     #[test]
     fn messages_state_the_expected_range() {
-        let mut c = ScenarioConfig::default();
-        c.max_steps = 0;
+        let c = ScenarioConfig {
+            max_steps: 0,
+            ..ScenarioConfig::default()
+        };
         let e = c.validate().expect_err("zero max_steps");
         assert!(e.message.contains("[1, 1000000]"), "{}", e.message);
         assert!(e.to_string().contains("`max_steps`"));

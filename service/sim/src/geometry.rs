@@ -123,7 +123,7 @@ impl Shape {
     pub fn section(&self, center: Vec3, z: f64) -> Option<Section> {
         let dz = z - center.z;
         match *self {
-            Shape::Box { half } => (dz.abs() <= half.z).then(|| Section::Rect {
+            Shape::Box { half } => (dz.abs() <= half.z).then_some(Section::Rect {
                 min: [center.x - half.x, center.y - half.y],
                 max: [center.x + half.x, center.y + half.y],
             }),

@@ -11,14 +11,18 @@
 //!
 //! Two implementations agree to 1e-7 m on horizontal rays (tested), and both agree with an
 //! independent sphere-tracing reference in `tests/lidar_reference.rs`:
-//! - [`scan_planar`], for planar patterns: every solid is cut by the ray plane into discs and
-//!   rectangles, each solid only tests the rays inside its angular shadow, and every root is
-//!   computed in the cancellation-free form (grazing rays stay exact in f64);
+//! - [`scan_planar`] (and [`scan_planar_table`], the arenas' entry point, bit-identical), for
+//!   planar patterns: every solid is cut by the ray plane into discs and rectangles, each solid
+//!   only tests the rays inside its angular shadow, and every root is computed in the
+//!   cancellation-free form (grazing rays stay exact in f64). The culling is conservative and
+//!   the per-ray arithmetic is the original's, so the ranges are bit-identical to a plain
+//!   `atan2`/`asin` scan (unit-tested against one);
 //! - [`Scene::cast`], for any ray: parry3d ray casts, with a parry BVH over the static
 //!   obstacles.
 
+use parry3d_f64::bounding_volume::Aabb;
 use parry3d_f64::partitioning::Bvh;
-use parry3d_f64::query::Ray;
+use parry3d_f64::query::{Ray, RayCast};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -182,7 +186,10 @@ impl PlanarSolid {
 #[derive(Debug, Clone, Default)]
 pub struct PlanarTable {
     dir: Vec<[f64; 2]>,
+    /// `1 / d` per axis (slab tests).
     inv: Vec<[f64; 2]>,
+    /// `1 / d` per axis, NaN where `d = 0` (walls).
+    wall_inv: Vec<[f64; 2]>,
 }
 
 impl PlanarTable {
@@ -191,6 +198,10 @@ impl PlanarTable {
         Self {
             dir: dirs.iter().map(|d| [d.x, d.y]).collect(),
             inv: dirs.iter().map(|d| [1.0 / d.x, 1.0 / d.y]).collect(),
+            wall_inv: dirs
+                .iter()
+                .map(|d| [d.x, d.y].map(|c| if c == 0.0 { f64::NAN } else { 1.0 / c }))
+                .collect(),
         }
     }
 
@@ -250,22 +261,21 @@ impl PlanarRays for PlanarTable {
     }
     /// [`ray_walls`] for horizontal rays, dividing only where the wall may be nearer than
     /// `max_range`: `num · inv > max_range · (1 + slack)` proves the quotient is beyond it, and
-    /// every quotient that may matter is computed exactly as `ray_walls` does.
+    /// every quotient that may matter is computed exactly as `ray_walls` does. An axis the ray
+    /// is parallel to has a NaN reciprocal, which fails the test, as `ray_walls` skips it.
     fn walls(&self, size: Vec3, o: Vec3, max_range: f64, out: &mut [f64]) {
         let far = max_range * (1.0 + QUOTIENT_SLACK);
-        for ((r, d), inv) in out.iter_mut().zip(&self.dir).zip(&self.inv) {
+        let (ahead_x, behind_x) = (size.x - o.x, -o.x);
+        let (ahead_y, behind_y) = (size.y - o.y, -o.y);
+        for ((r, d), inv) in out.iter_mut().zip(&self.dir).zip(&self.wall_inv) {
+            let nx = if d[0] > 0.0 { ahead_x } else { behind_x };
+            let ny = if d[1] > 0.0 { ahead_y } else { behind_y };
             let mut t = f64::INFINITY;
-            for k in 0..2 {
-                let num = if d[k] > 0.0 {
-                    size[k] - o[k]
-                } else if d[k] < 0.0 {
-                    -o[k]
-                } else {
-                    continue;
-                };
-                if num * inv[k] <= far {
-                    t = t.min(num / d[k]);
-                }
+            if nx * inv[0] <= far {
+                t = t.min(nx / d[0]);
+            }
+            if ny * inv[1] <= far {
+                t = t.min(ny / d[1]);
             }
             *r = t.max(0.0).min(max_range);
         }
@@ -334,11 +344,11 @@ fn add_solid<R: PlanarRays + ?Sized>(
     let (first, count) = if d2 <= b2 * (1.0 + CULL_SLACK) {
         (0, n)
     } else {
-        let step = std::f64::consts::TAU / n as f64;
+        let per_radian = n as f64 / std::f64::consts::TAU;
         let phi = fast_atan2(rel[1], rel[0]);
         let alpha = (s.bound / (d2 - b2).sqrt()).min(std::f64::consts::FRAC_PI_2) + ATAN_ERROR;
-        let lo = floor_i((phi - alpha) / step) - 1;
-        let hi = floor_i((phi + alpha) / step) + 2;
+        let lo = floor_i((phi - alpha) * per_radian) - 1;
+        let hi = floor_i((phi + alpha) * per_radian) + 2;
         let count = (hi - lo + 1).min(n as i64) as usize;
         (lo.rem_euclid(n as i64) as usize, count)
     };
@@ -353,10 +363,10 @@ fn add_solid<R: PlanarRays + ?Sized>(
                 } else {
                     circle_entry(rel, c, rays.dir(k))
                 };
-                if let Some(t) = t {
-                    if t < out[k] {
-                        out[k] = t;
-                    }
+                if let Some(t) = t
+                    && t < out[k]
+                {
+                    out[k] = t;
                 }
                 k += 1;
                 if k == n {
@@ -366,10 +376,10 @@ fn add_solid<R: PlanarRays + ?Sized>(
         }
         Section::Rect { min, max } => {
             for _ in 0..count {
-                if let Some(t) = ray_rect_inv(o2, rays.dir(k), rays.inv(k), min, max) {
-                    if t < out[k] {
-                        out[k] = t;
-                    }
+                if let Some(t) = ray_rect_inv(o2, rays.dir(k), rays.inv(k), min, max)
+                    && t < out[k]
+                {
+                    out[k] = t;
                 }
                 k += 1;
                 if k == n {
@@ -417,6 +427,12 @@ impl Scene<'_> {
         }
         for &i in self.moving_ids {
             let ob = &self.obstacles[i as usize];
+            // The bounding-box test first, as the BVH does for the static ones: parry casts
+            // against cylinders iteratively (GJK), which costs far more than a slab test.
+            let h = ob.shape.half_extents();
+            if !Aabb::new(ob.center - h, ob.center + h).intersects_local_ray(&ray, best) {
+                continue;
+            }
             if let Some(t) = ob.shape.cast_ray(ob.center, o, d, best) {
                 best = best.min(t);
             }
@@ -425,17 +441,18 @@ impl Scene<'_> {
             radius: self.uav_radius,
         };
         for (j, (c, p)) in self.uavs.iter().zip(self.present).enumerate() {
-            if j != skip && *p {
-                if let Some(t) = ball.cast_ray(*c, o, d, best) {
-                    best = best.min(t);
-                }
+            if j != skip
+                && *p
+                && let Some(t) = ball.cast_ray(*c, o, d, best)
+            {
+                best = best.min(t);
             }
         }
         best
     }
 
     /// Horizontal cross-sections at altitude `z` of every solid but UAV `skip`, into `out`
-    /// (cleared first; its capacity is reserved by the arena, so this does not allocate).
+    /// (cleared first; no allocation once `out` has the capacity).
     pub fn sections(&self, z: f64, skip: usize, out: &mut Vec<Section>) {
         out.clear();
         for ob in self.obstacles {
@@ -447,10 +464,11 @@ impl Scene<'_> {
             radius: self.uav_radius,
         };
         for (j, (c, p)) in self.uavs.iter().zip(self.present).enumerate() {
-            if j != skip && *p {
-                if let Some(s) = ball.section(*c, z) {
-                    out.push(s);
-                }
+            if j != skip
+                && *p
+                && let Some(s) = ball.section(*c, z)
+            {
+                out.push(s);
             }
         }
     }
@@ -604,10 +622,10 @@ mod tests {
                     Section::Circle { center, radius } => ray_circle(o2, d, center, radius),
                     Section::Rect { min, max } => ray_rect(o2, d, min, max),
                 };
-                if let Some(t) = t {
-                    if t < out[k] {
-                        out[k] = t;
-                    }
+                if let Some(t) = t
+                    && t < out[k]
+                {
+                    out[k] = t;
                 }
             };
             if dist <= bound {
@@ -668,7 +686,11 @@ mod tests {
             scan_planar_table(pattern.table(), size, o, &solids, max_range, &mut table_got);
             for k in 0..rays as usize {
                 assert_eq!(want[k].to_bits(), got[k].to_bits(), "case {case} ray {k}");
-                assert_eq!(want[k].to_bits(), table_got[k].to_bits(), "case {case} ray {k}");
+                assert_eq!(
+                    want[k].to_bits(),
+                    table_got[k].to_bits(),
+                    "case {case} ray {k}"
+                );
             }
             checked += rays as usize;
         }

@@ -81,7 +81,7 @@ impl EpisodeMetrics {
 
     /// Seconds to reach the target, when reached.
     pub fn time_to_goal(&self, dt: f64) -> Option<f64> {
-        self.reached.then(|| self.length as f64 * dt)
+        self.reached.then_some(self.length as f64 * dt)
     }
 }
 

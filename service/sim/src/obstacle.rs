@@ -98,7 +98,11 @@ impl Obstacle {
 
     /// Sets a patrol from the current centre through `waypoints` at `speed`, heading for the
     /// first waypoint; reuses the polyline buffer when the motion already is a patrol.
-    pub(crate) fn set_patrol(&mut self, waypoints: impl ExactSizeIterator<Item = Vec3>, speed: f64) {
+    pub(crate) fn set_patrol(
+        &mut self,
+        waypoints: impl ExactSizeIterator<Item = Vec3>,
+        speed: f64,
+    ) {
         let center = self.center;
         if let Motion::Patrol { points, .. } = &mut self.motion {
             points.clear();

@@ -158,8 +158,10 @@ pub fn preset(name: &str) -> Option<ScenarioConfig> {
 
 /// The config used by the benchmarks: `paper-crossing` with 8 static and 2 moving obstacles.
 pub fn benchmark_scenario() -> ScenarioConfig {
-    let mut cfg = ScenarioConfig::default();
-    cfg.name = "benchmark".into();
+    let mut cfg = ScenarioConfig {
+        name: "benchmark".into(),
+        ..ScenarioConfig::default()
+    };
     cfg.obstacles.random.static_count = 8;
     cfg.obstacles.random.moving_count = 2;
     cfg

@@ -264,7 +264,12 @@ impl Drawn {
     }
 }
 
-fn random_obstacle(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng, moving: bool, patrol: bool) -> Drawn {
+fn random_obstacle(
+    cfg: &ScenarioConfig,
+    rng: &mut ChaCha8Rng,
+    moving: bool,
+    patrol: bool,
+) -> Drawn {
     let r = &cfg.obstacles.random;
     let [sx, sy, sz] = cfg.world.size;
     let kind = r.kinds[rng.random_range(0..r.kinds.len())];

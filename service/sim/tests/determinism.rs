@@ -16,21 +16,35 @@ fn run(preset: &str, threads: usize, seed: u64, steps: usize, done_mode: DoneMod
         cfg.lidar.dropout = 0.02;
         let mut batch = ArenaBatch::new(
             cfg,
-            BatchOptions { num_arenas: 12, seed, done_mode, autoreset: AutoresetMode::SameStep },
+            BatchOptions {
+                num_arenas: 12,
+                seed,
+                done_mode,
+                autoreset: AutoresetMode::SameStep,
+            },
         )
         .expect("batch");
         let t = batch.template().clone();
         let mut out = StepBuffers::new(&batch);
-        batch.reset(None, &[], &mut out.obs, &mut out.active).expect("reset");
+        batch
+            .reset(None, &[], &mut out.obs, &mut out.active)
+            .expect("reset");
         let mut bytes: Vec<u8> = out.obs.iter().flat_map(|x| x.to_le_bytes()).collect();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut actions = vec![0.0f32; 12 * t.uavs() * t.act_dim()];
         for _ in 0..steps {
-            actions.iter_mut().for_each(|a| *a = rng.random_range(-1.5..1.5));
+            actions
+                .iter_mut()
+                .for_each(|a| *a = rng.random_range(-1.5..1.5));
             batch.step(&actions, out.outputs()).expect("step");
             bytes.extend(out.obs.iter().flat_map(|x| x.to_le_bytes()));
             bytes.extend(out.reward.iter().flat_map(|x| x.to_le_bytes()));
-            for flags in [&out.terminated, &out.truncated, &out.active, &out.episode_start] {
+            for flags in [
+                &out.terminated,
+                &out.truncated,
+                &out.active,
+                &out.episode_start,
+            ] {
                 bytes.extend(flags.iter().map(|b| u8::from(*b)));
             }
             bytes.extend(out.arena_done.iter().map(|b| u8::from(*b)));
@@ -52,7 +66,10 @@ fn one_and_many_threads_give_identical_bytes() {
             let one = run(preset, 1, 7, 80, mode);
             let two = run(preset, 2, 7, 80, mode);
             let four = run(preset, 4, 7, 80, mode);
-            assert!(one == two && two == four, "{preset} {mode:?}: outputs differ across thread counts");
+            assert!(
+                one == two && two == four,
+                "{preset} {mode:?}: outputs differ across thread counts"
+            );
         }
     }
 }
@@ -70,13 +87,21 @@ fn different_seeds_differ_and_same_seed_repeats() {
 fn arena_i_of_seed_s_equals_arena_0_of_seed_s_plus_i() {
     // What lets a client split arenas over servers: seeds are seed + arena index.
     let cfg = scenario::preset("paper-crossing").expect("preset");
-    let opts = |n, seed| BatchOptions { num_arenas: n, seed, done_mode: DoneMode::Wait, autoreset: AutoresetMode::SameStep };
+    let opts = |n, seed| BatchOptions {
+        num_arenas: n,
+        seed,
+        done_mode: DoneMode::Wait,
+        autoreset: AutoresetMode::SameStep,
+    };
     let mut big = ArenaBatch::new(cfg.clone(), opts(4, 100)).expect("batch");
     let mut small = ArenaBatch::new(cfg, opts(2, 102)).expect("batch");
     let mut ob = StepBuffers::new(&big);
     let mut os = StepBuffers::new(&small);
-    big.reset(None, &[], &mut ob.obs, &mut ob.active).expect("reset");
-    small.reset(None, &[], &mut os.obs, &mut os.active).expect("reset");
+    big.reset(None, &[], &mut ob.obs, &mut ob.active)
+        .expect("reset");
+    small
+        .reset(None, &[], &mut os.obs, &mut os.active)
+        .expect("reset");
     let per_arena = os.obs.len() / 2;
     assert_eq!(&ob.obs[2 * per_arena..], &os.obs[..]);
 }

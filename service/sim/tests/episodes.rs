@@ -2,26 +2,50 @@
 
 use uav_sim::config::{LayoutConfig, ScenarioConfig};
 use uav_sim::geometry::Vec3;
-use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, EpisodeEnd, StepBuffers, StepError, scenario};
+use uav_sim::{
+    ArenaBatch, AutoresetMode, BatchOptions, DoneMode, EpisodeEnd, StepBuffers, StepError, scenario,
+};
 
 fn open(uavs: u32) -> ScenarioConfig {
     let mut cfg = scenario::preset("open").expect("preset");
     cfg.uav.count = uavs;
-    cfg.layout = LayoutConfig::Circle { radius: 8.0, jitter: 0.0, random_rotation: false };
+    cfg.layout = LayoutConfig::Circle {
+        radius: 8.0,
+        jitter: 0.0,
+        random_rotation: false,
+    };
     cfg
 }
 
-fn batch(cfg: ScenarioConfig, done_mode: DoneMode, autoreset: AutoresetMode) -> (ArenaBatch, StepBuffers) {
-    let mut b = ArenaBatch::new(cfg, BatchOptions { num_arenas: 1, seed: 3, done_mode, autoreset }).expect("batch");
+fn batch(
+    cfg: ScenarioConfig,
+    done_mode: DoneMode,
+    autoreset: AutoresetMode,
+) -> (ArenaBatch, StepBuffers) {
+    let mut b = ArenaBatch::new(
+        cfg,
+        BatchOptions {
+            num_arenas: 1,
+            seed: 3,
+            done_mode,
+            autoreset,
+        },
+    )
+    .expect("batch");
     let mut out = StepBuffers::new(&b);
-    b.reset(None, &[], &mut out.obs, &mut out.active).expect("reset");
+    b.reset(None, &[], &mut out.obs, &mut out.active)
+        .expect("reset");
     (b, out)
 }
 
 /// Actions steering every UAV at its target (the `target_direction` segment).
 fn toward_targets(b: &ArenaBatch, out: &StepBuffers) -> Vec<f32> {
     let t = b.template();
-    let off = t.layout.segment("target_direction").expect("segment").offset;
+    let off = t
+        .layout
+        .segment("target_direction")
+        .expect("segment")
+        .offset;
     out.obs
         .chunks(t.obs_dim())
         .flat_map(|o| o[off..off + t.act_dim()].to_vec())
@@ -41,7 +65,10 @@ fn wait_same_step_reports_final_observation_and_starts_the_next_episode() {
     for step in 1..200 {
         let a = toward_targets(&b, &out);
         b.step(&a, out.outputs()).expect("step");
-        assert!(out.active[0], "the UAV acts on every step, the last one included");
+        assert!(
+            out.active[0],
+            "the UAV acts on every step, the last one included"
+        );
         if out.terminated[0] {
             assert!(out.arena_done[0] && out.episode_start[0]);
             let f: Vec<_> = b.arena(0).expect("arena").finished().collect();
@@ -50,14 +77,27 @@ fn wait_same_step_reports_final_observation_and_starts_the_next_episode() {
             let m = f[0].metrics;
             assert!(m.reached && !m.collided());
             assert_eq!(m.length, step);
-            assert!(m.path_efficiency() > 0.99, "straight flight: {}", m.path_efficiency());
+            assert!(
+                m.path_efficiency() > 0.99,
+                "straight flight: {}",
+                m.path_efficiency()
+            );
             assert!((m.time_to_goal(0.1).expect("reached") - step as f64 * 0.1).abs() < 1e-9);
             assert!((m.straight_line - 16.0).abs() < 1e-9);
             // The final observation is at the target; the returned one is the new start.
-            let off = b.template().layout.segment("target_distance").expect("seg").offset;
+            let off = b
+                .template()
+                .layout
+                .segment("target_distance")
+                .expect("seg")
+                .offset;
             assert!(f[0].final_observation[off] * b.template().size.length() as f32 <= 0.5);
             assert!((target_distance(&b, &out, 0) - start_distance).abs() < 1e-5);
-            assert!(out.reward[0] >= 20.0 - 0.2, "approach + reach: {}", out.reward[0]);
+            assert!(
+                out.reward[0] >= 20.0 - 0.2,
+                "approach + reach: {}",
+                out.reward[0]
+            );
             return;
         }
         assert!(!out.arena_done[0] && !out.episode_start[0]);
@@ -76,9 +116,15 @@ fn wait_next_step_returns_final_observation_then_resets_on_the_next_step() {
         }
     }
     assert!(!out.episode_start[0]);
-    assert!(target_distance(&b, &out, 0) * b.template().size.length() as f32 <= 0.5, "final obs returned");
+    assert!(
+        target_distance(&b, &out, 0) * b.template().size.length() as f32 <= 0.5,
+        "final obs returned"
+    );
     b.step(&[0.7, 0.7], out.outputs()).expect("reset step");
-    assert!(out.episode_start[0] && !out.active[0], "the reset step ignores actions");
+    assert!(
+        out.episode_start[0] && !out.active[0],
+        "the reset step ignores actions"
+    );
     assert_eq!(out.reward[0], 0.0);
     assert!(!out.terminated[0] && !out.truncated[0]);
     assert!(target_distance(&b, &out, 0) * b.template().size.length() as f32 > 15.0);
@@ -95,9 +141,14 @@ fn wait_disabled_refuses_steps_until_reset() {
             break;
         }
     }
-    assert_eq!(b.step(&[0.0, 0.0], out.outputs()), Err(StepError::EpisodeEnded { arena: 0 }));
-    b.reset(Some(&[true]), &[], &mut out.obs, &mut out.active).expect("reset");
-    b.step(&[0.0, 0.0], out.outputs()).expect("steps again after reset");
+    assert_eq!(
+        b.step(&[0.0, 0.0], out.outputs()),
+        Err(StepError::EpisodeEnded { arena: 0 })
+    );
+    b.reset(Some(&[true]), &[], &mut out.obs, &mut out.active)
+        .expect("reset");
+    b.step(&[0.0, 0.0], out.outputs())
+        .expect("steps again after reset");
 }
 
 #[test]
@@ -114,7 +165,10 @@ fn wait_mode_removes_done_uavs_until_the_arena_ends() {
         if done_at.is_none() && out.terminated[0] {
             done_at = Some(step);
             assert!(out.active[0] && !out.arena_done[0]);
-            assert!(!b.arena(0).expect("arena").present()[0], "a done UAV leaves the world");
+            assert!(
+                !b.arena(0).expect("arena").present()[0],
+                "a done UAV leaves the world"
+            );
         } else if done_at.is_some() && !out.arena_done[0] {
             assert!(!out.active[0] && out.active[1] && out.active[2]);
             assert_eq!(out.reward[0], 0.0, "inactive UAVs earn nothing");
@@ -122,7 +176,10 @@ fn wait_mode_removes_done_uavs_until_the_arena_ends() {
         }
         if out.arena_done[0] {
             assert!(done_at.is_some());
-            assert!(out.truncated[1] && out.truncated[2], "hovering UAVs are truncated at max_steps");
+            assert!(
+                out.truncated[1] && out.truncated[2],
+                "hovering UAVs are truncated at max_steps"
+            );
             assert_eq!(step, 149);
             assert!(out.episode_start.iter().all(|s| *s));
             return;
@@ -164,7 +221,10 @@ fn respawn_same_step_restarts_only_the_finished_uav() {
         if out.terminated[0] {
             assert!(out.episode_start[0] && !out.episode_start[1]);
             let d = target_distance(&b, &out, 0) * b.template().size.length() as f32;
-            assert!(d > 10.0, "new start is across the circle, {d} m from the new target");
+            assert!(
+                d > 10.0,
+                "new start is across the circle, {d} m from the new target"
+            );
             respawns += 1;
         }
         if out.truncated[1] {
@@ -194,7 +254,12 @@ fn respawn_next_step_sits_out_one_step() {
 fn respawn_with_disabled_autoreset_is_rejected() {
     let e = ArenaBatch::new(
         open(2),
-        BatchOptions { num_arenas: 1, seed: 0, done_mode: DoneMode::Respawn, autoreset: AutoresetMode::Disabled },
+        BatchOptions {
+            num_arenas: 1,
+            seed: 0,
+            done_mode: DoneMode::Respawn,
+            autoreset: AutoresetMode::Disabled,
+        },
     )
     .expect_err("rejected");
     assert_eq!(e.path, "agent_done_mode");
@@ -220,7 +285,10 @@ fn flying_into_a_wall_is_a_wall_collision() {
                 if collided_now {
                     let f = b.arena(0).expect("arena").finished().next().expect("ended");
                     assert_eq!(f.end, EpisodeEnd::Collided);
-                    assert_eq!(f.metrics.first_collision, Some(uav_sim::CollisionKind::Wall));
+                    assert_eq!(
+                        f.metrics.first_collision,
+                        Some(uav_sim::CollisionKind::Wall)
+                    );
                     return;
                 }
             } else {
@@ -228,24 +296,37 @@ fn flying_into_a_wall_is_a_wall_collision() {
                 hits += usize::from(collided_now);
             }
         }
-        assert!(!ends && hits >= 5, "collisions keep counting when they do not end episodes");
+        assert!(
+            !ends && hits >= 5,
+            "collisions keep counting when they do not end episodes"
+        );
     }
 }
 
 #[test]
 fn bad_steps_are_refused_without_changing_anything() {
     let cfg = scenario::preset("paper-crossing").expect("preset");
-    let opts = BatchOptions { num_arenas: 2, seed: 9, done_mode: DoneMode::Wait, autoreset: AutoresetMode::SameStep };
+    let opts = BatchOptions {
+        num_arenas: 2,
+        seed: 9,
+        done_mode: DoneMode::Wait,
+        autoreset: AutoresetMode::SameStep,
+    };
     let mut fresh = ArenaBatch::new(cfg.clone(), opts).expect("batch");
     let mut out = StepBuffers::new(&fresh);
-    assert_eq!(fresh.step(&[0.0; 16], out.outputs()), Err(StepError::NotReset { arena: 0 }));
+    assert_eq!(
+        fresh.step(&[0.0; 16], out.outputs()),
+        Err(StepError::NotReset { arena: 0 })
+    );
 
     let mut a = ArenaBatch::new(cfg.clone(), opts).expect("batch");
     let mut b = ArenaBatch::new(cfg, opts).expect("batch");
     let mut oa = StepBuffers::new(&a);
     let mut ob = StepBuffers::new(&b);
-    a.reset(None, &[], &mut oa.obs, &mut oa.active).expect("reset");
-    b.reset(None, &[], &mut ob.obs, &mut ob.active).expect("reset");
+    a.reset(None, &[], &mut oa.obs, &mut oa.active)
+        .expect("reset");
+    b.reset(None, &[], &mut ob.obs, &mut ob.active)
+        .expect("reset");
     let mut bad = vec![0.5f32; 16];
     bad[13] = f32::NAN;
     let e = b.step(&bad, ob.outputs()).expect_err("NaN");
@@ -254,7 +335,10 @@ fn bad_steps_are_refused_without_changing_anything() {
         "{e:?}"
     );
     let short = b.step(&[0.0; 15], ob.outputs()).expect_err("short");
-    assert!(short.to_string().contains("expected 16") && short.to_string().contains("act_dim=2"), "{short}");
+    assert!(
+        short.to_string().contains("expected 16") && short.to_string().contains("act_dim=2"),
+        "{short}"
+    );
     let good = vec![0.5f32; 16];
     a.step(&good, oa.outputs()).expect("step");
     b.step(&good, ob.outputs()).expect("step");

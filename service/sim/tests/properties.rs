@@ -6,7 +6,14 @@ use uav_sim::geometry::wall_distance;
 use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
 
 fn arb_preset() -> impl Strategy<Value = &'static str> {
-    prop::sample::select(vec!["paper-crossing", "dense-static", "dynamic", "swarm-16", "city-3d", "open"])
+    prop::sample::select(vec![
+        "paper-crossing",
+        "dense-static",
+        "dynamic",
+        "swarm-16",
+        "city-3d",
+        "open",
+    ])
 }
 
 proptest! {
@@ -75,24 +82,38 @@ proptest! {
 fn a_uav_pushed_outside_the_box_is_flagged_as_a_wall_collision() {
     let mut cfg = scenario::preset("open").expect("preset");
     cfg.collision.ends_episode = false;
-    let mut b = ArenaBatch::new(cfg, BatchOptions { num_arenas: 1, seed: 1, done_mode: DoneMode::Wait, autoreset: AutoresetMode::SameStep })
-        .expect("valid");
+    let mut b = ArenaBatch::new(
+        cfg,
+        BatchOptions {
+            num_arenas: 1,
+            seed: 1,
+            done_mode: DoneMode::Wait,
+            autoreset: AutoresetMode::SameStep,
+        },
+    )
+    .expect("valid");
     let mut out = StepBuffers::new(&b);
-    b.reset(None, &[], &mut out.obs, &mut out.active).expect("reset");
+    b.reset(None, &[], &mut out.obs, &mut out.active)
+        .expect("reset");
     let t = b.template().clone();
     for p in [[-1.0, 5.0], [25.0, 5.0], [5.0, -0.2], [5.0, 20.01]] {
         let arena = b.arena_mut(0).expect("arena");
         let target = arena.targets()[0];
         arena.set_uav(0, uav_sim::geometry::Vec3::new(p[0], p[1], 2.5), target);
-        b.step(&vec![0.0; 4 * t.act_dim()], out.outputs()).expect("step");
+        b.step(&vec![0.0; 4 * t.act_dim()], out.outputs())
+            .expect("step");
         let (wall, _, _) = b.arena(0).expect("arena").clearances(0);
         assert!(wall < 0.0, "{p:?} is outside");
     }
     // With collisions not ending episodes, the counter shows every flagged step.
     for _ in 0..300 {
-        b.step(&vec![0.0; 4 * t.act_dim()], out.outputs()).expect("step");
+        b.step(&vec![0.0; 4 * t.act_dim()], out.outputs())
+            .expect("step");
         if let Some(f) = b.arena(0).expect("arena").finished().find(|f| f.uav == 0) {
-            assert_eq!(f.metrics.first_collision, Some(uav_sim::CollisionKind::Wall));
+            assert_eq!(
+                f.metrics.first_collision,
+                Some(uav_sim::CollisionKind::Wall)
+            );
             assert!(f.metrics.collisions >= 4);
             return;
         }

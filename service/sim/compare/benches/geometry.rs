@@ -6,9 +6,8 @@
 //!   and UAVs tested one by one (`Scene::cast`, the sim's general path);
 //! - `rapier_query_pipeline`: rapier3d's `QueryPipeline` over every obstacle and UAV.
 //!
-//! `scene_update` is what each engine must redo per step when obstacles and UAVs move: the
-//! cross-sections (fast path) or the rapier colliders' poses and broad-phase AABBs (parry's
-//! static BVH needs nothing).
+//! The scene is a snapshot: the cost of keeping each engine's structures current as things move
+//! (rapier's broad-phase updates, the sim's per-step cross-sections) is not in these figures.
 //!
 //! `cargo bench -p uav-sim-compare -- --warm-up-time 1 --measurement-time 3`
 
@@ -45,7 +44,7 @@ fn geometry(c: &mut Criterion) {
     let t = arena.template().clone();
     let (dirs, size, max) = (&t.rays.dirs, t.size, t.cfg.lidar.max_range);
     let scene = arena.scene();
-    let mut rapier = RapierScene::new(arena);
+    let rapier = RapierScene::new(arena);
     let origins = arena.positions().to_vec();
     let sections: Vec<Vec<Section>> = origins
         .iter()
@@ -93,23 +92,6 @@ fn geometry(c: &mut Criterion) {
                 *r = rapier.cast(o, *d, max, k);
             }
             black_box(&ranges);
-        })
-    });
-    g.finish();
-
-    let mut g = c.benchmark_group("scene_update");
-    g.bench_function("fast_path_sections_4_uavs", |bench| {
-        let mut s = Vec::with_capacity(32);
-        bench.iter(|| {
-            for (i, o) in origins.iter().enumerate() {
-                scene.sections(black_box(o.z), i, &mut s);
-                black_box(&s);
-            }
-        })
-    });
-    g.bench_function("rapier_sync_moving_colliders", |bench| {
-        bench.iter(|| {
-            rapier.sync(black_box(arena));
         })
     });
     g.finish();

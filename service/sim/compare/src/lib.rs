@@ -18,14 +18,14 @@ use rapier3d_f64::prelude::{
 use uav_sim::Arena;
 use uav_sim::geometry::{Shape, Vec3, ray_walls};
 
-/// An arena's obstacles and UAVs as rapier colliders, with rapier's broad-phase BVH built.
+/// A snapshot of an arena's obstacles and UAVs as rapier colliders, with rapier's broad-phase
+/// BVH built over all of them.
 pub struct RapierScene {
     bodies: RigidBodySet,
     colliders: ColliderSet,
     broad_phase: BroadPhaseBvh,
     narrow_phase: NarrowPhase,
     params: IntegrationParameters,
-    obstacles: Vec<ColliderHandle>,
     uavs: Vec<Option<ColliderHandle>>,
     size: Vec3,
 }
@@ -47,11 +47,9 @@ impl RapierScene {
     /// The scene of `arena` as it is now.
     pub fn new(arena: &Arena) -> Self {
         let mut colliders = ColliderSet::new();
-        let obstacles = arena
-            .obstacles()
-            .iter()
-            .map(|ob| colliders.insert(collider(ob.shape).translation(ob.center)))
-            .collect();
+        for ob in arena.obstacles() {
+            colliders.insert(collider(ob.shape).translation(ob.center));
+        }
         let radius = arena.template().cfg.uav.radius;
         let uavs = arena
             .positions()
@@ -67,7 +65,6 @@ impl RapierScene {
             broad_phase: BroadPhaseBvh::new(),
             narrow_phase: NarrowPhase::new(),
             params: IntegrationParameters::default(),
-            obstacles,
             uavs,
             size: arena.template().size,
         };
@@ -82,28 +79,6 @@ impl RapierScene {
         if let Some(c) = self.colliders.get(h) {
             let aabb = c.compute_aabb();
             self.broad_phase.set_aabb(&self.params, h, aabb);
-        }
-    }
-
-    /// Moves the moving obstacles and the UAVs to where they are in `arena` now (what a rapier
-    /// scene would do on every step).
-    pub fn sync(&mut self, arena: &Arena) {
-        for (k, ob) in arena.obstacles().iter().enumerate() {
-            if ob.is_moving() {
-                let h = self.obstacles[k];
-                if let Some(c) = self.colliders.get_mut(h) {
-                    c.set_translation(ob.center);
-                }
-                self.refresh(h);
-            }
-        }
-        for (i, p) in arena.positions().iter().enumerate() {
-            if let Some(h) = self.uavs[i] {
-                if let Some(c) = self.colliders.get_mut(h) {
-                    c.set_translation(*p);
-                }
-                self.refresh(h);
-            }
         }
     }
 
