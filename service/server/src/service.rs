@@ -12,7 +12,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 use uav_env_proto::v1 as pb;
 use uav_env_proto::v1::uav_env_server::UavEnv;
-use uav_sim::{BatchOptions, scenario};
+use uav_sim::scenario;
 
 use crate::config::ServerConfig;
 use crate::convert;
@@ -87,90 +87,6 @@ impl UavEnvService {
         entry.info.steps.fetch_add(1, Ordering::Relaxed);
         Ok(r)
     }
-
-    fn create(
-        &self,
-        req: &pb::CreateSessionRequest,
-    ) -> Result<(SessionState, pb::EnvSpec, String)> {
-        let autoreset = convert::autoreset(req.autoreset_mode)?;
-        let done_mode = convert::done_mode(req.agent_done_mode)?;
-        let c = &self.config;
-        let arenas = req.num_arenas as usize;
-        if arenas == 0 {
-            return Err(ServiceError::invalid("num_arenas", "must be >= 1, got 0"));
-        }
-        if arenas > c.max_arenas_per_session {
-            return Err(ServiceError::ResourceExhausted(format!(
-                "num_arenas = {arenas} exceeds this server's max_arenas_per_session = {}",
-                c.max_arenas_per_session
-            )));
-        }
-        let overrides = if req.config_json.trim().is_empty() {
-            None
-        } else {
-            Some(serde_json::from_str(&req.config_json).map_err(|e| {
-                ServiceError::invalid("config_json", format!("is not valid JSON: {e}"))
-            })?)
-        };
-        let preset = if req.preset.is_empty() {
-            "paper-crossing"
-        } else {
-            &req.preset
-        };
-        let cfg = scenario::load(Some(preset), overrides)?;
-        let limits = [
-            (
-                "uav.count",
-                cfg.uav.count as usize,
-                c.max_uavs_per_arena,
-                "UAVs per arena",
-            ),
-            (
-                "lidar.pattern",
-                cfg.lidar.pattern.num_rays(),
-                c.max_lidar_rays,
-                "LiDAR rays",
-            ),
-            (
-                "obstacles",
-                cfg.obstacles.fixed.len()
-                    + (cfg.obstacles.random.static_count + cfg.obstacles.random.moving_count)
-                        as usize,
-                c.max_obstacles,
-                "obstacles per arena",
-            ),
-        ];
-        for (path, value, max, what) in limits {
-            if value > max {
-                return Err(ServiceError::ResourceExhausted(format!(
-                    "scenario config `{path}`: {value} {what} exceeds this server's limit of {max}"
-                )));
-            }
-        }
-        let state = SessionState::new(
-            cfg,
-            BatchOptions {
-                num_arenas: arenas,
-                seed: req.seed,
-                done_mode,
-                autoreset,
-            },
-        )?;
-        let t = state.batch().template();
-        let bytes =
-            session::max_step_response_bytes(arenas as u64, t.uavs() as u64, t.obs_dim() as u64);
-        if bytes > c.max_message_bytes as u64 {
-            return Err(ServiceError::ResourceExhausted(format!(
-                "a Step response of this session can reach {bytes} bytes ({arenas} arenas x {} UAVs x obs_dim {}), \
-                 over this server's max_message_bytes = {}; use fewer arenas per session",
-                t.uavs(),
-                t.obs_dim(),
-                c.max_message_bytes
-            )));
-        }
-        let spec = convert::env_spec(t, arenas, req.seed, preset);
-        Ok((state, spec, preset.to_string()))
-    }
 }
 
 type StepStreamOut =
@@ -219,10 +135,11 @@ impl UavEnv for UavEnvService {
     ) -> std::result::Result<Response<pb::CreateSessionResponse>, Status> {
         let req = req.into_inner();
         // Building arenas allocates and validates; it is quick but not reactor work.
-        let this = self.clone();
-        let (state, spec, preset) = tokio::task::spawn_blocking(move || this.create(&req))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("create task: {e}")))??;
+        let config = Arc::clone(&self.config);
+        let (state, spec, preset) =
+            tokio::task::spawn_blocking(move || session::create(&config, &req))
+                .await
+                .map_err(|e| ServiceError::Internal(format!("create task: {e}")))??;
         let id = session::new_session_id()?;
         let info = session::new_info(id.clone(), preset, spec.clone());
         self.registry.insert(info, state)?;

@@ -5,7 +5,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use tokio::time::Instant;
 use uav_env_proto::v1 as pb;
-use uav_sim::{ArenaBatch, BatchOptions, ScenarioConfig, StepBuffers};
+use uav_sim::{ArenaBatch, BatchOptions, ScenarioConfig, StepBuffers, scenario};
+
+use crate::config::ServerConfig;
 
 use crate::convert;
 use crate::error::ServiceError;
@@ -238,4 +240,88 @@ pub fn max_step_response_bytes(arenas: u64, uavs: u64, obs_dim: u64) -> u64 {
     let tensors = slots * obs_dim * 4 + slots * 4 + 4 * slots + arenas + 6 * 32;
     let ends = slots * (obs_dim * 4 + 160);
     tensors + ends + 1024
+}
+
+/// Validates a CreateSession request against the server's limits and builds the session's
+/// state, its spec and the name of its preset. Everything a client sends is checked here.
+pub fn create(
+    c: &ServerConfig,
+    req: &pb::CreateSessionRequest,
+) -> Result<(SessionState, pb::EnvSpec, String), ServiceError> {
+    let autoreset = crate::convert::autoreset(req.autoreset_mode)?;
+    let done_mode = crate::convert::done_mode(req.agent_done_mode)?;
+    let arenas = req.num_arenas as usize;
+    if arenas == 0 {
+        return Err(ServiceError::invalid("num_arenas", "must be >= 1, got 0"));
+    }
+    if arenas > c.max_arenas_per_session {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "num_arenas = {arenas} exceeds this server's max_arenas_per_session = {}",
+            c.max_arenas_per_session
+        )));
+    }
+    let overrides =
+        if req.config_json.trim().is_empty() {
+            None
+        } else {
+            Some(serde_json::from_str(&req.config_json).map_err(|e| {
+                ServiceError::invalid("config_json", format!("is not valid JSON: {e}"))
+            })?)
+        };
+    let preset = if req.preset.is_empty() {
+        "paper-crossing"
+    } else {
+        &req.preset
+    };
+    let cfg = scenario::load(Some(preset), overrides)?;
+    let limits = [
+        (
+            "uav.count",
+            cfg.uav.count as usize,
+            c.max_uavs_per_arena,
+            "UAVs per arena",
+        ),
+        (
+            "lidar.pattern",
+            cfg.lidar.pattern.num_rays(),
+            c.max_lidar_rays,
+            "LiDAR rays",
+        ),
+        (
+            "obstacles",
+            cfg.obstacles.fixed.len()
+                + (cfg.obstacles.random.static_count + cfg.obstacles.random.moving_count) as usize,
+            c.max_obstacles,
+            "obstacles per arena",
+        ),
+    ];
+    for (path, value, max, what) in limits {
+        if value > max {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "scenario config `{path}`: {value} {what} exceeds this server's limit of {max}"
+            )));
+        }
+    }
+    let state = SessionState::new(
+        cfg,
+        BatchOptions {
+            num_arenas: arenas,
+            seed: req.seed,
+            done_mode,
+            autoreset,
+        },
+    )?;
+    let t = state.batch().template();
+    let bytes = max_step_response_bytes(arenas as u64, t.uavs() as u64, t.obs_dim() as u64);
+    if bytes > c.max_message_bytes as u64 {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "a Step response of this session can reach {bytes} bytes ({arenas} arenas x {} UAVs x obs_dim {}), \
+             over this server's max_message_bytes = {}; use fewer arenas per session",
+            t.uavs(),
+            t.obs_dim(),
+            c.max_message_bytes
+        )));
+    }
+    let spec = crate::convert::env_spec(t, arenas, req.seed, preset);
+    Ok((state, spec, preset.to_string()))
 }
