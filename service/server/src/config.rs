@@ -18,6 +18,8 @@ pub struct ServerConfig {
     /// Largest request or response message, bytes. A session whose Step responses could be
     /// larger is refused at creation.
     pub max_message_bytes: usize,
+    /// Heap memory one session may hold, bytes (estimated before it is allocated).
+    pub max_session_bytes: usize,
     /// Sessions unused for this long are closed.
     pub session_idle_timeout: Duration,
     /// Threads of the rayon pool that steps arenas (0: one per core).
@@ -33,6 +35,7 @@ impl Default for ServerConfig {
             max_lidar_rays: uav_sim::config::MAX_RAYS as usize,
             max_obstacles: uav_sim::config::MAX_OBSTACLES as usize,
             max_message_bytes: 64 << 20,
+            max_session_bytes: 2 << 30,
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
         }

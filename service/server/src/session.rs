@@ -302,6 +302,26 @@ pub fn create(
             )));
         }
     }
+    // Refuse what would not fit before allocating anything.
+    let uavs = cfg.uav.count as u64;
+    let obs_dim = uav_sim::ObsLayout::new(&cfg).dim as u64;
+    let bytes = max_step_response_bytes(arenas as u64, uavs, obs_dim);
+    if bytes > c.max_message_bytes as u64 {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "a Step response of this session can reach {bytes} bytes ({arenas} arenas x {uavs} UAVs x obs_dim {obs_dim}), \
+             over this server's max_message_bytes = {}; use fewer arenas per session",
+            c.max_message_bytes
+        )));
+    }
+    let memory = arenas as u64 * uav_sim::arena::arena_memory_bytes(&cfg);
+    if memory > c.max_session_bytes as u64 {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "this session would hold about {} MiB ({arenas} arenas), over this server's \
+             max_session_bytes = {} MiB; use fewer arenas, UAVs or rays",
+            memory >> 20,
+            c.max_session_bytes >> 20
+        )));
+    }
     let state = SessionState::new(
         cfg,
         BatchOptions {
@@ -312,16 +332,6 @@ pub fn create(
         },
     )?;
     let t = state.batch().template();
-    let bytes = max_step_response_bytes(arenas as u64, t.uavs() as u64, t.obs_dim() as u64);
-    if bytes > c.max_message_bytes as u64 {
-        return Err(ServiceError::ResourceExhausted(format!(
-            "a Step response of this session can reach {bytes} bytes ({arenas} arenas x {} UAVs x obs_dim {}), \
-             over this server's max_message_bytes = {}; use fewer arenas per session",
-            t.uavs(),
-            t.obs_dim(),
-            c.max_message_bytes
-        )));
-    }
     let spec = crate::convert::env_spec(t, arenas, req.seed, preset);
     Ok((state, spec, preset.to_string()))
 }

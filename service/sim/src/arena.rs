@@ -29,7 +29,25 @@ use crate::reward::RewardInputs;
 use crate::spawn::{Occupancy, place_all_uavs, place_obstacles, place_uav};
 
 /// Positions kept per UAV for drawing trails.
-pub const TRAIL_CAPACITY: usize = 1024;
+pub const TRAIL_CAPACITY: usize = 512;
+
+/// Heap bytes one arena of `cfg` holds (within a few percent): what a server multiplies by the
+/// arena count to refuse a session before allocating it.
+pub fn arena_memory_bytes(cfg: &ScenarioConfig) -> u64 {
+    let u = cfg.uav.count as u64;
+    let rays = cfg.lidar.pattern.num_rays() as u64;
+    let od = ObsLayout::new(cfg).dim as u64;
+    let obstacles = cfg.obstacles.fixed.len() as u64
+        + (cfg.obstacles.random.static_count + cfg.obstacles.random.moving_count) as u64;
+    let per_uav = 5 * 24 // position, velocity, target, action, last action
+        + 2 * std::mem::size_of::<EpisodeMetrics>() as u64
+        + 8 * rays // measured ranges
+        + 2 * 4 * od // observation and final observation
+        + 24 * TRAIL_CAPACITY as u64
+        + 64; // flags, counters, neighbour scratch
+    let per_obstacle = std::mem::size_of::<Obstacle>() as u64 + 2 * 24 + 128; // + BVH, sections
+    u * per_uav + obstacles * per_obstacle + 8 * rays + 1024
+}
 
 /// What happens to a UAV whose episode ends before its arena's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
