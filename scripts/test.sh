@@ -12,6 +12,13 @@ cargo clippy --workspace --all-targets -- -D warnings
 echo "==> cargo test"
 cargo test --workspace
 
+echo "==> fuzzing request decoding, validation and step (60 s)"
+command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
+fuzz_new=$(mktemp -d)
+(cd fuzz && cargo fuzz run --sanitizer none requests "$fuzz_new" corpus/requests -- \
+   -max_total_time="${FUZZ_SECONDS:-60}" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 2>&1 | tail -n 15)
+rm -rf "$fuzz_new"
+
 if [ -f clients/python/pyproject.toml ]; then
   echo "==> ruff"
   .venv/bin/ruff check clients/python

@@ -1,6 +1,10 @@
-//! Server settings: limits and resources. The binary fills it from flags; tests build it.
+//! Server settings: limits, resources and security. The binary fills it from flags; tests build
+//! it.
 
 use std::time::Duration;
+
+use crate::auth::AuthTokens;
+use crate::tls::TlsSettings;
 
 /// What a server allows and uses.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,6 +28,11 @@ pub struct ServerConfig {
     pub session_idle_timeout: Duration,
     /// Threads of the rayon pool that steps arenas (0: one per core).
     pub threads: usize,
+    /// TLS on the gRPC port; `None` serves plaintext.
+    pub tls: Option<TlsSettings>,
+    /// Bearer tokens the API and reflection require; `None` lets every call in. Health is
+    /// always open.
+    pub auth: Option<AuthTokens>,
 }
 
 impl Default for ServerConfig {
@@ -38,6 +47,8 @@ impl Default for ServerConfig {
             max_session_bytes: 2 << 30,
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
+            tls: None,
+            auth: None,
         }
     }
 }

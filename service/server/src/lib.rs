@@ -8,30 +8,46 @@
 //! - [`service`]: the RPC handlers; short, they validate and delegate.
 //! - [`convert`]: the only module that knows both the sim's and the wire's types.
 //! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
+//! - [`robustness`]: arbitrary-request driver shared by the fuzzer and the proptest suite.
+//! - [`metrics`]: Prometheus metrics, the RPC-counting tower layer and the `/metrics` endpoint.
+//! - [`auth`]: bearer tokens and the interceptor that checks them.
+//! - [`tls`]: rustls settings of the gRPC port (and mutual TLS).
+//! - [`probe`]: the health probe behind `uav-env-server probe`.
 //!
 //! [`run`] serves on a listener the caller bound, until `shutdown` completes: the binary and the
-//! tests share it. Health (`grpc.health.v1.Health`) and reflection are served beside the API.
+//! tests share it ([`serve`] also serves metrics). Health (`grpc.health.v1.Health`) and
+//! reflection are served beside the API; with tokens configured, the API and reflection require
+//! one and health stays open to probes.
 
+pub mod auth;
 pub mod config;
 pub mod convert;
 pub mod error;
+pub mod metrics;
+pub mod probe;
 pub mod registry;
+pub mod robustness;
 pub mod service;
 pub mod session;
+pub mod tls;
 
 use std::future::Future;
 use std::sync::Arc;
 
 use tokio::net::TcpListener;
 use tokio::sync::watch;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Server;
 use tonic::transport::server::TcpIncoming;
 use uav_env_proto::v1::uav_env_server::UavEnvServer;
 
+pub use auth::AuthTokens;
 pub use config::ServerConfig;
 pub use error::ServiceError;
+pub use metrics::Metrics;
 pub use registry::SessionRegistry;
 pub use service::UavEnvService;
+pub use tls::TlsSettings;
 
 /// Why the server could not run.
 #[derive(Debug, thiserror::Error)]
@@ -42,6 +58,9 @@ pub enum RunError {
     /// Reflection could not load the descriptors.
     #[error("cannot build the reflection service: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
+    /// The TLS certificate, key or client CA is unusable.
+    #[error("TLS: {0}")]
+    Tls(tonic::transport::Error),
     /// The transport failed.
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -55,7 +74,26 @@ pub async fn run(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), RunError> {
+    serve(config, listener, None, shutdown).await
+}
+
+/// As [`run`], and serves Prometheus metrics (`GET /metrics`, see [`metrics`]) on
+/// `metrics_listener` when one is given, until the same shutdown.
+pub async fn serve(
+    config: ServerConfig,
+    listener: TcpListener,
+    metrics_listener: Option<TcpListener>,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), RunError> {
     let config = Arc::new(config);
+    let metrics = Arc::new(Metrics::new());
+    // TLS first: a bad certificate fails here, before anything is spawned.
+    let mut builder = Server::builder();
+    if let Some(tls) = &config.tls {
+        builder = builder
+            .tls_config(tls.server_config())
+            .map_err(RunError::Tls)?;
+    }
     let pool = Arc::new(
         rayon::ThreadPoolBuilder::new()
             .num_threads(config.threads)
@@ -69,7 +107,8 @@ pub async fn run(
         Arc::clone(&registry),
         pool,
         stop_rx.clone(),
-    );
+    )
+    .with_metrics(Arc::clone(&metrics));
 
     let (health_reporter, health) = tonic_health::server::health_reporter();
     health_reporter
@@ -83,13 +122,26 @@ pub async fn run(
     let reaper = tokio::spawn(reap_idle_sessions(
         Arc::clone(&registry),
         config.session_idle_timeout,
-        stop_rx,
+        stop_rx.clone(),
     ));
+    let metrics_server = metrics_listener.map(|l| {
+        tokio::spawn(metrics::serve(
+            l,
+            Arc::clone(&metrics),
+            Arc::clone(&registry),
+            stop_rx,
+        ))
+    });
 
     let max = config.max_message_bytes;
     let api = UavEnvServer::new(service)
         .max_decoding_message_size(max)
         .max_encoding_message_size(max);
+    // The API and reflection check the bearer token (a no-op without one); health does not, so
+    // probes that cannot send metadata keep working.
+    let auth = auth::AuthInterceptor::new(config.auth.clone());
+    let api = InterceptedService::new(api, auth.clone());
+    let reflection = InterceptedService::new(reflection, auth);
     let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     let signal = async move {
         shutdown.await;
@@ -101,15 +153,19 @@ pub async fn run(
     };
     // Large flow-control windows: a batched Step response is hundreds of kilobytes, and the
     // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
-    let served = Server::builder()
+    let served = builder
         .initial_stream_window_size(Some(8 << 20))
         .initial_connection_window_size(Some(16 << 20))
+        .layer(metrics::RpcMetricsLayer::new(Arc::clone(&metrics)))
         .add_service(health)
         .add_service(reflection)
         .add_service(api)
         .serve_with_incoming_shutdown(incoming, signal)
         .await;
     reaper.abort();
+    if let Some(m) = metrics_server {
+        m.abort();
+    }
     tracing::info!("server stopped");
     Ok(served?)
 }

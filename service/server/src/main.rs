@@ -1,18 +1,37 @@
 //! `uav-env-server`: parses flags, starts logging, binds, prints the bound address as one JSON
-//! line on stdout, and serves until SIGTERM or Ctrl-C.
+//! line on stdout, and serves until SIGTERM or Ctrl-C. `uav-env-server probe` asks a running
+//! server's health service instead (for container health checks).
 
 use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::Context;
-use clap::Parser;
-use uav_env_server::ServerConfig;
+use clap::{Parser, Subcommand, ValueEnum};
+use uav_env_server::probe::{self, ProbeOptions};
+use uav_env_server::{AuthTokens, ServerConfig, TlsSettings};
 
 /// Serve multi-UAV collision-avoidance arenas over gRPC (uav_env.v1).
 #[derive(Debug, Parser)]
-#[command(version, about)]
-struct Args {
-    /// Address to bind.
+#[command(version, about, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    serve: ServeArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Ask a server's gRPC health service whether it is SERVING; exit 0 if so, 1 if not.
+    Probe(ProbeArgs),
+}
+
+/// The server's flags (the default command).
+#[derive(Debug, clap::Args)]
+struct ServeArgs {
+    /// Address to bind (0.0.0.0 in containers).
     #[arg(long, default_value = "127.0.0.1")]
     host: String,
     /// Port to bind; 0 picks a free one (read it from the first stdout line).
@@ -33,44 +52,211 @@ struct Args {
     /// Largest request or response message in bytes.
     #[arg(long, default_value_t = ServerConfig::default().max_message_bytes)]
     max_message_bytes: usize,
+    /// Serve Prometheus metrics at http://<metrics-host>:<port>/metrics (0 picks a free port,
+    /// announced as "metrics" on the first stdout line). Off unless given.
+    #[arg(long)]
+    metrics_port: Option<u16>,
+    /// Address the metrics endpoint binds (default: --host).
+    #[arg(long, requires = "metrics_port")]
+    metrics_host: Option<String>,
+    /// Log line format on stderr.
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+    /// PEM certificate chain: serve gRPC over TLS (needs --tls-key).
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// PEM CA bundle: require client certificates signed by it (mutual TLS).
+    #[arg(long, requires = "tls_cert")]
+    tls_client_ca: Option<PathBuf>,
+    /// File of accepted bearer tokens, one per line: the API and reflection then require
+    /// `authorization: Bearer <token>` (health stays open).
+    #[arg(long)]
+    auth_token_file: Option<PathBuf>,
 }
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line, for log collectors.
+    Json,
+}
 
+/// `probe`'s flags.
+#[derive(Debug, clap::Args)]
+struct ProbeArgs {
+    /// Server to ask, host:port.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    addr: String,
+    /// Service to ask about ("" for the whole server).
+    #[arg(long, default_value = probe::DEFAULT_SERVICE)]
+    service: String,
+    /// Seconds to wait for the answer.
+    #[arg(long, default_value_t = 3.0)]
+    timeout: f64,
+    /// PEM CA to verify the server's certificate: probe over TLS.
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
+    /// Name the server's certificate must carry (default: the host of --addr).
+    #[arg(long, requires = "tls_ca")]
+    tls_server_name: Option<String>,
+    /// PEM client certificate, for servers that require mutual TLS (needs --tls-key).
+    #[arg(long, requires_all = ["tls_ca", "tls_key"])]
+    tls_cert: Option<PathBuf>,
+    /// PEM key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Runtime::new() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("uav-env-server: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = match cli.command {
+        Some(Command::Probe(args)) => runtime.block_on(run_probe(args)),
+        None => runtime
+            .block_on(serve(cli.serve))
+            .map(|()| ExitCode::SUCCESS),
+    };
+    result.unwrap_or_else(|e| {
+        eprintln!("uav-env-server: {e:#}");
+        ExitCode::FAILURE
+    })
+}
+
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .init(),
+        LogFormat::Json => builder.json().with_current_span(false).init(),
+    }
+}
+
+async fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    init_logging(args.log_format);
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => {
+            let tls = TlsSettings::from_files(cert, key, args.tls_client_ca.as_deref())?;
+            tls.check()?;
+            Some(tls)
+        }
+        _ => None,
+    };
+    let auth = args
+        .auth_token_file
+        .as_deref()
+        .map(AuthTokens::from_file)
+        .transpose()?;
     let config = ServerConfig {
         max_sessions: args.max_sessions,
         max_arenas_per_session: args.max_arenas_per_session,
         session_idle_timeout: Duration::from_secs(args.session_idle_timeout.max(1)),
         threads: args.threads,
         max_message_bytes: args.max_message_bytes,
+        tls,
+        auth,
         ..ServerConfig::default()
     };
     let listener = tokio::net::TcpListener::bind((args.host.as_str(), args.port))
         .await
         .with_context(|| format!("cannot bind {}:{}", args.host, args.port))?;
     let addr = listener.local_addr()?;
+    let metrics_listener = match args.metrics_port {
+        Some(port) => {
+            let host = args.metrics_host.as_deref().unwrap_or(&args.host);
+            let l = tokio::net::TcpListener::bind((host, port))
+                .await
+                .with_context(|| format!("cannot bind the metrics endpoint {host}:{port}"))?;
+            Some(l)
+        }
+        None => None,
+    };
+    let metrics_addr = metrics_listener
+        .as_ref()
+        .map(tokio::net::TcpListener::local_addr)
+        .transpose()?;
     {
+        let mut announcement = serde_json::json!({
+            "listening": addr.to_string(),
+            "version": env!("CARGO_PKG_VERSION"),
+        });
+        if let Some(m) = metrics_addr {
+            announcement["metrics"] = m.to_string().into();
+        }
+        if config.tls.is_some() {
+            announcement["tls"] = true.into();
+        }
         let mut out = std::io::stdout().lock();
-        writeln!(
-            out,
-            "{}",
-            serde_json::json!({"listening": addr.to_string(), "version": env!("CARGO_PKG_VERSION")})
-        )?;
+        writeln!(out, "{announcement}")?;
         out.flush()?;
     }
-    tracing::info!(%addr, "serving uav_env.v1");
-    uav_env_server::run(config, listener, shutdown_signal()).await?;
+    tracing::info!(
+        %addr,
+        metrics = %metrics_addr.map_or_else(|| "off".to_owned(), |a| a.to_string()),
+        tls = config.tls.is_some(),
+        mutual_tls = config.tls.as_ref().is_some_and(TlsSettings::is_mutual),
+        auth = config.auth.is_some(),
+        "serving uav_env.v1"
+    );
+    uav_env_server::serve(config, listener, metrics_listener, shutdown_signal()).await?;
     Ok(())
+}
+
+async fn run_probe(args: ProbeArgs) -> anyhow::Result<ExitCode> {
+    let read =
+        |p: &PathBuf| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()));
+    let identity = match (&args.tls_cert, &args.tls_key) {
+        (Some(c), Some(k)) => Some((read(c)?, read(k)?)),
+        _ => None,
+    };
+    if !(args.timeout.is_finite() && args.timeout > 0.0) {
+        anyhow::bail!("--timeout must be a positive number of seconds");
+    }
+    let options = ProbeOptions {
+        addr: args.addr,
+        service: args.service,
+        timeout: Duration::from_secs_f64(args.timeout),
+        tls_ca_pem: args.tls_ca.as_ref().map(read).transpose()?,
+        tls_server_name: args.tls_server_name,
+        tls_identity: identity,
+    };
+    match probe::check(&options).await {
+        Ok(status) => {
+            let name = status.as_str_name();
+            let serving = status == tonic_health::pb::health_check_response::ServingStatus::Serving;
+            println!("{}: {name}", options.addr);
+            Ok(if serving {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
+        }
+        Err(e) => {
+            // Transport errors keep the reason (refused, handshake failed, ...) in their sources.
+            let mut message = e.to_string();
+            let mut source = std::error::Error::source(&e);
+            while let Some(s) = source {
+                message = format!("{message}: {s}");
+                source = s.source();
+            }
+            eprintln!("uav-env-server probe {}: {message}", options.addr);
+            Ok(ExitCode::FAILURE)
+        }
+    }
 }
 
 /// Completes on Ctrl-C or SIGTERM.

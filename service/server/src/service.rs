@@ -17,6 +17,7 @@ use uav_sim::scenario;
 use crate::config::ServerConfig;
 use crate::convert;
 use crate::error::ServiceError;
+use crate::metrics::Metrics;
 use crate::registry::{Entry, SessionRegistry};
 use crate::session::{self, SessionState};
 
@@ -27,6 +28,7 @@ pub struct UavEnvService {
     pool: Arc<rayon::ThreadPool>,
     config: Arc<ServerConfig>,
     shutdown: watch::Receiver<bool>,
+    metrics: Arc<Metrics>,
 }
 
 type Result<T> = std::result::Result<T, ServiceError>;
@@ -45,7 +47,14 @@ impl UavEnvService {
             pool,
             config,
             shutdown,
+            metrics: Arc::new(Metrics::new()),
         }
+    }
+
+    /// The same service, counting its steps into `metrics`.
+    #[must_use]
+    pub fn with_metrics(self, metrics: Arc<Metrics>) -> Self {
+        Self { metrics, ..self }
     }
 
     /// Runs `f` on session `id`'s state, on the rayon pool, after the calls queued before it.
@@ -80,11 +89,14 @@ impl UavEnvService {
     }
 
     async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
+        let started = std::time::Instant::now();
         let entry = self.registry.get(&req.session_id)?;
         let r = self
             .on_entry(&entry, move |s| s.step(req.actions.as_ref()))
             .await?;
         entry.info.steps.fetch_add(1, Ordering::Relaxed);
+        self.metrics
+            .step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
         Ok(r)
     }
 }
