@@ -12,6 +12,9 @@ cargo clippy --workspace --all-targets -- -D warnings
 echo "==> cargo test"
 cargo test --workspace
 
+echo "==> load test (64 clients, bounded, loopback)"
+cargo run --release -q -p uav-env-client --example loadtest -- --clients 64 --seconds "${LOAD_SECONDS:-10}" 2>/dev/null
+
 echo "==> fuzzing request decoding, validation and step (60 s)"
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 fuzz_new=$(mktemp -d)

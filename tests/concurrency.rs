@@ -4,10 +4,11 @@
 use std::time::Duration;
 
 use uav_env_contract_tests::*;
-use uav_env_proto::v1 as pb;
 
 fn actions(n: usize, k: usize) -> Vec<f32> {
-    (0..n).map(|i| (((i * 5 + k * 11) % 13) as f32 / 6.0) - 1.0).collect()
+    (0..n)
+        .map(|i| (((i * 5 + k * 11) % 13) as f32 / 6.0) - 1.0)
+        .collect()
 }
 
 #[tokio::test]
@@ -24,7 +25,11 @@ async fn concurrent_steps_on_one_session_are_serialized() {
             let mut seen = Vec::new();
             for k in 0..25 {
                 let a = actions(n, worker * 100 + k);
-                let r = c.step(step_req(&id, &spec, &a)).await.expect("step").into_inner();
+                let r = c
+                    .step(step_req(&id, &spec, &a))
+                    .await
+                    .expect("step")
+                    .into_inner();
                 seen.push((r.step_index, a, step_bytes(&r)));
             }
             seen
@@ -36,14 +41,23 @@ async fn concurrent_steps_on_one_session_are_serialized() {
     }
     all.sort_by_key(|(i, _, _)| *i);
     let indices: Vec<u64> = all.iter().map(|(i, _, _)| *i).collect();
-    assert_eq!(indices, (1..=100).collect::<Vec<_>>(), "every step applied exactly once");
+    assert_eq!(
+        indices,
+        (1..=100).collect::<Vec<_>>(),
+        "every step applied exactly once"
+    );
 
     // Replaying the same actions in step_index order on a fresh session gives the same bytes:
     // the concurrent steps were applied one at a time, in that order, on uncorrupted state.
     let (replay, _) = session(&mut h.client, create("dynamic", 3, 9)).await;
     h.client.reset(reset_all(&replay)).await.expect("reset");
     for (i, a, bytes) in &all {
-        let r = h.client.step(step_req(&replay, &spec, a)).await.expect("step").into_inner();
+        let r = h
+            .client
+            .step(step_req(&replay, &spec, a))
+            .await
+            .expect("step")
+            .into_inner();
         assert_eq!(&step_bytes(&r), bytes, "step {i}");
     }
 }
@@ -60,7 +74,11 @@ async fn many_sessions_step_in_parallel_without_affecting_each_other() {
             let n = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
             let mut bytes = Vec::new();
             for k in 0..30 {
-                let r = c.step(step_req(&id, &spec, &actions(n, k))).await.expect("step").into_inner();
+                let r = c
+                    .step(step_req(&id, &spec, &actions(n, k)))
+                    .await
+                    .expect("step")
+                    .into_inner();
                 bytes.extend(step_bytes(&r));
             }
             (s, spec, bytes)
@@ -73,7 +91,12 @@ async fn many_sessions_step_in_parallel_without_affecting_each_other() {
         let n = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
         let mut alone = Vec::new();
         for k in 0..30 {
-            let r = h.client.step(step_req(&id, &spec, &actions(n, k))).await.expect("step").into_inner();
+            let r = h
+                .client
+                .step(step_req(&id, &spec, &actions(n, k)))
+                .await
+                .expect("step")
+                .into_inner();
             alone.extend(step_bytes(&r));
         }
         assert_eq!(parallel, alone, "session with seed {s}");
@@ -94,19 +117,29 @@ async fn a_client_that_vanishes_mid_stream_frees_the_session() {
             .await
             .expect("stream")
             .into_inner();
-        tx.send(step_req(&id, &spec, &actions(n, 0))).await.expect("send");
+        tx.send(step_req(&id, &spec, &actions(n, 0)))
+            .await
+            .expect("send");
         out.message().await.expect("message").expect("response");
         // One more request in flight, then the client disappears without reading or closing.
-        tx.send(step_req(&id, &spec, &actions(n, 1))).await.expect("send");
+        tx.send(step_req(&id, &spec, &actions(n, 1)))
+            .await
+            .expect("send");
         drop(out);
         drop(gone);
         drop(tx);
     }
     // The session is not held by the dead stream: unary steps go on promptly.
-    let r = tokio::time::timeout(Duration::from_secs(5), h.client.step(step_req(&id, &spec, &actions(n, 2))))
-        .await
-        .expect("the session lock was released")
-        .expect("step");
+    let r = tokio::time::timeout(
+        Duration::from_secs(5),
+        h.client.step(step_req(&id, &spec, &actions(n, 2))),
+    )
+    .await
+    .expect("the session lock was released")
+    .expect("step");
     let i = r.into_inner().step_index;
-    assert!(i == 2 || i == 3, "the dead stream's last step may or may not have run: {i}");
+    assert!(
+        i == 2 || i == 3,
+        "the dead stream's last step may or may not have run: {i}"
+    );
 }

@@ -4,7 +4,8 @@ Layers, bottom up:
 
 - `errors`: `UavEnvError` and its subclasses, one per gRPC status the server uses.
 - `server.LocalServer`: a `uav-env-server` child process, the default when no address is given.
-- `connect`: channels with deadlines, retrying UNAVAILABLE for idempotent calls only.
+- `connect`: channels with deadlines, retrying UNAVAILABLE for idempotent calls only; TLS and
+  bearer tokens (`Credentials`); `connect_all` / `resolve` for `dns:///name:port` targets.
 - `spaces`: EnvSpec → Gymnasium Box spaces and the named `ObservationLayout`.
 - `VectorClient`: the numpy core (several servers, unary or streaming), wrapped by the adapters
   `uav_env.gym`, `uav_env.pettingzoo`, `uav_env.sb3` and `uav_env.torchrl` (imported on demand).
@@ -16,7 +17,7 @@ Layers, bottom up:
         result = env.step(np.zeros((8, env.uavs_per_arena, env.act_dim), np.float32))
 """
 
-from .connection import Connection, StepStream, connect
+from .connection import Connection, Credentials, StepStream, connect, connect_all, resolve
 from .errors import (
     DeadlineExceeded,
     FailedPrecondition,
@@ -25,6 +26,7 @@ from .errors import (
     ResourceExhausted,
     ServerUnavailable,
     UavEnvError,
+    Unauthenticated,
     from_rpc_error,
 )
 from .server import LocalServer, find_server_binary
@@ -35,6 +37,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Connection",
+    "Credentials",
     "DeadlineExceeded",
     "EpisodeEnd",
     "FailedPrecondition",
@@ -48,12 +51,15 @@ __all__ = [
     "StepResult",
     "StepStream",
     "UavEnvError",
+    "Unauthenticated",
     "VectorClient",
     "__version__",
     "action_space",
     "connect",
+    "connect_all",
     "find_server_binary",
     "from_rpc_error",
     "load_config",
     "observation_space",
+    "resolve",
 ]

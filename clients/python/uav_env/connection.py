@@ -1,7 +1,17 @@
-"""Channels to uav-env servers: deadlines, message sizes, retries and error mapping.
+"""Channels to uav-env servers: deadlines, message sizes, retries, security and error mapping.
 
 `connect(address)` returns a `Connection` (`connect([a, b])` a list of them; `connect(None)`
-starts an embedded `LocalServer` that the connection owns and stops on close).
+starts an embedded `LocalServer` that the connection owns and stops on close). A
+`dns:///name:port` target names every address `name` resolves to (e.g. every pod behind a
+Kubernetes headless Service): `resolve` expands it, `connect_all` and `connect([...])` open one
+connection per address. Each connection is one channel pinned to one server, since a session
+lives on the server that created it.
+
+Security (see `Credentials`): `tls_ca` verifies the server over TLS, `tls_cert`/`tls_key` add a
+client certificate for mutual TLS, `token` sends `authorization: Bearer <token>` on every call.
+Left unset, they are read from the environment (`UAV_ENV_TLS_CA`, `UAV_ENV_TLS_CERT`,
+`UAV_ENV_TLS_KEY`, `UAV_ENV_TLS_SERVER_NAME`, `UAV_ENV_TOKEN` or `UAV_ENV_TOKEN_FILE`), so tools
+built on this module (the training CLI) work against secured servers unchanged.
 
 Every call has a deadline (`timeout`, 30 s by default). Calls that change nothing on the server
 (GetServerInfo, GetSpec, ListSessions, GetArenaState) and CloseSession (idempotent by contract)
@@ -13,11 +23,16 @@ duplicate state. Every gRPC error leaves this module as a `UavEnvError` (see `er
 from __future__ import annotations
 
 import collections
+import dataclasses
+import ipaddress
+import os
 import queue
+import socket
 import threading
 import time
-from collections.abc import Sequence
-from typing import Any, overload
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple, overload
 
 import grpc
 
@@ -45,8 +60,174 @@ CHANNEL_OPTIONS: tuple[tuple[str, Any], ...] = (
 )
 
 
+Pem = bytes | str | os.PathLike[str]
+
+
+def _pem(value: Pem | None) -> bytes | None:
+    """PEM bytes from bytes, PEM text, or a file path."""
+    if value is None:
+        return None
+    if isinstance(value, bytes):
+        return value
+    text = os.fspath(value)
+    if text.lstrip().startswith("-----BEGIN"):
+        return text.encode()
+    return Path(text).read_bytes()
+
+
+@dataclasses.dataclass(frozen=True)
+class Credentials:
+    """How to authenticate to servers: TLS (verify the server with `tls_ca`; present
+    `tls_cert`/`tls_key` for mutual TLS) and a bearer `token`. Each PEM field takes bytes, PEM
+    text or a file path. `tls_server_name` overrides the name checked in the server's
+    certificate (default: the host of the address; for `dns:///name:port` targets, `name`)."""
+
+    tls_ca: Pem | None = None
+    tls_cert: Pem | None = None
+    tls_key: Pem | None = None
+    tls_server_name: str | None = None
+    token: str | None = None
+
+    @property
+    def tls(self) -> bool:
+        """True when connections use TLS."""
+        return self.tls_ca is not None or self.tls_cert is not None
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None) -> Credentials:
+        """Credentials from UAV_ENV_TLS_CA/_TLS_CERT/_TLS_KEY/_TLS_SERVER_NAME (paths, a name)
+        and UAV_ENV_TOKEN or UAV_ENV_TOKEN_FILE (the first token line of a file)."""
+        env = os.environ if environ is None else environ
+        token = env.get("UAV_ENV_TOKEN") or None
+        token_file = env.get("UAV_ENV_TOKEN_FILE")
+        if token is None and token_file:
+            lines = Path(token_file).read_text().splitlines()
+            token = next((t.strip() for t in lines if t.strip() and not t.startswith("#")), None)
+        return cls(
+            tls_ca=env.get("UAV_ENV_TLS_CA") or None,
+            tls_cert=env.get("UAV_ENV_TLS_CERT") or None,
+            tls_key=env.get("UAV_ENV_TLS_KEY") or None,
+            tls_server_name=env.get("UAV_ENV_TLS_SERVER_NAME") or None,
+            token=token,
+        )
+
+    def with_server_name(self, name: str | None) -> Credentials:
+        """These credentials, checking `name` in server certificates unless a name is set."""
+        if name is None or self.tls_server_name is not None or not self.tls:
+            return self
+        return dataclasses.replace(self, tls_server_name=name)
+
+
+def _credentials(
+    credentials: Credentials | None, tls_ca: Pem | None, token: str | None
+) -> Credentials:
+    """Explicit credentials, updated by the tls_ca/token shortcuts; the environment's when none
+    of them is given."""
+    if credentials is None and tls_ca is None and token is None:
+        return Credentials.from_env()
+    base = credentials or Credentials()
+    updates: dict[str, Any] = {}
+    if tls_ca is not None:
+        updates["tls_ca"] = tls_ca
+    if token is not None:
+        updates["token"] = token
+    return dataclasses.replace(base, **updates) if updates else base
+
+
+class _CallDetails(NamedTuple):
+    method: str
+    timeout: float | None
+    metadata: Any
+    credentials: Any
+    wait_for_ready: Any
+    compression: Any
+
+
+class _ClientCallDetails(_CallDetails, grpc.ClientCallDetails):
+    pass
+
+
+class _BearerToken(
+    grpc.UnaryUnaryClientInterceptor,
+    grpc.UnaryStreamClientInterceptor,
+    grpc.StreamUnaryClientInterceptor,
+    grpc.StreamStreamClientInterceptor,
+):
+    """Adds `authorization: Bearer <token>` to every call (on plaintext channels too, where
+    gRPC's call credentials are refused)."""
+
+    def __init__(self, token: str) -> None:
+        self._header = ("authorization", f"Bearer {token.strip()}")
+
+    def _details(self, d: grpc.ClientCallDetails) -> grpc.ClientCallDetails:
+        metadata = [*(d.metadata or ()), self._header]
+        return _ClientCallDetails(
+            d.method,
+            d.timeout,
+            metadata,
+            d.credentials,
+            getattr(d, "wait_for_ready", None),
+            getattr(d, "compression", None),
+        )
+
+    def intercept_unary_unary(self, continuation, details, request):
+        return continuation(self._details(details), request)
+
+    def intercept_unary_stream(self, continuation, details, request):
+        return continuation(self._details(details), request)
+
+    def intercept_stream_unary(self, continuation, details, requests):
+        return continuation(self._details(details), requests)
+
+    def intercept_stream_stream(self, continuation, details, requests):
+        return continuation(self._details(details), requests)
+
+
+def _format_address(host: str, port: int | str) -> str:
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def dns_name(target: str) -> str | None:
+    """The host of a `dns:///host:port` target, or None for any other target."""
+    if not target.startswith("dns:///"):
+        return None
+    host = target[len("dns:///") :].rpartition(":")[0]
+    return host.strip("[]") or None
+
+
+def resolve(target: str) -> list[str]:
+    """The server addresses `target` names: `dns:///name:port` gives "ip:port" for every
+    address `name` resolves to (sorted, without duplicates, so every client of one name sees the
+    same order); any other target is one address, returned as it is."""
+    if not target.startswith("dns:"):
+        return [target]
+    if not target.startswith("dns:///"):
+        raise ValueError(
+            f"{target!r}: expected dns:///name:port (a DNS server authority is not supported)"
+        )
+    host, _, port = target[len("dns:///") :].rpartition(":")
+    host = host.strip("[]")
+    if not host or not port.isdigit():
+        raise ValueError(f"{target!r}: expected dns:///name:port with a numeric port")
+    try:
+        infos = socket.getaddrinfo(host, int(port), type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise ServerUnavailable(message=f"cannot resolve {target}: {e}") from None
+    addresses = sorted(
+        {(int(info[0]), str(info[4][0])) for info in infos},
+        key=lambda a: (a[0], ipaddress.ip_address(a[1])),
+    )
+    if not addresses:
+        raise ServerUnavailable(message=f"{target} resolves to no address")
+    return [_format_address(ip, port) for _, ip in addresses]
+
+
 class Connection:
-    """One channel to one server, with the stub and the call policy of this module."""
+    """One channel to one server, with the stub and the call policy of this module.
+
+    tls_ca / token: shortcuts for the fields of `credentials` (see `Credentials`); when none
+    of the three is given, credentials come from the environment (`Credentials.from_env`).
+    """
 
     def __init__(
         self,
@@ -55,13 +236,36 @@ class Connection:
         timeout: float = DEFAULT_TIMEOUT,
         max_retries: int = 5,
         server: LocalServer | None = None,
+        tls_ca: Pem | None = None,
+        token: str | None = None,
+        credentials: Credentials | None = None,
     ) -> None:
+        if address.startswith("dns:"):
+            raise ValueError(
+                f"{address!r} may name many servers: use connect_all() or connect([...])"
+            )
         self.address = address
         self.timeout = timeout
         self.max_retries = max_retries
         self._server = server
-        self.channel = grpc.insecure_channel(address, options=CHANNEL_OPTIONS)
-        self.stub = uav_env_pb2_grpc.UavEnvStub(self.channel)
+        self.credentials = _credentials(credentials, tls_ca, token)
+        c = self.credentials
+        options = list(CHANNEL_OPTIONS)
+        if c.tls:
+            if c.tls_server_name:
+                options.append(("grpc.ssl_target_name_override", c.tls_server_name))
+            ssl = grpc.ssl_channel_credentials(
+                root_certificates=_pem(c.tls_ca),
+                private_key=_pem(c.tls_key),
+                certificate_chain=_pem(c.tls_cert),
+            )
+            self.channel = grpc.secure_channel(address, ssl, options=options)
+        else:
+            self.channel = grpc.insecure_channel(address, options=options)
+        channel = self.channel
+        if c.token:
+            channel = grpc.intercept_channel(channel, _BearerToken(c.token))
+        self.stub = uav_env_pb2_grpc.UavEnvStub(channel)
 
     # -- call policy ---------------------------------------------------------------------------
 
@@ -222,31 +426,78 @@ class StepStream:
 
 
 @overload
-def connect(address: str | None = None, *, timeout: float = ...) -> Connection: ...
+def connect(
+    address: str | None = None,
+    *,
+    timeout: float = ...,
+    tls_ca: Pem | None = ...,
+    token: str | None = ...,
+    credentials: Credentials | None = ...,
+) -> Connection: ...
 @overload
-def connect(address: Sequence[str], *, timeout: float = ...) -> list[Connection]: ...
+def connect(
+    address: Sequence[str],
+    *,
+    timeout: float = ...,
+    tls_ca: Pem | None = ...,
+    token: str | None = ...,
+    credentials: Credentials | None = ...,
+) -> list[Connection]: ...
 
 
 def connect(
-    address: str | Sequence[str] | None = None, *, timeout: float = DEFAULT_TIMEOUT
+    address: str | Sequence[str] | None = None,
+    *,
+    timeout: float = DEFAULT_TIMEOUT,
+    tls_ca: Pem | None = None,
+    token: str | None = None,
+    credentials: Credentials | None = None,
 ) -> Connection | list[Connection]:
     """Opens connections: `None` starts an embedded LocalServer, a string connects to that
-    "host:port", a list of strings gives a list of connections in the same order."""
+    "host:port", a list gives a list of connections in the same order, each `dns:///name:port`
+    in it expanded to every address of `name` (a lone dns: string needs `connect_all`, since it
+    may name many servers). Security as in `Connection`."""
+    creds = _credentials(credentials, tls_ca, token)
     if address is None:
         server = LocalServer()
         try:
-            return Connection(server.address, timeout=timeout, server=server)
+            return Connection(server.address, timeout=timeout, server=server, credentials=creds)
         except BaseException:
             server.close()
             raise
     if isinstance(address, str):
-        return Connection(address, timeout=timeout)
-    addresses = list(address)
-    if not addresses:
+        return Connection(address, timeout=timeout, credentials=creds)
+    return connect_all(address, timeout=timeout, credentials=creds)
+
+
+def connect_all(
+    targets: str | Sequence[str],
+    *,
+    timeout: float = DEFAULT_TIMEOUT,
+    tls_ca: Pem | None = None,
+    token: str | None = None,
+    credentials: Credentials | None = None,
+) -> list[Connection]:
+    """One connection per server that `targets` name, in order ("host:port" or
+    `dns:///name:port`, see `resolve`). With TLS, servers found through `dns:///name` are
+    verified against `name` unless `tls_server_name` is set."""
+    items = [targets] if isinstance(targets, str) else list(targets)
+    if not items:
         raise ValueError("connect() needs at least one address")
-    if not all(isinstance(a, str) for a in addresses):
-        raise TypeError(f"addresses must be strings, got {addresses!r}")
-    return [Connection(a, timeout=timeout) for a in addresses]
+    if not all(isinstance(a, str) for a in items):
+        raise TypeError(f"addresses must be strings, got {items!r}")
+    creds = _credentials(credentials, tls_ca, token)
+    connections: list[Connection] = []
+    try:
+        for target in items:
+            named = creds.with_server_name(dns_name(target))
+            for address in resolve(target):
+                connections.append(Connection(address, timeout=timeout, credentials=named))
+    except BaseException:
+        for c in connections:
+            c.close()
+        raise
+    return connections
 
 
 __all__ = [
@@ -255,6 +506,10 @@ __all__ = [
     "IDEMPOTENT_METHODS",
     "MAX_MESSAGE_BYTES",
     "Connection",
+    "Credentials",
     "StepStream",
     "connect",
+    "connect_all",
+    "dns_name",
+    "resolve",
 ]

@@ -59,6 +59,12 @@ class FailedPrecondition(UavEnvError):
     default_code = grpc.StatusCode.FAILED_PRECONDITION
 
 
+class Unauthenticated(UavEnvError):
+    """The server requires a bearer token (`--auth-token-file`) and got none or a wrong one."""
+
+    default_code = grpc.StatusCode.UNAUTHENTICATED
+
+
 _BY_CODE: dict[grpc.StatusCode, type[UavEnvError]] = {
     cls.default_code: cls
     for cls in (
@@ -68,6 +74,7 @@ _BY_CODE: dict[grpc.StatusCode, type[UavEnvError]] = {
         ServerUnavailable,
         DeadlineExceeded,
         FailedPrecondition,
+        Unauthenticated,
     )
 }
 

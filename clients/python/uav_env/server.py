@@ -89,6 +89,8 @@ class LocalServer:
         self.address: str = announcement["listening"]
         #: The server's version string as it announced it.
         self.version: str = announcement.get("version", "")
+        #: "host:port" of its Prometheus endpoint (`/metrics`) when started with --metrics-port.
+        self.metrics_address: str | None = announcement.get("metrics")
 
     def _read_announcement(self, timeout: float) -> dict:
         process = self._process

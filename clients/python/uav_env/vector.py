@@ -3,12 +3,16 @@
 This is the single core every adapter (Gymnasium, PettingZoo, SB3, TorchRL) wraps. Arrays go in
 and out as numpy: observations [A, U, O] float32, per-UAV flags [A, U] bool, actions [A, U, D].
 
-Several servers: the A arenas are split as evenly as possible (the first servers take one extra
-arena each), server k holding the global arenas [offset_k, offset_k + n_k) in a session seeded
-with seed + offset_k. The server seeds arena i of a session with session seed + i, so every
-arena gets the same seed, and therefore the same episodes, as if one server held them all. Each
-step issues one RPC per server, all in flight at once (unary calls on a small thread pool, or
-one StepStream per server), and concatenates the responses in server order.
+Several servers (a list of addresses, and/or `dns:///name:port` targets that resolve to many,
+such as a Kubernetes headless Service): the A arenas are split as evenly as possible (the first
+servers take one extra arena each), server k holding the global arenas
+[offset_k, offset_k + n_k) in a session seeded with seed + offset_k. The server seeds arena i
+of a session with session seed + i, so every arena gets the same seed, and therefore the same
+episodes, as if one server held them all. Each step issues one RPC per server, all in flight at
+once (unary calls on a small thread pool, or one StepStream per server), and concatenates the
+responses in server order. Each server's session is pinned to that server's own channel:
+session state lives on the server that created it, so no load balancer may spread one
+session's calls.
 
 Returned arrays are read-only views of the received bytes (or of their concatenation): copy
 before writing into them.
@@ -30,7 +34,16 @@ import numpy as np
 
 from . import tensors
 from ._proto import spec_pb2, tensor_pb2, uav_env_pb2
-from .connection import DEFAULT_TIMEOUT, Connection, StepStream, connect
+from .connection import (
+    DEFAULT_TIMEOUT,
+    Connection,
+    Credentials,
+    Pem,
+    StepStream,
+    _credentials,
+    connect,
+    connect_all,
+)
 from .errors import InvalidArgument, UavEnvError
 from .spaces import ObservationLayout, action_space, observation_space
 
@@ -159,8 +172,9 @@ class _Part:
 class VectorClient:
     """A batch of `num_arenas` arenas on one or several servers, with numpy in and out.
 
-    address: None (start an embedded LocalServer), "host:port", a Connection, or a list of
-        those, to spread the arenas over several servers.
+    address: None (start an embedded LocalServer), "host:port", "dns:///name:port" (every
+        address the name resolves to), a Connection, or a list of those, to spread the arenas
+        over several servers.
     preset / config: the scenario: a preset name, and overrides as a dict, JSON text or a
         .json/.toml file (a "preset" key inside the overrides names the base preset).
     seed: arena i (global index) is seeded with seed + i.
@@ -168,6 +182,8 @@ class VectorClient:
     done_mode: "wait" (a done UAV leaves the world until its arena resets) or "respawn".
     stream: step over one StepStream per server instead of unary Step calls.
     timeout: deadline in seconds of every call.
+    tls_ca / token / credentials: security of the connections this client opens (see
+        `uav_env.connection.Credentials`; by default from the UAV_ENV_* environment variables).
     """
 
     def __init__(
@@ -182,6 +198,9 @@ class VectorClient:
         done_mode: str = "wait",
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
+        tls_ca: Pem | None = None,
+        token: str | None = None,
+        credentials: Credentials | None = None,
     ) -> None:
         if num_arenas < 1:
             raise ValueError(f"num_arenas must be at least 1, got {num_arenas}")
@@ -205,7 +224,9 @@ class VectorClient:
         self._closed = False
         self._pool: ThreadPoolExecutor | None = None
         try:
-            connections = self._open_connections(address, timeout)
+            connections = self._open_connections(
+                address, timeout, _credentials(credentials, tls_ca, token)
+            )
             if stream:
                 for c in connections:
                     if "step_stream" not in c.server_info().capabilities:
@@ -250,7 +271,9 @@ class VectorClient:
         #: Space of one UAV's action.
         self.action_space = action_space(self._spec)
 
-    def _open_connections(self, address: Any, timeout: float) -> list[Connection]:
+    def _open_connections(
+        self, address: Any, timeout: float, credentials: Credentials
+    ) -> list[Connection]:
         items = list(address) if isinstance(address, (list, tuple)) else [address]
         if not items:
             raise ValueError("at least one address is needed")
@@ -258,10 +281,13 @@ class VectorClient:
         for item in items:
             if isinstance(item, Connection):
                 connections.append(item)
+                continue
+            if item is None:
+                opened = [connect(None, timeout=timeout, credentials=credentials)]
             else:
-                connection = connect(item, timeout=timeout)
-                self._owned.append(connection)
-                connections.append(connection)
+                opened = connect_all(item, timeout=timeout, credentials=credentials)
+            self._owned.extend(opened)
+            connections.extend(opened)
         return connections
 
     def _merge_specs(self) -> spec_pb2.EnvSpec:

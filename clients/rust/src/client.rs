@@ -4,7 +4,10 @@
 use std::future::Future;
 use std::time::Duration;
 
-use tonic::transport::{Channel, Endpoint};
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 use uav_env_proto::v1::uav_env_client::UavEnvClient;
 use uav_env_proto::v1::{
     AgentDoneMode, AutoresetMode, CreateSessionRequest, GetServerInfoRequest,
@@ -27,6 +30,19 @@ pub struct ClientOptions {
     /// responses are big (256 arenas × 4 UAVs × 70 floats is ~290 KiB), so
     /// this is far above gRPC's 4 MiB default.
     pub max_message_bytes: usize,
+    /// PEM CA certificate(s) to verify the server with: connect over TLS.
+    /// `None` connects in plaintext (an `https://` address then fails).
+    pub tls_ca: Option<Vec<u8>>,
+    /// The name the server's certificate must carry; `None` uses the host of
+    /// the address (or, for a `dns:///name:port` target resolved by
+    /// [`Client::connect_all`], `name`).
+    pub tls_domain: Option<String>,
+    /// PEM client certificate chain and key, for servers that require
+    /// mutual TLS (`--tls-client-ca`).
+    pub tls_identity: Option<(Vec<u8>, Vec<u8>)>,
+    /// Bearer token sent as `authorization: Bearer <token>` on every call,
+    /// for servers started with `--auth-token-file`.
+    pub token: Option<String>,
 }
 
 impl Default for ClientOptions {
@@ -35,6 +51,10 @@ impl Default for ClientOptions {
             connect_timeout: Duration::from_secs(10),
             call_timeout: Some(Duration::from_secs(60)),
             max_message_bytes: 256 * 1024 * 1024,
+            tls_ca: None,
+            tls_domain: None,
+            tls_identity: None,
+            token: None,
         }
     }
 }
@@ -85,6 +105,61 @@ impl SessionOptions {
     }
 }
 
+/// Adds `authorization: Bearer <token>` to every call when a token is set.
+#[derive(Clone, Default)]
+pub struct BearerToken(Option<MetadataValue<Ascii>>);
+
+impl std::fmt::Debug for BearerToken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = if self.0.is_some() {
+            "<redacted>"
+        } else {
+            "none"
+        };
+        write!(f, "BearerToken({state})")
+    }
+}
+
+impl BearerToken {
+    /// The interceptor for `token` (none for `None`).
+    ///
+    /// # Errors
+    /// [`ClientError::InvalidOption`] if the token is not printable ASCII.
+    pub fn new(token: Option<&str>) -> Result<Self> {
+        token
+            .map(|t| {
+                let mut value: MetadataValue<Ascii> = format!("Bearer {}", t.trim())
+                    .parse()
+                    .map_err(|_| ClientError::InvalidOption {
+                        option: "token",
+                        reason: "must be printable ASCII".to_owned(),
+                    })?;
+                value.set_sensitive(true);
+                Ok(value)
+            })
+            .transpose()
+            .map(Self)
+    }
+}
+
+impl Interceptor for BearerToken {
+    fn call(
+        &mut self,
+        mut request: tonic::Request<()>,
+    ) -> std::result::Result<tonic::Request<()>, tonic::Status> {
+        if let Some(value) = &self.0 {
+            request
+                .metadata_mut()
+                .insert("authorization", value.clone());
+        }
+        Ok(request)
+    }
+}
+
+/// The generated client as this crate drives it: a channel behind the
+/// bearer-token interceptor.
+pub type RawClient = UavEnvClient<InterceptedService<Channel, BearerToken>>;
+
 /// A connection to a `uav-env-server`.
 ///
 /// Cheap to clone: clones share one HTTP/2 connection, on which calls are
@@ -106,8 +181,9 @@ impl SessionOptions {
 /// ```
 #[derive(Debug, Clone)]
 pub struct Client {
-    inner: UavEnvClient<Channel>,
+    inner: RawClient,
     call_timeout: Option<Duration>,
+    addr: std::sync::Arc<str>,
 }
 
 impl Client {
@@ -120,17 +196,38 @@ impl Client {
         Self::connect_with(addr, ClientOptions::default()).await
     }
 
-    /// Connects to `addr` (`host:port` or `http://host:port`).
+    /// Connects to `addr` (`host:port`, `http://host:port`, or
+    /// `https://host:port` with [`ClientOptions::tls_ca`]), over TLS when
+    /// `options.tls_ca` is set.
+    ///
+    /// A `dns:///name:port` target names many servers: use
+    /// [`Client::connect_all`] for it.
     ///
     /// # Errors
-    /// [`ClientError::InvalidAddress`] or [`ClientError::Transport`].
+    /// [`ClientError::InvalidAddress`], [`ClientError::InvalidOption`] or
+    /// [`ClientError::Transport`].
     pub async fn connect_with(addr: &str, options: ClientOptions) -> Result<Self> {
+        if addr.starts_with("dns:") {
+            return Err(ClientError::InvalidAddress {
+                addr: addr.to_owned(),
+                reason: "a dns: target may resolve to many servers; use Client::connect_all"
+                    .to_owned(),
+            });
+        }
+        let tls = options.tls_ca.is_some();
         let url = if addr.contains("://") {
             addr.to_owned()
         } else {
-            format!("http://{addr}")
+            format!("{}://{addr}", if tls { "https" } else { "http" })
         };
-        let endpoint = Endpoint::from_shared(url)
+        if url.starts_with("https://") && !tls {
+            return Err(ClientError::InvalidOption {
+                option: "tls_ca",
+                reason: format!("`{addr}` is https, so the CA to verify it with is needed"),
+            });
+        }
+        let token = BearerToken::new(options.token.as_deref())?;
+        let mut endpoint = Endpoint::from_shared(url)
             .map_err(|e| ClientError::InvalidAddress {
                 addr: addr.to_owned(),
                 reason: e.to_string(),
@@ -143,14 +240,67 @@ impl Client {
             // hundred KiB arrives without waiting for WINDOW_UPDATE frames.
             .initial_stream_window_size(Some(8 * 1024 * 1024))
             .initial_connection_window_size(Some(16 * 1024 * 1024));
+        if let Some(ca) = &options.tls_ca {
+            let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(ca));
+            if let Some(domain) = &options.tls_domain {
+                config = config.domain_name(domain.clone());
+            }
+            if let Some((cert, key)) = &options.tls_identity {
+                config = config.identity(Identity::from_pem(cert, key));
+            }
+            endpoint = endpoint.tls_config(config)?;
+        }
         let channel = endpoint.connect().await?;
-        let inner = UavEnvClient::new(channel)
+        let inner = UavEnvClient::with_interceptor(channel, token)
             .max_decoding_message_size(options.max_message_bytes)
             .max_encoding_message_size(options.max_message_bytes);
         Ok(Self {
             inner,
             call_timeout: options.call_timeout,
+            addr: addr.into(),
         })
+    }
+
+    /// Connects to every server `targets` name, in order: each target is a
+    /// `host:port` (or URL) or a `dns:///name:port` that resolves to many
+    /// addresses, one client each (see [`crate::sharded::resolve`]), e.g. a
+    /// Kubernetes headless Service. With TLS and no
+    /// [`ClientOptions::tls_domain`], servers found through `dns:///name`
+    /// are verified against `name`.
+    ///
+    /// Spread a batch over them with [`crate::ShardedSession::create`].
+    ///
+    /// # Errors
+    /// [`ClientError::InvalidAddress`] (also for a name that resolves to
+    /// nothing) and the errors of [`Client::connect_with`].
+    pub async fn connect_all<S: AsRef<str>>(
+        targets: &[S],
+        options: ClientOptions,
+    ) -> Result<Vec<Self>> {
+        let mut clients = Vec::new();
+        for target in targets {
+            let target = target.as_ref();
+            let mut options = options.clone();
+            if options.tls_domain.is_none() {
+                options.tls_domain = crate::sharded::dns_name(target).map(str::to_owned);
+            }
+            for addr in crate::sharded::resolve(target).await? {
+                clients.push(Self::connect_with(&addr, options.clone()).await?);
+            }
+        }
+        if clients.is_empty() {
+            return Err(ClientError::InvalidAddress {
+                addr: String::new(),
+                reason: "no server address given".to_owned(),
+            });
+        }
+        Ok(clients)
+    }
+
+    /// The address this client was connected to.
+    #[must_use]
+    pub fn addr(&self) -> &str {
+        &self.addr
     }
 
     /// A client on the same connection with another per-call timeout.
@@ -159,6 +309,7 @@ impl Client {
         Self {
             inner: self.inner.clone(),
             call_timeout: timeout,
+            addr: std::sync::Arc::clone(&self.addr),
         }
     }
 
@@ -168,9 +319,10 @@ impl Client {
         self.call_timeout
     }
 
-    /// The generated tonic client, for calls this crate does not wrap.
+    /// The generated tonic client, for calls this crate does not wrap (it
+    /// sends the bearer token too).
     #[must_use]
-    pub fn raw(&self) -> UavEnvClient<Channel> {
+    pub fn raw(&self) -> RawClient {
         self.inner.clone()
     }
 
@@ -183,7 +335,7 @@ impl Client {
         call: F,
     ) -> Result<Resp>
     where
-        F: FnOnce(UavEnvClient<Channel>, tonic::Request<Req>) -> Fut,
+        F: FnOnce(RawClient, tonic::Request<Req>) -> Fut,
         Fut: Future<Output = Result<tonic::Response<Resp>, tonic::Status>>,
     {
         let mut request = tonic::Request::new(message);

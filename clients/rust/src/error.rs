@@ -30,6 +30,14 @@ pub enum ClientError {
         /// Why it was rejected.
         reason: String,
     },
+    /// A [`crate::ClientOptions`] field cannot be used.
+    #[error("invalid client option {option}: {reason}")]
+    InvalidOption {
+        /// The option's name, e.g. `token`.
+        option: &'static str,
+        /// Why it was rejected.
+        reason: String,
+    },
     /// The connection could not be established or broke down.
     #[error("transport error: {0}")]
     Transport(#[from] tonic::transport::Error),

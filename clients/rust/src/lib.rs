@@ -16,6 +16,15 @@
 //! - [`ClientError`] ([`error`]): gRPC statuses keep their code and message.
 //! - [`LocalServer`] ([`local_server`]): runs a `uav-env-server` child
 //!   process on an ephemeral port for examples and tests.
+//! - [`ShardedSession`] ([`sharded`]): one batch spread over many servers
+//!   ([`Client::connect_all`] takes a list of addresses or a
+//!   `dns:///name:port` target), stepped on all of them at once.
+//!
+//! # Security
+//! [`ClientOptions::tls_ca`] connects over TLS (rustls), with
+//! [`ClientOptions::tls_identity`] for mutual TLS;
+//! [`ClientOptions::token`] sends `authorization: Bearer <token>` on every
+//! call, for servers started with `--auth-token-file`.
 //!
 //! # Tensors
 //! Observations, rewards and flags are plain `Vec<f32>` / `Vec<bool>` in
@@ -69,13 +78,15 @@ pub mod error;
 pub mod local_server;
 pub mod output;
 pub mod session;
+pub mod sharded;
 pub mod stream;
 
-pub use client::{Client, ClientOptions, SessionOptions};
+pub use client::{BearerToken, Client, ClientOptions, RawClient, SessionOptions};
 pub use error::{ClientError, Result};
 pub use local_server::{LocalServer, LocalServerOptions};
 pub use output::{BatchShape, ResetOutput, StepOutput};
 pub use session::Session;
+pub use sharded::{Shard, ShardedSession};
 pub use stream::StepStream;
 
 /// The gRPC status code kept in [`ClientError::Status`].

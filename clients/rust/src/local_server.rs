@@ -62,6 +62,7 @@ pub struct LocalServer {
     binary: PathBuf,
     addr: String,
     version: Option<String>,
+    metrics_addr: Option<String>,
 }
 
 impl LocalServer {
@@ -152,11 +153,16 @@ impl LocalServer {
             }
         };
         match parse_announcement(&line) {
-            Ok((addr, version)) => Ok(Self {
+            Ok(Announcement {
+                addr,
+                version,
+                metrics_addr,
+            }) => Ok(Self {
                 child,
                 binary,
                 addr,
                 version,
+                metrics_addr,
             }),
             Err(message) => {
                 // An empty line means stdout closed: the server exited.
@@ -184,6 +190,13 @@ impl LocalServer {
     #[must_use]
     pub fn url(&self) -> String {
         format!("http://{}", self.addr)
+    }
+
+    /// The address of its Prometheus endpoint (`host:port`, serving
+    /// `/metrics`), if it was started with `--metrics-port`.
+    #[must_use]
+    pub fn metrics_addr(&self) -> Option<&str> {
+        self.metrics_addr.as_deref()
     }
 
     /// The version the server announced, if any.
@@ -278,9 +291,17 @@ fn candidate_paths() -> Vec<PathBuf> {
     paths
 }
 
-/// Parses `{"listening":"HOST:PORT","version":"X"}` into the address and the
-/// version.
-fn parse_announcement(line: &str) -> std::result::Result<(String, Option<String>), String> {
+/// What the server's first stdout line says.
+#[derive(Debug, PartialEq, Eq)]
+struct Announcement {
+    addr: String,
+    version: Option<String>,
+    metrics_addr: Option<String>,
+}
+
+/// Parses `{"listening":"HOST:PORT","version":"X","metrics":"HOST:PORT"}`
+/// (`metrics` only with `--metrics-port`).
+fn parse_announcement(line: &str) -> std::result::Result<Announcement, String> {
     let value: serde_json::Value = serde_json::from_str(line.trim()).map_err(|e| {
         format!("its first stdout line is not the JSON announcement ({e}): {line:?}")
     })?;
@@ -288,11 +309,17 @@ fn parse_announcement(line: &str) -> std::result::Result<(String, Option<String>
         .get("listening")
         .and_then(serde_json::Value::as_str)
         .ok_or_else(|| format!("its announcement has no \"listening\" address: {line:?}"))?;
-    let version = value
-        .get("version")
-        .and_then(serde_json::Value::as_str)
-        .map(str::to_owned);
-    Ok((addr.to_owned(), version))
+    let text = |key: &str| {
+        value
+            .get(key)
+            .and_then(serde_json::Value::as_str)
+            .map(str::to_owned)
+    };
+    Ok(Announcement {
+        addr: addr.to_owned(),
+        version: text("version"),
+        metrics_addr: text("metrics"),
+    })
 }
 
 #[cfg(test)]
@@ -303,7 +330,18 @@ mod tests {
     fn parses_the_announcement() {
         assert_eq!(
             parse_announcement("{\"listening\":\"127.0.0.1:54321\",\"version\":\"0.1.0\"}\n"),
-            Ok(("127.0.0.1:54321".to_owned(), Some("0.1.0".to_owned())))
+            Ok(Announcement {
+                addr: "127.0.0.1:54321".to_owned(),
+                version: Some("0.1.0".to_owned()),
+                metrics_addr: None,
+            })
+        );
+        assert_eq!(
+            parse_announcement(
+                "{\"listening\":\"127.0.0.1:1\",\"metrics\":\"127.0.0.1:2\",\"version\":\"0.1.0\"}"
+            )
+            .map(|a| a.metrics_addr),
+            Ok(Some("127.0.0.1:2".to_owned()))
         );
         assert!(parse_announcement("").is_err());
         assert!(parse_announcement("listening on 127.0.0.1:1").is_err());

@@ -7,9 +7,9 @@ use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Streaming;
-use tonic::transport::Channel;
-use uav_env_proto::v1::uav_env_client::UavEnvClient;
 use uav_env_proto::v1::{StepRequest, StepResponse, Tensor};
+
+use crate::client::RawClient;
 
 use crate::error::{ClientError, Result};
 use crate::output::{BatchShape, StepOutput, actions_tensor, decode_step};
@@ -70,7 +70,7 @@ impl std::fmt::Debug for StepStream {
 
 impl StepStream {
     pub(crate) fn open(
-        mut client: UavEnvClient<Channel>,
+        mut client: RawClient,
         session_id: String,
         shape: BatchShape,
         timeout: Option<Duration>,

@@ -23,6 +23,7 @@ pub mod auth;
 pub mod config;
 pub mod convert;
 pub mod error;
+pub mod memory;
 pub mod metrics;
 pub mod probe;
 pub mod registry;
@@ -176,18 +177,29 @@ async fn reap_idle_sessions(
     timeout: std::time::Duration,
     mut stop: watch::Receiver<bool>,
 ) {
+    // Tick at least once a second so memory of closed sessions goes back to the OS promptly;
+    // reap every quarter timeout.
     let period = (timeout / 4).max(std::time::Duration::from_millis(10));
-    let mut tick = tokio::time::interval(period);
+    let tick_every = period.min(std::time::Duration::from_secs(1));
+    let mut tick = tokio::time::interval(tick_every);
+    let mut last_reap = tokio::time::Instant::now();
     loop {
         tokio::select! {
             _ = tick.tick() => {}
             _ = stopped(&mut stop) => return,
         }
-        if let Some(deadline) = tokio::time::Instant::now().checked_sub(timeout) {
-            let n = registry.reap_idle(deadline);
-            if n > 0 {
-                tracing::info!(closed = n, "reaped idle sessions");
+        let now = tokio::time::Instant::now();
+        if now.duration_since(last_reap) >= period {
+            last_reap = now;
+            if let Some(deadline) = now.checked_sub(timeout) {
+                let n = registry.reap_idle(deadline);
+                if n > 0 {
+                    tracing::info!(closed = n, "reaped idle sessions");
+                }
             }
+        }
+        if registry.take_freed() {
+            memory::release_free_memory();
         }
     }
 }

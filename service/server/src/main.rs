@@ -14,7 +14,14 @@ use uav_env_server::{AuthTokens, ServerConfig, TlsSettings};
 
 /// Serve multi-UAV collision-avoidance arenas over gRPC (uav_env.v1).
 #[derive(Debug, Parser)]
-#[command(version, about, args_conflicts_with_subcommands = true)]
+// A later flag overrides an earlier one, so wrappers (LocalServer, a container CMD) can append
+// their own `--host`/`--port` after the defaults they pass.
+#[command(
+    version,
+    about,
+    args_conflicts_with_subcommands = true,
+    args_override_self = true
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,

@@ -344,10 +344,10 @@ impl<B: Body + Unpin> Body for ObservedBody<B> {
         let polled = Pin::new(&mut self.inner).poll_frame(cx);
         match &polled {
             Poll::Ready(Some(Ok(frame))) => {
-                if let Some(code) = frame.trailers_ref().and_then(status_of) {
-                    if let Some(r) = self.pending.take() {
-                        r.record(code);
-                    }
+                if let Some(code) = frame.trailers_ref().and_then(status_of)
+                    && let Some(r) = self.pending.take()
+                {
+                    r.record(code);
                 }
             }
             Poll::Ready(Some(Err(_))) => {

@@ -7,6 +7,7 @@
 //! parallel.
 
 use std::collections::{HashMap, HashSet, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use tokio::sync::Mutex as AsyncMutex;
@@ -40,6 +41,8 @@ struct Inner {
 pub struct SessionRegistry {
     inner: Mutex<Inner>,
     max_sessions: usize,
+    /// A session was closed since the last [`SessionRegistry::take_freed`].
+    freed: AtomicBool,
 }
 
 impl SessionRegistry {
@@ -48,6 +51,7 @@ impl SessionRegistry {
         Self {
             inner: Mutex::new(Inner::default()),
             max_sessions,
+            freed: AtomicBool::new(false),
         }
     }
 
@@ -95,6 +99,7 @@ impl SessionRegistry {
         let mut inner = self.lock();
         if inner.open.remove(id).is_some() {
             remember_closed(&mut inner, id);
+            self.freed.store(true, Ordering::Relaxed);
             Ok(())
         } else if inner.closed.contains(id) {
             Ok(())
@@ -116,6 +121,9 @@ impl SessionRegistry {
             inner.open.remove(id);
             remember_closed(&mut inner, id);
         }
+        if !idle.is_empty() {
+            self.freed.store(true, Ordering::Relaxed);
+        }
         idle.len()
     }
 
@@ -133,6 +141,11 @@ impl SessionRegistry {
                 .then(a.session_id.cmp(&b.session_id))
         });
         v
+    }
+
+    /// Whether a session was closed since the last call (and clears the flag).
+    pub fn take_freed(&self) -> bool {
+        self.freed.swap(false, Ordering::Relaxed)
     }
 
     /// Open sessions.

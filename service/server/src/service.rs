@@ -73,19 +73,26 @@ impl UavEnvService {
         f: impl FnOnce(&mut SessionState) -> Result<R> + Send + 'static,
     ) -> Result<R> {
         let mut state = Arc::clone(&entry.state).lock_owned().await;
+        let r = self.on_pool(move || f(&mut state)).await;
+        entry.info.touch();
+        r
+    }
+
+    /// Runs `f` on the rayon pool and awaits its result without blocking the reactor.
+    async fn on_pool<R: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> Result<R> + Send + 'static,
+    ) -> Result<R> {
         let (tx, rx) = oneshot::channel();
         self.pool.spawn(move || {
             // The sim never panics on validated input; if it ever does, the client gets
             // INTERNAL and the server keeps serving everyone else.
-            let r = std::panic::catch_unwind(AssertUnwindSafe(|| f(&mut state)))
+            let r = std::panic::catch_unwind(AssertUnwindSafe(f))
                 .unwrap_or_else(|_| Err(ServiceError::Internal("a session call panicked".into())));
             let _ = tx.send(r);
         });
-        let r = rx
-            .await
-            .map_err(|_| ServiceError::Internal("the step pool dropped a call".into()))?;
-        entry.info.touch();
-        r
+        rx.await
+            .map_err(|_| ServiceError::Internal("the step pool dropped a call".into()))?
     }
 
     async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
@@ -146,12 +153,11 @@ impl UavEnv for UavEnvService {
         req: Request<pb::CreateSessionRequest>,
     ) -> std::result::Result<Response<pb::CreateSessionResponse>, Status> {
         let req = req.into_inner();
-        // Building arenas allocates and validates; it is quick but not reactor work.
+        // Building arenas allocates and validates: CPU work, so it runs on the step pool. Keeping
+        // every session allocation on those few threads (not tokio's many blocking threads)
+        // also lets the allocator reuse the memory of closed sessions.
         let config = Arc::clone(&self.config);
-        let (state, spec, preset) =
-            tokio::task::spawn_blocking(move || session::create(&config, &req))
-                .await
-                .map_err(|e| ServiceError::Internal(format!("create task: {e}")))??;
+        let (state, spec, preset) = self.on_pool(move || session::create(&config, &req)).await?;
         let id = session::new_session_id()?;
         let info = session::new_info(id.clone(), preset, spec.clone());
         self.registry.insert(info, state)?;

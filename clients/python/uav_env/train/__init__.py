@@ -1,0 +1,16 @@
+"""Training and evaluation of decentralized policies over uav-env: the package's main job.
+
+Console scripts (see `cli`):
+
+- ``uav-env-train``: PPO with one policy shared by every UAV, each acting on its own observation
+  only. Stable-Baselines3 over `uav_env.sb3.UavVecEnv` (one VecEnv slot per UAV) by default;
+  ``--framework torchrl`` trains IPPO, or MAPPO with ``--mappo`` (a critic over the arena's
+  UAVs), with TorchRL's `ClipPPOLoss`, GAE and a collector over `uav_env.torchrl.UavTorchRLEnv`.
+- ``uav-env-eval``: evaluates a saved policy next to the baselines (straight to goal, an
+  artificial potential field, ORCA) on the same seeded episodes, prints a table with 95%
+  confidence intervals, draws trajectories, an animation and a LiDAR-robustness sweep.
+
+Modules: `scenario` (what ``--scenario`` means), `presets` (hyperparameters), `sb3_train`,
+`torchrl_train`, `callbacks` (TensorBoard metrics), `evaluation` (episodes and statistics),
+`baselines` (straight, potential field), `orca` (ORCA, after RVO2), `plots`, `cli`.
+"""

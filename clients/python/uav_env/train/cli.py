@@ -1,0 +1,148 @@
+"""Console scripts ``uav-env-train`` and ``uav-env-eval`` (argument parsing only)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .presets import PRESETS, get_preset
+from .run import TRAIN_CONFIG, RunConfig
+from .scenario import parse_json_object, parse_scenario
+
+
+def _threads(n: int) -> None:
+    import torch
+
+    if n > 0:
+        torch.set_num_threads(n)
+
+
+def train_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="uav-env-train",
+        description="Train one PPO policy shared by every UAV (decentralized execution) "
+        "against uav-env servers.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--preset",
+        default="fast",
+        choices=sorted(PRESETS),
+        help="; ".join(f"{k}: {v.description}" for k, v in PRESETS.items()),
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="scenario preset name, a .json/.toml config file, or JSON text "
+        "(default: paper-crossing)",
+    )
+    p.add_argument(
+        "--override",
+        default=None,
+        help='JSON object merged onto the scenario, e.g. \'{"lidar": {"noise_std": 0.1}}\'',
+    )
+    p.add_argument(
+        "--hparams", default=None, help='JSON object overriding hyperparameters of the preset'
+    )
+    p.add_argument(
+        "--server",
+        action="append",
+        default=None,
+        metavar="HOST:PORT",
+        help="a uav-env server (repeatable; arenas are spread over all). None: start one here",
+    )
+    p.add_argument("--arenas", type=int, default=None, help="arenas (default: the preset's)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default 0)")
+    p.add_argument("--timesteps", type=int, default=None, help="agent steps (default: preset's)")
+    p.add_argument("--out", type=Path, default=None, help="run directory (default runs/<...>)")
+    p.add_argument(
+        "--checkpoint-every", type=int, default=None, help="agent steps between checkpoints"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint (same settings, same total)",
+    )
+    p.add_argument("--framework", choices=["sb3", "torchrl"], default=None)
+    p.add_argument("--mappo", action="store_true", help="torchrl: centralized critic (MAPPO)")
+    p.add_argument("--stream", action="store_true", help="step over StepStream")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p
+
+
+def _run_config(args: argparse.Namespace) -> RunConfig:
+    if args.resume:
+        if args.out is None:
+            raise SystemExit("--resume needs --out DIR")
+        if (args.out / TRAIN_CONFIG).exists():
+            cfg = RunConfig.load(args.out)
+            cfg.out = args.out
+            for name in ("timesteps", "arenas", "checkpoint_every", "threads", "seed"):
+                value = getattr(args, name)
+                if value is not None:
+                    setattr(cfg, name, value)
+            if args.server:
+                cfg.servers = list(args.server)
+            cfg.resume, cfg.progress, cfg.verbose = True, not args.no_progress, args.verbose
+            return cfg
+    preset = get_preset(args.preset)
+    scenario = parse_scenario(args.scenario).with_overrides(
+        preset.scenario_overrides, parse_json_object(args.override, "--override")
+    )
+    framework = args.framework or "sb3"
+    name = scenario.preset or "custom"
+    return RunConfig(
+        out=args.out or Path("runs") / f"{framework}-{args.preset}-{name}",
+        preset=preset.name,
+        framework=framework,
+        scenario=scenario,
+        hparams=preset.resolved_hparams(parse_json_object(args.hparams, "--hparams")),
+        timesteps=args.timesteps or preset.timesteps,
+        arenas=args.arenas or preset.arenas,
+        seed=args.seed or 0,
+        servers=list(args.server or []),
+        checkpoint_every=args.checkpoint_every or 0,
+        mappo=args.mappo,
+        stream=args.stream,
+        threads=1 if args.threads is None else args.threads,
+        resume=args.resume,
+        progress=not args.no_progress,
+        verbose=args.verbose,
+    )
+
+
+def train_main(argv: Sequence[str] | None = None) -> int:
+    args = train_parser().parse_args(argv)
+    cfg = _run_config(args)
+    _threads(cfg.threads)
+    print(
+        f"uav-env-train: {cfg.framework}{' MAPPO' if cfg.mappo else ''} preset {cfg.preset}, "
+        f"scenario {cfg.scenario.describe()}, {cfg.arenas} arenas, {cfg.timesteps} agent steps "
+        f"-> {cfg.out}",
+        file=sys.stderr,
+    )
+    if cfg.framework == "torchrl":
+        from .torchrl_train import train
+    else:
+        from .sb3_train import train
+    from .sb3_train import summary_line
+
+    summary = train(cfg)
+    print(summary_line(summary))
+    return 0
+
+
+def eval_main(argv: Sequence[str] | None = None) -> int:
+    from .evaluation import eval_cli
+
+    return eval_cli(argv)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(train_main())
+
+__all__ = ["eval_main", "train_main", "train_parser"]

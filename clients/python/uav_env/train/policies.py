@@ -1,0 +1,81 @@
+"""Saved policies as `Controller`s: SB3 ``.zip`` models and TorchRL ``.pt`` actors.
+
+Both act deterministically (the mean action) on each UAV's own observation, normalized with the
+statistics saved beside the model when training normalized observations.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..vector import VectorClient
+
+
+class Sb3Controller:
+    """An SB3 PPO model from `uav_env.train.sb3_train` (with its VecNormalize statistics)."""
+
+    uses_state = False
+
+    def __init__(self, path: Path, name: str = "ppo") -> None:
+        from .sb3_train import load_policy
+
+        self.name = name
+        self.path = path
+        self.model, self.stats = load_policy(path)
+
+    def bind(self, client: VectorClient) -> None:
+        expected = self.model.observation_space.shape
+        if expected != client.observation_space.shape:
+            raise ValueError(
+                f"{self.path} expects observations of shape {expected}, the scenario gives "
+                f"{client.observation_space.shape}: evaluate on the scenario it was trained on"
+            )
+
+    def act(self, obs: np.ndarray, active: np.ndarray, client: VectorClient) -> np.ndarray:
+        a, u, o = obs.shape
+        flat = np.asarray(obs, dtype=np.float32).reshape(a * u, o)
+        if self.stats is not None and self.stats.norm_obs:
+            flat = self.stats.normalize_obs(flat)
+        actions, _ = self.model.predict(flat, deterministic=True)
+        return np.asarray(actions, dtype=np.float32).reshape(a, u, -1)
+
+
+class TorchRLController:
+    """An actor saved by `uav_env.train.torchrl_train` (``final_model.pt``)."""
+
+    uses_state = False
+
+    def __init__(self, path: Path, name: str = "ppo-torchrl") -> None:
+        from .torchrl_train import load_actor
+
+        self.name = name
+        self.path = path
+        self.actor, self.meta = load_actor(path)
+
+    def bind(self, client: VectorClient) -> None:
+        if self.meta["obs_dim"] != client.obs_dim:
+            raise ValueError(
+                f"{self.path} expects obs_dim {self.meta['obs_dim']}, the scenario gives "
+                f"{client.obs_dim}: evaluate on the scenario it was trained on"
+            )
+
+    def act(self, obs: np.ndarray, active: np.ndarray, client: VectorClient) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            out = self.actor(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        return out.numpy().astype(np.float32)
+
+
+def load_controller(path: Path, name: str | None = None):
+    """The controller for a saved model: ``.zip`` → SB3, ``.pt`` → TorchRL."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no model at {path}")
+    if path.suffix == ".pt":
+        return TorchRLController(path, name or "ppo-torchrl")
+    return Sb3Controller(path, name or "ppo")

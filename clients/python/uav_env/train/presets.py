@@ -1,0 +1,147 @@
+"""Training presets: the paper's PPO set-ups, our tuned one, and a tiny one for the quickstart.
+
+A preset is a scenario patch, a number of arenas, a step budget and one flat dict of
+hyperparameters; ``--hparams '{"learning_rate": 1e-4}'`` overrides any of them. Step budgets and
+``n_steps`` count *agent* steps: one environment step of A arenas of U UAVs is A·U agent steps,
+the unit SB3's ``total_timesteps`` counts in over `uav_env.sb3.UavVecEnv` (one slot per UAV).
+
+Hyperparameters (SB3 PPO's names; TorchRL reads the same keys):
+
+- n_steps: rollout length per UAV slot; batch_size: minibatch size in agent steps;
+- learning_rate, lr_schedule ("constant" or "linear" decay to 0), n_epochs, gamma, gae_lambda,
+  clip_range, ent_coef, vf_coef, max_grad_norm, target_kl (None: off);
+- net_arch (hidden sizes of the policy and of the value network), activation ("tanh", "relu"),
+  log_std_init;
+- normalize_obs, normalize_reward: SB3 `VecNormalize` (running mean/std; saved with the model);
+- sync_arenas: restart an arena (new obstacles, all its UAVs together) once each of its UAVs
+  has finished an episode, as evaluation episodes run (`uav_env.train.wrappers.SyncedArenas`);
+  False leaves the arenas in plain RESPAWN mode, never reset.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any
+
+#: PPO as the paper's section V-C trains it (SB3's defaults where the paper says nothing).
+PAPER_HPARAMS: dict[str, Any] = {
+    "n_steps": 2048,
+    "batch_size": 32,
+    "learning_rate": 1e-5,
+    "lr_schedule": "constant",
+    "n_epochs": 10,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "ent_coef": 0.0,
+    "vf_coef": 0.5,
+    "max_grad_norm": 0.5,
+    "target_kl": None,
+    "net_arch": [64, 64],
+    "activation": "tanh",
+    "log_std_init": 0.0,
+    "normalize_obs": False,
+    "normalize_reward": False,
+    "sync_arenas": True,
+}
+
+
+@dataclass(frozen=True)
+class TrainPreset:
+    """One training set-up."""
+
+    name: str
+    description: str
+    timesteps: int
+    """Agent steps to train for."""
+    arenas: int
+    """Arenas stepped together (each holds the scenario's U UAVs, so A·U slots)."""
+    hparams: dict[str, Any]
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+    """Patch merged onto the scenario (e.g. the reward preset)."""
+
+    def resolved_hparams(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The hyperparameters with `overrides` applied; unknown keys are errors."""
+        out = copy.deepcopy(self.hparams)
+        for key, value in (overrides or {}).items():
+            if key not in PAPER_HPARAMS:
+                raise ValueError(f"unknown hyperparameter {key!r}; known: {sorted(PAPER_HPARAMS)}")
+            out[key] = value
+        return out
+
+
+def _with(**changes: Any) -> dict[str, Any]:
+    return {**PAPER_HPARAMS, **changes}
+
+
+PRESETS: dict[str, TrainPreset] = {
+    p.name: p
+    for p in (
+        TrainPreset(
+            name="paper",
+            description="Section V-C: n_steps 2048, batch 32, lr 1e-5, gamma 0.99, 10 epochs, "
+            "1M timesteps, the paper's reward.",
+            timesteps=1_000_000,
+            arenas=1,
+            hparams=_with(),
+            scenario_overrides={"reward": {"preset": "paper"}},
+        ),
+        TrainPreset(
+            name="paper-algorithm",
+            description="Section IV-B's variant: the same with 64-step rollouts.",
+            timesteps=1_000_000,
+            arenas=1,
+            hparams=_with(n_steps=64),
+            scenario_overrides={"reward": {"preset": "paper"}},
+        ),
+        TrainPreset(
+            name="fast",
+            description="Ours: the shaped reward, 32 arenas (128 UAV slots), large batches, "
+            "lr 3e-4 decaying, observation and reward normalization, 1M agent steps.",
+            timesteps=1_000_000,
+            arenas=32,
+            hparams=_with(
+                n_steps=128,
+                batch_size=2048,
+                learning_rate=3e-4,
+                lr_schedule="linear",
+                n_epochs=10,
+                gamma=0.99,
+                gae_lambda=0.95,
+                net_arch=[256, 256],
+                activation="tanh",
+                normalize_obs=True,
+                normalize_reward=True,
+            ),
+            scenario_overrides={"reward": {"preset": "shaped"}},
+        ),
+        TrainPreset(
+            name="quick",
+            description="A few minutes on 2 cores for the quickstart: `fast` on a 150k-step "
+            "budget.",
+            timesteps=150_000,
+            arenas=16,
+            hparams=_with(
+                n_steps=128,
+                batch_size=1024,
+                learning_rate=5e-4,
+                lr_schedule="linear",
+                n_epochs=10,
+                net_arch=[128, 128],
+                activation="tanh",
+                normalize_obs=True,
+                normalize_reward=True,
+            ),
+            scenario_overrides={"reward": {"preset": "shaped"}},
+        ),
+    )
+}
+
+
+def get_preset(name: str) -> TrainPreset:
+    """The preset called `name`; ValueError listing the known ones otherwise."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown training preset {name!r}; known: {sorted(PRESETS)}") from None

@@ -1,0 +1,117 @@
+"""`RunConfig`: one training run as the command line describes it, saved as train_config.json."""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .scenario import Scenario
+
+#: File name of the run description inside a run directory.
+TRAIN_CONFIG = "train_config.json"
+#: File name of the run summary inside a run directory.
+SUMMARY = "summary.json"
+
+
+@dataclass
+class RunConfig:
+    """Everything a training run depends on (what `--resume` and reproduction need)."""
+
+    out: Path
+    preset: str
+    framework: str = "sb3"
+    scenario: Scenario = field(default_factory=Scenario)
+    hparams: dict[str, Any] = field(default_factory=dict)
+    timesteps: int = 1_000_000
+    arenas: int = 16
+    seed: int = 0
+    servers: list[str] = field(default_factory=list)
+    checkpoint_every: int = 0
+    mappo: bool = False
+    stream: bool = False
+    threads: int = 1
+    resume: bool = False
+    progress: bool = True
+    verbose: int = 0
+
+    def address(self) -> list[str] | None:
+        """`VectorClient` address: the servers given, or None for an embedded LocalServer."""
+        return list(self.servers) or None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        d["scenario"] = {"preset": self.scenario.preset, "overrides": self.scenario.overrides}
+        for transient in ("resume", "progress", "verbose"):
+            d.pop(transient)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunConfig:
+        d = dict(d)
+        d["out"] = Path(d["out"])
+        s = d.get("scenario") or {}
+        d["scenario"] = Scenario(s.get("preset"), s.get("overrides") or {})
+        known = cls.__dataclass_fields__
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+    def save(self) -> Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        path = self.out / TRAIN_CONFIG
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, run_dir: Path) -> RunConfig:
+        return cls.from_dict(json.loads((run_dir / TRAIN_CONFIG).read_text()))
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value
+
+
+def write_summary(
+    cfg: RunConfig,
+    *,
+    framework: str,
+    agent_steps: int,
+    wall_s: float,
+    history: list[dict[str, float]],
+    resumed_from: int | None = None,
+) -> dict[str, Any]:
+    """Writes summary.json: steps, wall time, machine, the metrics of the last rollouts."""
+    tail = history[-5:]
+    final = {}
+    if tail:
+        for key in tail[-1]:
+            values = [row[key] for row in tail if key in row and math.isfinite(row[key])]
+            final[key] = sum(values) / len(values) if values else math.nan
+    summary = {
+        "out": str(cfg.out),
+        "framework": framework,
+        "preset": cfg.preset,
+        "agent_steps": agent_steps,
+        "resumed_from": resumed_from,
+        "wall_s": round(wall_s, 1),
+        "machine": f"{platform.machine()}, {_cpu_count()} CPUs, {platform.python_version()}",
+        "final_metrics": final,
+        "history": history,
+    }
+    (cfg.out / SUMMARY).write_text(json.dumps(_finite(summary), indent=2) + "\n")
+    return summary
+
+
+def _cpu_count() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

@@ -1,0 +1,213 @@
+"""PPO with parameter sharing on Stable-Baselines3: one policy, every UAV its own VecEnv slot.
+
+`UavVecEnv` runs the arenas in RESPAWN mode, so each of the A·U slots is an endless stream of
+one UAV's episodes and the shared policy only ever sees one UAV's own observation (decentralized
+execution). The run directory holds:
+
+- ``train_config.json`` (everything needed to resume or reproduce), ``scenario.json`` (the
+  resolved scenario), ``final_model.zip`` and, with normalization, ``vecnormalize.pkl``;
+- ``checkpoints/model_<steps>_steps.zip`` (+ ``model_vecnormalize_<steps>_steps.pkl``);
+- ``tb/`` (TensorBoard) and ``summary.json`` (steps, wall time, the last rollouts' metrics).
+
+``--resume`` loads the newest checkpoint and continues the step count to the same total.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.vec_env import VecNormalize
+
+from ..sb3 import UavVecEnv
+from .callbacks import EpisodeMetricsCallback
+from .run import RunConfig, write_summary
+from .scenario import save_resolved
+from .wrappers import EpisodeInfo, SyncedArenas
+
+ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}
+#: File names inside a run directory.
+FINAL_MODEL = "final_model.zip"
+VECNORMALIZE = "vecnormalize.pkl"
+CHECKPOINT_RE = re.compile(r"model_(\d+)_steps\.zip$")
+
+
+class LinearSchedule:
+    """Learning rate decaying linearly to 0 over the run (picklable, unlike a closure)."""
+
+    def __init__(self, initial: float) -> None:
+        self.initial = initial
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * progress_remaining
+
+
+def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
+    """The newest ``checkpoints/model_<steps>_steps.zip`` and its step count, if any."""
+    best = None
+    for path in (run_dir / "checkpoints").glob("model_*_steps.zip"):
+        match = CHECKPOINT_RE.search(path.name)
+        if match and (best is None or int(match.group(1)) > best[1]):
+            best = (path, int(match.group(1)))
+    return best
+
+
+def make_env(cfg: RunConfig) -> UavVecEnv:
+    """The VecEnv of A·U slots (RESPAWN) for `cfg`, spread over every server given."""
+    return UavVecEnv(
+        cfg.address(),
+        num_arenas=cfg.arenas,
+        seed=cfg.seed,
+        stream=cfg.stream,
+        **cfg.scenario.client_kwargs(),
+    )
+
+
+def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
+    lr = h["learning_rate"]
+    rollout = h["n_steps"] * num_envs
+    batch = min(h["batch_size"], rollout)
+    return {
+        "n_steps": h["n_steps"],
+        "batch_size": batch,
+        "learning_rate": LinearSchedule(lr) if h["lr_schedule"] == "linear" else lr,
+        "n_epochs": h["n_epochs"],
+        "gamma": h["gamma"],
+        "gae_lambda": h["gae_lambda"],
+        "clip_range": h["clip_range"],
+        "ent_coef": h["ent_coef"],
+        "vf_coef": h["vf_coef"],
+        "max_grad_norm": h["max_grad_norm"],
+        "target_kl": h["target_kl"],
+        "policy_kwargs": {
+            "net_arch": {"pi": list(h["net_arch"]), "vf": list(h["net_arch"])},
+            "activation_fn": ACTIVATIONS[h["activation"]],
+            "log_std_init": h["log_std_init"],
+        },
+    }
+
+
+def train(cfg: RunConfig) -> dict[str, Any]:
+    """Trains (or resumes) the run `cfg` describes; returns the summary written to disk."""
+    out = cfg.out
+    h = cfg.hparams
+    resume_from = latest_checkpoint(out) if cfg.resume else None
+    if cfg.resume and resume_from is None and not (out / FINAL_MODEL).exists():
+        raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
+    started = time.monotonic()
+    raw = make_env(cfg)
+    env = EpisodeInfo(SyncedArenas(raw, cfg.seed) if h["sync_arenas"] else raw)
+    normalize = h["normalize_obs"] or h["normalize_reward"]
+    try:
+        cfg.save()
+        save_resolved(raw.client.spec.scenario_json, out)
+        if resume_from is None and cfg.resume:
+            resume_from = (out / FINAL_MODEL, -1)  # finished run: continue from its final model
+        if normalize:
+            stats = None
+            if resume_from is not None:
+                path, steps = resume_from
+                stats = (
+                    out / VECNORMALIZE
+                    if steps < 0
+                    else path.with_name(f"model_vecnormalize_{steps}_steps.pkl")
+                )
+            if stats is not None and stats.exists():
+                env = VecNormalize.load(str(stats), env)
+                env.training = True
+            else:
+                env = VecNormalize(
+                    env,
+                    norm_obs=h["normalize_obs"],
+                    norm_reward=h["normalize_reward"],
+                    gamma=h["gamma"],
+                )
+        kwargs = _ppo_kwargs(h, env.num_envs)
+        if resume_from is not None:
+            model = PPO.load(
+                str(resume_from[0]),
+                env=env,
+                device="cpu",
+                tensorboard_log=str(out / "tb"),
+                custom_objects={"n_steps": kwargs["n_steps"], "batch_size": kwargs["batch_size"]},
+            )
+        else:
+            model = PPO(
+                "MlpPolicy",
+                env,
+                seed=cfg.seed,
+                device="cpu",
+                tensorboard_log=str(out / "tb"),
+                verbose=cfg.verbose,
+                **kwargs,
+            )
+        metrics = EpisodeMetricsCallback()
+        callbacks = [metrics]
+        if cfg.checkpoint_every > 0:
+            callbacks.append(
+                CheckpointCallback(
+                    save_freq=max(cfg.checkpoint_every // env.num_envs, 1),
+                    save_path=str(out / "checkpoints"),
+                    name_prefix="model",
+                    save_vecnormalize=normalize,
+                )
+            )
+        already = model.num_timesteps
+        remaining = max(cfg.timesteps - already, 0)
+        if remaining > 0:
+            model.learn(
+                total_timesteps=remaining,
+                callback=callbacks,
+                progress_bar=cfg.progress,
+                tb_log_name="ppo",
+                reset_num_timesteps=resume_from is None,
+            )
+        model.save(str(out / FINAL_MODEL))
+        if normalize:
+            env.save(str(out / VECNORMALIZE))
+        return write_summary(
+            cfg,
+            framework="sb3",
+            agent_steps=int(model.num_timesteps),
+            resumed_from=int(already) if resume_from is not None else None,
+            wall_s=time.monotonic() - started,
+            history=metrics.history,
+        )
+    finally:
+        env.close()
+
+
+def load_policy(model_path: Path):
+    """(PPO model, VecNormalize stats or None) saved by `train` at `model_path`."""
+    import pickle
+
+    model = PPO.load(str(model_path), device="cpu")
+    stats = None
+    candidates = [model_path.with_name(VECNORMALIZE)]
+    match = CHECKPOINT_RE.search(model_path.name)
+    if match:
+        candidates.insert(0, model_path.with_name(f"model_vecnormalize_{match.group(1)}_steps.pkl"))
+    for path in candidates:
+        if path.exists():
+            with path.open("rb") as f:
+                stats = pickle.load(f)  # a VecNormalize without its venv: normalize_obs works
+            break
+    return model, stats
+
+
+def summary_line(summary: dict[str, Any]) -> str:
+    """One line for the console."""
+    last = summary.get("final_metrics") or {}
+    return (
+        f"trained {summary['agent_steps']} agent steps in {summary['wall_s']:.0f} s; last "
+        f"rollouts: success {last.get('success_rate', float('nan')):.3f}, collisions/UAV-episode "
+        f"{last.get('collisions_per_episode', float('nan')):.3f} -> {summary['out']}"
+    )
+
+
+__all__ = ["FINAL_MODEL", "VECNORMALIZE", "latest_checkpoint", "load_policy", "train"]
