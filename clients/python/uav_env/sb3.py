@@ -65,6 +65,7 @@ class UavVecEnv(VecEnv):
         render_width: int = 512,
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
+        failover: bool = False,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError("render_mode must be 'rgb_array' or None")
@@ -78,6 +79,7 @@ class UavVecEnv(VecEnv):
             done_mode="respawn",
             stream=stream,
             timeout=timeout,
+            failover=failover,
         )
         self.num_arenas = self.client.num_arenas
         self.uavs_per_arena = self.client.uavs_per_arena

@@ -43,6 +43,7 @@ class UavTorchRLEnv(EnvBase):
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
         device: torch.device | str = "cpu",
+        failover: bool = False,
     ) -> None:
         self.client = VectorClient(
             address,
@@ -54,6 +55,7 @@ class UavTorchRLEnv(EnvBase):
             done_mode="respawn",
             stream=stream,
             timeout=timeout,
+            failover=failover,
         )
         super().__init__(batch_size=torch.Size([self.client.num_arenas]), device=device)
         self.group = group

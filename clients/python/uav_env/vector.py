@@ -14,6 +14,15 @@ responses in server order. Each server's session is pinned to that server's own 
 session state lives on the server that created it, so no load balancer may spread one
 session's calls.
 
+Failover (``failover=True``): when a server is lost (UNAVAILABLE, DEADLINE_EXCEEDED, or
+NOT_FOUND for its session, as after a restart), its arenas are recreated on the remaining
+servers, split as evenly as they are at creation and seeded as they were (arena i: seed + i),
+and the batch goes on. The step that found the loss returns, for those arenas, the first
+observation of new episodes (``episode_start`` set, whatever the autoreset mode) and reports
+every UAV episode that was running there as truncated, in `StepResult.episode_ends` with
+``lost=True`` and ``metrics=None`` (the server that knew them is gone). `VectorClient.failovers`
+records each one. Without it, or when no server is left, the error is raised.
+
 Returned arrays are read-only views of the received bytes (or of their concatenation): copy
 before writing into them.
 """
@@ -21,11 +30,12 @@ before writing into them.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +54,13 @@ from .connection import (
     connect,
     connect_all,
 )
-from .errors import InvalidArgument, UavEnvError
+from .errors import (
+    DeadlineExceeded,
+    InvalidArgument,
+    NotFound,
+    ServerUnavailable,
+    UavEnvError,
+)
 from .spaces import ObservationLayout, action_space, observation_space
 
 AUTORESET_MODES = {
@@ -54,6 +70,9 @@ AUTORESET_MODES = {
 }
 DONE_MODES = {"wait": spec_pb2.AGENT_DONE_MODE_WAIT, "respawn": spec_pb2.AGENT_DONE_MODE_RESPAWN}
 _U64 = 1 << 64
+#: Errors that mean a server (or its session) is gone, which `failover=True` survives.
+SERVER_LOSS = (ServerUnavailable, DeadlineExceeded, NotFound)
+log = logging.getLogger(__name__)
 
 Address = str | Connection | None
 Config = Mapping[str, Any] | str | os.PathLike[str] | None
@@ -71,11 +90,27 @@ class EpisodeEnd:
     truncated: bool
     final_observation: np.ndarray
     """float32 [O]: the episode's last observation (under SAME_STEP not in StepResult.obs)."""
-    metrics: dict[str, Any]
+    metrics: dict[str, Any] | None
     """EpisodeMetrics as a dict: episode_return, length, reached, collided, collision_kind
     ("uav", "obstacle", "wall" or None), collisions, min_separation_m, min_clearance_m,
     path_length_m, straight_line_m, path_efficiency, energy, time_to_goal_s (None unless
-    reached)."""
+    reached). None when the episode was lost with its server (`lost`)."""
+    lost: bool = False
+    """The episode was cut off by the loss of its server (failover): truncated, no metrics."""
+
+
+@dataclass(frozen=True)
+class Failover:
+    """Arenas moved off a lost server by a ``failover=True`` client."""
+
+    address: str
+    """The server that was lost."""
+    arenas: range
+    """The global arenas it held, now on `to`."""
+    to: list[str]
+    """The servers that took them over."""
+    error: UavEnvError
+    """What the lost server's call failed with."""
 
 
 @dataclass(frozen=True)
@@ -182,6 +217,8 @@ class VectorClient:
     done_mode: "wait" (a done UAV leaves the world until its arena resets) or "respawn".
     stream: step over one StepStream per server instead of unary Step calls.
     timeout: deadline in seconds of every call.
+    failover: survive the loss of a server by recreating its arenas on the others (see the
+        module docstring); False raises the error (`ServerUnavailable` for a killed server).
     tls_ca / token / credentials: security of the connections this client opens (see
         `uav_env.connection.Credentials`; by default from the UAV_ENV_* environment variables).
     """
@@ -198,6 +235,7 @@ class VectorClient:
         done_mode: str = "wait",
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
+        failover: bool = False,
         tls_ca: Pem | None = None,
         token: str | None = None,
         credentials: Credentials | None = None,
@@ -218,11 +256,15 @@ class VectorClient:
         self.done_mode = done_mode.lower()
         self.stream = stream
         self.seed = seed
+        self.failover = failover
+        #: Every failover so far, oldest first.
+        self.failovers: list[Failover] = []
         self._num_arenas = num_arenas
         self._parts: list[_Part] = []
         self._owned: list[Connection] = []
         self._closed = False
         self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0
         try:
             connections = self._open_connections(
                 address, timeout, _credentials(credentials, tls_ca, token)
@@ -238,30 +280,14 @@ class VectorClient:
                 # An idempotent call first: it waits (with retries) for a server still starting.
                 for c in connections:
                     c.server_info()
-            offset = 0
-            for connection, count in zip(
-                connections, split_arenas(num_arenas, len(connections)), strict=True
-            ):
-                if count == 0:
-                    continue
-                request = uav_env_pb2.CreateSessionRequest(
-                    preset=preset,
-                    config_json=json.dumps(overrides) if overrides else "",
-                    num_arenas=count,
-                    seed=(seed + offset) % _U64,
-                    autoreset_mode=autoreset_mode,
-                    agent_done_mode=done,
-                )
-                response = connection.call("CreateSession", request)
-                self._parts.append(
-                    _Part(connection, response.session_id, offset, count, response.spec)
-                )
-                offset += count
+            self._create_request = uav_env_pb2.CreateSessionRequest(
+                preset=preset,
+                config_json=json.dumps(overrides) if overrides else "",
+                autoreset_mode=autoreset_mode,
+                agent_done_mode=done,
+            )
+            self._parts = self._create_parts(connections, 0, num_arenas)
             self._spec = self._merge_specs()
-            if len(self._parts) > 1:
-                self._pool = ThreadPoolExecutor(
-                    max_workers=len(self._parts) - 1, thread_name_prefix="uav-env-rpc"
-                )
         except BaseException:
             self.close()
             raise
@@ -270,6 +296,21 @@ class VectorClient:
         self.observation_space = observation_space(self._spec)
         #: Space of one UAV's action.
         self.action_space = action_space(self._spec)
+
+    def _create_parts(self, connections: list[Connection], offset: int, count: int) -> list[_Part]:
+        """Sessions for global arenas [offset, offset + count) split over `connections`."""
+        parts = []
+        for connection, n in zip(connections, split_arenas(count, len(connections)), strict=True):
+            if n == 0:
+                continue
+            request = uav_env_pb2.CreateSessionRequest()
+            request.CopyFrom(self._create_request)
+            request.num_arenas = n
+            request.seed = (self.seed + offset) % _U64
+            response = connection.call("CreateSession", request)
+            parts.append(_Part(connection, response.session_id, offset, n, response.spec))
+            offset += n
+        return parts
 
     def _open_connections(
         self, address: Any, timeout: float, credentials: Credentials
@@ -386,9 +427,15 @@ class VectorClient:
                 if part.offset <= arena < part.offset + part.count:
                     request.seeds.add(arena=arena - part.offset, seed=seed % _U64)
             calls.append((part, request))
-        for (part, _), response in zip(calls, self._unary_all("Reset", calls), strict=True):
-            part.obs = tensors.decode(response.observations)
-            part.active = tensors.decode_bool(response.active)
+        outcomes = self._outcomes("Reset", calls)
+        dead = self._lost_servers([p for p, _ in calls], outcomes)
+        for (part, _), outcome in zip(calls, outcomes, strict=True):
+            if isinstance(outcome, UavEnvError):
+                # Recreated elsewhere and reset there with the seeds asked for.
+                self._replace(part, outcome, dead, reset_seeds=seed_of)
+                continue
+            part.obs = tensors.decode(outcome.observations)
+            part.active = tensors.decode_bool(outcome.active)
         return (
             _concat([p.obs for p in self._parts]),  # type: ignore[misc]
             _concat([p.active for p in self._parts]),  # type: ignore[misc]
@@ -449,11 +496,118 @@ class VectorClient:
                 dtype=tensor_pb2.DTYPE_FLOAT32, shape=chunk.shape, data=chunk.tobytes()
             )
             requests.append(uav_env_pb2.StepRequest(session_id=part.session_id, actions=tensor))
+        parts = list(self._parts)
         if self.stream:
-            responses = self._stream_all(requests)
+            outcomes = self._stream_outcomes(requests)
         else:
-            responses = self._unary_all("Step", list(zip(self._parts, requests, strict=True)))
-        return self._combine(responses)
+            outcomes = self._outcomes("Step", list(zip(parts, requests, strict=True)))
+        dead = self._lost_servers(parts, outcomes)
+        if not dead:
+            return self._combine(outcomes)
+        responses: list[uav_env_pb2.StepResponse] = []
+        ended: list[EpisodeEnd] = []
+        for part, outcome in zip(parts, outcomes, strict=True):
+            if not isinstance(outcome, UavEnvError):
+                responses.append(outcome)
+                continue
+            ended += [
+                EpisodeEnd(
+                    arena=part.offset + a,
+                    uav=u,
+                    terminated=False,
+                    truncated=True,
+                    final_observation=np.array(part.obs[a, u]),  # type: ignore[index]
+                    metrics=None,
+                    lost=True,
+                )
+                for a, u in zip(*np.nonzero(part.active), strict=True)
+            ]
+            for new in self._replace(part, outcome, dead, reset_seeds={}):
+                responses.append(self._fresh_episodes(new, part))
+        result = self._combine(responses)
+        ends = sorted([*result.episode_ends, *ended], key=lambda e: (e.arena, e.uav))
+        return replace(result, episode_ends=ends)
+
+    def _fresh_episodes(self, new: _Part, lost: _Part) -> uav_env_pb2.StepResponse:
+        """The step response of `new`'s arenas, just reset in place of those of `lost`."""
+        assert new.obs is not None and new.active is not None and lost.active is not None
+        start = new.offset - lost.offset
+        shape = new.active.shape
+        return uav_env_pb2.StepResponse(
+            observations=tensors.encode(new.obs),
+            rewards=tensors.encode(np.zeros(shape, dtype=np.float32)),
+            terminated=tensors.encode(np.zeros(shape, dtype=bool)),
+            truncated=tensors.encode(lost.active[start : start + new.count]),
+            active=tensors.encode(new.active),
+            episode_start=tensors.encode(np.ones(shape, dtype=bool)),
+            arena_done=tensors.encode(np.full(new.count, self.done_mode == "wait")),
+        )
+
+    # -- failover ------------------------------------------------------------------------------
+
+    def _lost_servers(self, parts: list[_Part], outcomes: list[Any]) -> set[str]:
+        """Addresses of the servers whose call failed; raises the first error unless failover
+        covers every failure."""
+        for outcome in outcomes:
+            if isinstance(outcome, UavEnvError) and not (
+                self.failover and isinstance(outcome, SERVER_LOSS)
+            ):
+                raise outcome
+        return {
+            p.connection.address
+            for p, o in zip(parts, outcomes, strict=True)
+            if isinstance(o, UavEnvError)
+        }
+
+    def _replace(
+        self,
+        lost: _Part,
+        error: UavEnvError,
+        dead: set[str],
+        *,
+        reset_seeds: Mapping[int, int],
+    ) -> list[_Part]:
+        """Recreates `lost`'s arenas on servers not in `dead` (nor lost before), resets them,
+        puts them in its place in the batch and returns them."""
+        dead = dead | {f.address for f in self.failovers}
+        survivors: list[Connection] = []
+        for p in self._parts:
+            if p.connection.address not in dead and p.connection not in survivors:
+                survivors.append(p.connection)
+        if not survivors:
+            raise ServerUnavailable(
+                message=f"lost server {lost.connection.address} ({error.code.name}: "
+                f"{error.message}) and no server is left to take over its arenas"
+            )
+        new_parts = self._create_parts(survivors, lost.offset, lost.count)
+        for new in new_parts:
+            request = uav_env_pb2.ResetRequest(session_id=new.session_id)
+            for arena, seed in reset_seeds.items():
+                if new.offset <= arena < new.offset + new.count:
+                    request.seeds.add(arena=arena - new.offset, seed=seed % _U64)
+            response = new.connection.call("Reset", request)
+            new.obs = tensors.decode(response.observations)
+            new.active = tensors.decode_bool(response.active)
+        index = next(i for i, p in enumerate(self._parts) if p is lost)
+        self._parts[index : index + 1] = new_parts
+        if lost.stream is not None:
+            lost.stream.close()
+        record = Failover(
+            lost.connection.address,
+            range(lost.offset, lost.offset + lost.count),
+            [p.connection.address for p in new_parts],
+            error,
+        )
+        self.failovers.append(record)
+        log.warning(
+            "uav-env: lost server %s (%s); arenas %d..%d recreated on %s",
+            record.address,
+            error.code.name,
+            record.arenas.start,
+            record.arenas.stop - 1,
+            ", ".join(record.to),
+        )
+        return new_parts
 
     def _combine(self, responses: list[uav_env_pb2.StepResponse]) -> StepResult:
         obs, reward, terminated, truncated, active, start, arena_done = ([] for _ in range(7))
@@ -490,49 +644,61 @@ class VectorClient:
             episode_ends=ends,
         )
 
-    def _unary_all(self, method: str, calls: list[tuple[_Part, Any]]) -> list[Any]:
-        """One unary call per (part, request), all in flight at once; responses in call order.
+    def _outcomes(self, method: str, calls: list[tuple[_Part, Any]]) -> list[Any]:
+        """One unary call per (part, request), all in flight at once; in call order, each
+        call's response or the `UavEnvError` it failed with.
 
         The last call runs on this thread and the others on a small pool: a blocking gRPC call
         releases the GIL while it waits, and measured on 2 cores this beats gRPC's own futures
         (whose completion goes through an extra polling thread) by 20-35% at A = 256.
         """
+        if not calls:
+            return []
         *others, (last_part, last_request) = calls
-        if not others:
-            return [last_part.connection.call(method, last_request)]
-        assert self._pool is not None
-        futures = [self._pool.submit(p.connection.call, method, r) for p, r in others]
-        error: UavEnvError | None = None
+        futures = []
+        if others:
+            if self._pool is None or self._pool_size < len(others):
+                if self._pool is not None:  # failover split a server's share: more calls
+                    self._pool.shutdown(wait=False)
+                self._pool_size = len(others)
+                self._pool = ThreadPoolExecutor(
+                    max_workers=len(others), thread_name_prefix="uav-env-rpc"
+                )
+            futures = [self._pool.submit(p.connection.call, method, r) for p, r in others]
         try:
-            last = last_part.connection.call(method, last_request)
+            last: Any = last_part.connection.call(method, last_request)
         except UavEnvError as e:
-            error, last = e, None
-        results = []
-        for f in futures:  # wait for every call, even after a failure, then raise the first
+            last = e
+        results: list[Any] = []
+        for f in futures:  # wait for every call, even after a failure
             try:
                 results.append(f.result())
             except UavEnvError as e:
-                error = error or e
-        if error is not None:
-            raise error
+                results.append(e)
         return [*results, last]
 
-    def _stream_all(self, requests: list[uav_env_pb2.StepRequest]) -> list[Any]:
-        for part, request in zip(self._parts, requests, strict=True):
-            if part.stream is None or part.stream.broken:
-                part.stream = part.connection.step_stream()
-            part.stream.send(request)
-        results, error = [], None
-        for part in self._parts:
+    def _stream_outcomes(self, requests: list[uav_env_pb2.StepRequest]) -> list[Any]:
+        """Sends each part's request on its StepStream, then collects responses or errors.
+
+        Streams that did answer stay usable; failed ones reopen on the next step.
+        """
+        outcomes: list[Any] = [None] * len(requests)
+        for i, (part, request) in enumerate(zip(self._parts, requests, strict=True)):
+            try:
+                if part.stream is None or part.stream.broken:
+                    part.stream = part.connection.step_stream()
+                part.stream.send(request)
+            except UavEnvError as e:
+                outcomes[i] = e
+        for i, part in enumerate(self._parts):
+            if outcomes[i] is not None:
+                continue
             assert part.stream is not None
             try:
-                results.append(part.stream.receive())
+                outcomes[i] = part.stream.receive()
             except UavEnvError as e:
-                error = error or e
-        if error is not None:
-            # Streams that did answer stay usable, failed ones reopen on the next step.
-            raise error
-        return results
+                outcomes[i] = e
+        return outcomes
 
     # -- inspection ----------------------------------------------------------------------------
 

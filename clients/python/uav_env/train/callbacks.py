@@ -1,11 +1,11 @@
 """SB3 pieces that turn the server's per-episode metrics into TensorBoard curves.
 
 `UavVecEnv` reports every ended UAV episode's `EpisodeMetrics` in ``infos[i]["metrics"]``.
-`uav_env.train.wrappers.EpisodeInfo` copies return and length into ``infos[i]["episode"]`` (and success into
-``"is_success"``), the keys SB3 fills its own ``rollout/ep_rew_mean``, ``ep_len_mean`` and
-``success_rate`` from, as Monitor would. `EpisodeMetricsCallback` logs the rest, averaged over
-the UAV episodes that ended during each rollout, under ``episode/``. SB3 itself logs the losses,
-``train/explained_variance``, the clip fraction and KL.
+`uav_env.train.wrappers.EpisodeInfo` copies return and length into ``infos[i]["episode"]`` (and
+success into ``"is_success"``), the keys SB3 fills its own ``rollout/ep_rew_mean``,
+``ep_len_mean`` and ``success_rate`` from, as Monitor would. `EpisodeMetricsCallback` logs the
+rest, averaged over the UAV episodes that ended during each rollout, under ``episode/``. SB3
+itself logs the losses, ``train/explained_variance``, the clip fraction and KL.
 """
 
 from __future__ import annotations
@@ -78,3 +78,51 @@ class EpisodeMetricsCallback(BaseCallback):
             if math.isfinite(value):
                 self.logger.record(f"episode/{key}", value)
         self.history.append({"timesteps": float(self.num_timesteps), **stats})
+
+
+class UpdateCheckpoint(BaseCallback):
+    """Saves ``model_<steps>_steps.zip`` (and ``model_vecnormalize_<steps>_steps.pkl``) every
+    `every` agent steps, *after* the PPO update of the rollout that crossed the mark.
+
+    SB3's CheckpointCallback saves from the step callback, between collecting a rollout and
+    training on it, so a run resumed from its checkpoint would redo that rollout without the
+    update made from it. Saving when the next rollout starts means a checkpoint holds every
+    update made from the steps it counts: a resumed run makes exactly the updates an
+    uninterrupted one makes.
+    """
+
+    def __init__(self, every: int, directory: str, save_vecnormalize: bool = False) -> None:
+        super().__init__()
+        self.every = every
+        self.directory = directory
+        self.save_vecnormalize = save_vecnormalize
+        self._next = every
+
+    def _init_callback(self) -> None:
+        import os
+
+        os.makedirs(self.directory, exist_ok=True)
+        # A resumed run continues the schedule from its step count.
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps >= self._next:
+            self.save()
+
+    def _on_training_end(self) -> None:
+        # The final update has been made too by the time learn() returns.
+        if self.num_timesteps >= self._next:
+            self.save()
+
+    def save(self) -> None:
+        import os
+
+        steps = self.num_timesteps
+        self.model.save(os.path.join(self.directory, f"model_{steps}_steps.zip"))
+        env = self.model.get_vec_normalize_env()
+        if self.save_vecnormalize and env is not None:
+            env.save(os.path.join(self.directory, f"model_vecnormalize_{steps}_steps.pkl"))
+        self._next = (steps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return True

@@ -44,7 +44,7 @@ def train_parser() -> argparse.ArgumentParser:
         help='JSON object merged onto the scenario, e.g. \'{"lidar": {"noise_std": 0.1}}\'',
     )
     p.add_argument(
-        "--hparams", default=None, help='JSON object overriding hyperparameters of the preset'
+        "--hparams", default=None, help="JSON object overriding hyperparameters of the preset"
     )
     p.add_argument(
         "--server",
@@ -68,6 +68,12 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--framework", choices=["sb3", "torchrl"], default=None)
     p.add_argument("--mappo", action="store_true", help="torchrl: centralized critic (MAPPO)")
     p.add_argument("--stream", action="store_true", help="step over StepStream")
+    p.add_argument(
+        "--failover",
+        action="store_true",
+        help="with several servers: when one is lost, recreate its arenas on the others and go "
+        "on (their running episodes count as truncated)",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -87,6 +93,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
                     setattr(cfg, name, value)
             if args.server:
                 cfg.servers = list(args.server)
+            cfg.failover = cfg.failover or args.failover
             cfg.resume, cfg.progress, cfg.verbose = True, not args.no_progress, args.verbose
             return cfg
     preset = get_preset(args.preset)
@@ -108,6 +115,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         checkpoint_every=args.checkpoint_every or 0,
         mappo=args.mappo,
         stream=args.stream,
+        failover=args.failover,
         threads=1 if args.threads is None else args.threads,
         resume=args.resume,
         progress=not args.no_progress,

@@ -174,12 +174,24 @@ def wilson(successes: int, n: int) -> Estimate:
 
 
 def _t95(dof: int) -> float:
-    try:
-        from scipy.stats import t  # type: ignore[import-not-found]
+    """The 97.5% quantile of Student's t with `dof` degrees of freedom (two-sided 95%).
 
-        return float(t.ppf(0.975, dof))
-    except ImportError:  # a close approximation of the t quantile for dof >= 2
-        return Z95 + (Z95**3 + Z95) / (4 * dof) if dof > 0 else math.inf
+    Exact for 1 and 2 degrees of freedom; above, the Cornish-Fisher expansion in 1/dof to the
+    fourth order (within 4e-3 of the exact value at 3, 1e-3 from 4 on, tending to the normal
+    quantile), so no scipy is needed.
+    """
+    if dof < 1:
+        return math.inf
+    if dof == 1:
+        return math.tan(math.pi * 0.475)
+    if dof == 2:
+        return 0.95 * math.sqrt(2.0 / (4 * 0.975 * 0.025))
+    z = Z95
+    g1 = (z**3 + z) / 4
+    g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
+    g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
+    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
+    return z + g1 / dof + g2 / dof**2 + g3 / dof**3 + g4 / dof**4
 
 
 def mean_interval(values: Sequence[float], *, counts: bool = False) -> Estimate:
@@ -261,8 +273,7 @@ def format_table(rows: list[tuple[str, dict[str, Estimate]]], *, markdown: bool 
     """Rows of (policy, statistics) as aligned text, or a Markdown table."""
     header = ["policy", *(c[0] for c in COLUMNS.values())]
     body = [
-        [name, *(stats[k].format(d, s) for k, (_, d, s) in COLUMNS.items())]
-        for name, stats in rows
+        [name, *(stats[k].format(d, s) for k, (_, d, s) in COLUMNS.items())] for name, stats in rows
     ]
     if markdown:
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

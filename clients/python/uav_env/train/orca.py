@@ -21,7 +21,7 @@ sweeps: ORCA reads the true state, not the LiDAR.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -75,7 +75,10 @@ class Edges:
             c1.append(convex)
             c2.append(np.roll(convex, -1))
             owner.append(np.full(len(p), -1 if owners is None else owners[k]))
-        cat = (lambda xs, w: np.concatenate(xs) if xs else np.zeros((0, w)))
+
+        def cat(xs: list[np.ndarray], w: int) -> np.ndarray:
+            return np.concatenate(xs) if xs else np.zeros((0, w))
+
         self.p1, self.p2 = cat(p1, 2), cat(p2, 2)
         self.u_prev, self.u1, self.u2 = cat(u_prev, 2), cat(u1, 2), cat(u2, 2)
         self.c1 = cat(c1, 1).reshape(-1).astype(bool)

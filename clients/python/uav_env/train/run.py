@@ -33,6 +33,7 @@ class RunConfig:
     checkpoint_every: int = 0
     mappo: bool = False
     stream: bool = False
+    failover: bool = False
     threads: int = 1
     resume: bool = False
     progress: bool = True

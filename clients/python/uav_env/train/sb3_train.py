@@ -21,11 +21,10 @@ from typing import Any
 
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
 from ..sb3 import UavVecEnv
-from .callbacks import EpisodeMetricsCallback
+from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
 from .run import RunConfig, write_summary
 from .scenario import save_resolved
 from .wrappers import EpisodeInfo, SyncedArenas
@@ -64,6 +63,7 @@ def make_env(cfg: RunConfig) -> UavVecEnv:
         num_arenas=cfg.arenas,
         seed=cfg.seed,
         stream=cfg.stream,
+        failover=cfg.failover,
         **cfg.scenario.client_kwargs(),
     )
 
@@ -150,12 +150,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         callbacks = [metrics]
         if cfg.checkpoint_every > 0:
             callbacks.append(
-                CheckpointCallback(
-                    save_freq=max(cfg.checkpoint_every // env.num_envs, 1),
-                    save_path=str(out / "checkpoints"),
-                    name_prefix="model",
-                    save_vecnormalize=normalize,
-                )
+                UpdateCheckpoint(cfg.checkpoint_every, str(out / "checkpoints"), normalize)
             )
         already = model.num_timesteps
         remaining = max(cfg.timesteps - already, 0)

@@ -44,7 +44,7 @@ class _MetricsEnv(UavTorchRLEnv):
 
         def recording_step(actions):
             result = step(actions)
-            self.ended.extend(e.metrics for e in result.episode_ends)
+            self.ended.extend(e.metrics for e in result.episode_ends if e.metrics)
             return result
 
         self.client.step = recording_step  # type: ignore[method-assign]
@@ -115,7 +115,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
     # TorchRL 0.14 renamed SyncDataCollector to Collector.
-    Collector = getattr(torchrl.collectors, "Collector", None) or torchrl.collectors.SyncDataCollector
+    collectors = torchrl.collectors
+    Collector = getattr(collectors, "Collector", None) or collectors.SyncDataCollector
 
     h = cfg.hparams
     out = cfg.out
@@ -127,6 +128,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         seed=cfg.seed,
         group=GROUP,
         stream=cfg.stream,
+        failover=cfg.failover,
         **cfg.scenario.client_kwargs(),
     )
     collector = None

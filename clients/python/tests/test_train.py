@@ -1,0 +1,199 @@
+"""uav-env-train and uav-env-eval end to end (tiny budgets), resume after a kill, statistics."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from uav_env.train.baselines import StraightController
+from uav_env.train.cli import eval_main, train_main
+from uav_env.train.evaluation import (
+    _t95,
+    mean_interval,
+    run_episodes,
+    statistics,
+    wilson,
+)
+from uav_env.train.orca import OrcaController
+from uav_env.train.scenario import parse_scenario
+
+#: A quick-preset run small enough for CI: 4 arenas x 4 UAVs = 16 slots, 64-step rollouts.
+TINY = ["--preset", "quick", "--arenas", "4", "--hparams", '{"n_steps": 64, "batch_size": 256}']
+ROLLOUT = 16 * 64
+
+
+def _tb_tags(run_dir: Path) -> set[str]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags: set[str] = set()
+    for events in run_dir.glob("tb/**/events.out.tfevents.*"):
+        acc = EventAccumulator(str(events))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"])
+    return tags
+
+
+def _n_updates(model_zip: Path) -> int:
+    with zipfile.ZipFile(model_zip) as z:
+        return int(json.loads(z.read("data"))["_n_updates"])
+
+
+def test_train_writes_model_checkpoints_tensorboard_and_summary(address, tmp_path, capsys):
+    out = tmp_path / "run"
+    args = [*TINY, "--server", address, "--timesteps", str(3 * ROLLOUT), "--out", str(out)]
+    assert train_main([*args, "--checkpoint-every", str(ROLLOUT), "--no-progress"]) == 0
+    assert "trained" in capsys.readouterr().out
+    for name in ("final_model.zip", "vecnormalize.pkl", "train_config.json", "scenario.json"):
+        assert (out / name).exists(), name
+    steps = sorted(int(p.name.split("_")[1]) for p in (out / "checkpoints").glob("model_*.zip"))
+    assert steps == [ROLLOUT, 2 * ROLLOUT, 3 * ROLLOUT]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["agent_steps"] == 3 * ROLLOUT and len(summary["history"]) >= 1
+    scenario = json.loads((out / "scenario.json").read_text())
+    assert scenario["name"] == "paper-crossing" and scenario["reward"]["preset"] == "shaped"
+    tags = _tb_tags(out)  # (episode/path_efficiency appears once a UAV reaches its target)
+    for tag in (
+        "rollout/ep_rew_mean",
+        "rollout/ep_len_mean",
+        "rollout/success_rate",
+        "episode/success_rate",
+        "episode/collisions_per_episode",
+        "train/explained_variance",
+        "train/value_loss",
+        "train/policy_gradient_loss",
+        "train/entropy_loss",
+    ):
+        assert tag in tags, f"{tag} not logged; have {sorted(tags)}"
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint_without_losing_updates(
+    server_binary, address, tmp_path
+):
+    """SIGKILL mid-run, then --resume: the run ends with the same number of PPO updates and
+    agent steps as one that was never interrupted, continuing from the last checkpoint."""
+    out = tmp_path / "run"
+    total, epochs = 8 * ROLLOUT, 10
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from uav_env.train.cli import train_main; sys.exit(train_main())",
+        *TINY,
+        "--server",
+        address,
+        "--timesteps",
+        str(total),
+        "--checkpoint-every",
+        str(ROLLOUT),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    env = {**os.environ, "UAV_ENV_SERVER": str(server_binary)}
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list((out / "checkpoints").glob("model_*_steps.zip"))) < 2:
+            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+            assert time.monotonic() < deadline, "no checkpoints within 120 s"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (out / "final_model.zip").exists(), "the run finished before it was killed"
+    saved = sorted(int(p.name.split("_")[1]) for p in (out / "checkpoints").glob("model_*.zip"))
+    last = saved[-1]
+    assert last < total
+    # The newest checkpoint holds every update made before it.
+    assert _n_updates(out / "checkpoints" / f"model_{last}_steps.zip") == epochs * last // ROLLOUT
+
+    assert train_main(["--resume", "--out", str(out), "--no-progress"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resumed_from"] == last
+    assert summary["agent_steps"] == total
+    assert _n_updates(out / "final_model.zip") == epochs * total // ROLLOUT
+
+
+def test_eval_prints_the_table_and_writes_plots(address, tmp_path, capsys):
+    out = tmp_path / "run"
+    train_main([*TINY, "--server", address, "--timesteps", str(ROLLOUT), "--out", str(out),
+                "--no-progress"])  # fmt: skip
+    capsys.readouterr()
+    plots = tmp_path / "plots"
+    argv = ["--model", str(out / "final_model.zip"), "--baselines", "straight,apf,orca",
+            "--episodes", "6", "--arenas", "3", "--server", address, "--plot", str(plots),
+            "--sweep", "--sweep-episodes", "2"]  # fmt: skip
+    assert eval_main(argv) == 0
+    text = capsys.readouterr().out
+    header = text.splitlines()[0]
+    for column in ("success %", "collisions/ep", "path eff.", "time to goal s", "min sep. m",
+                   "energy"):  # fmt: skip
+        assert column in header
+    for policy in ("ppo", "straight", "apf", "orca"):
+        assert any(line.startswith(policy) for line in text.splitlines()), policy
+    for name in ("trajectories.png", "episode.gif", "sweep.png", "eval.md", "eval.json"):
+        assert (plots / name).stat().st_size > 0, name
+    report = json.loads((plots / "eval.json").read_text())
+    assert set(report["results"]) == {"ppo", "straight", "apf", "orca"}
+    # 4 policies x 4 noise levels x 3 dropout levels.
+    assert len(report["sweep"]) == 48
+    assert report["results"]["ppo"]["success"]["n"] == 6 * 4
+
+
+def test_every_controller_flies_the_same_episodes(address):
+    scenario = parse_scenario("paper-crossing")
+    a = run_episodes(StraightController(), address=address, scenario=scenario, episodes=5,
+                     arenas=2, seed=77)  # fmt: skip
+    b = run_episodes(StraightController(), address=address, scenario=scenario, episodes=5,
+                     arenas=5, seed=77)  # fmt: skip
+    # The same seeds give the same episodes, however many arenas run them at once.
+    assert [ep.seed for ep in a.episodes] == list(range(77, 82))
+    assert [ep.uavs for ep in a.episodes] == [ep.uavs for ep in b.episodes]
+
+
+def test_orca_avoids_what_flying_straight_hits(address):
+    scenario = parse_scenario("paper-crossing")
+
+    def fly(controller):
+        return statistics(
+            run_episodes(controller, address=address, scenario=scenario, episodes=10, arenas=5)
+        )
+
+    straight, orca = fly(StraightController()), fly(OrcaController())
+    assert straight["collisions"].value >= 2.0  # the paths cross at the centre
+    assert orca["collisions"].value < 0.5
+    assert orca["success"].value > 0.8
+
+
+def test_wilson_interval_matches_published_values():
+    # Wilson score intervals, 95%: 0/10 -> [0, 0.2775]; 5/10 -> [0.2366, 0.7634].
+    e = wilson(0, 10)
+    assert (e.value, e.low) == (0.0, 0.0) and e.high == pytest.approx(0.2775, abs=1e-4)
+    e = wilson(5, 10)
+    assert (e.low, e.high) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+    e = wilson(95, 100)
+    assert (e.low, e.high) == (pytest.approx(0.8882, abs=1e-4), pytest.approx(0.9785, abs=1e-4))
+
+
+def test_t_quantiles_and_mean_intervals():
+    table = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 9: 2.262, 29: 2.045, 99: 1.984}
+    for dof, value in table.items():
+        assert _t95(dof) == pytest.approx(value, abs=4e-3), dof
+    e = mean_interval([1, 2, 3, 4, 5])  # mean 3, s = 1.5811, t(4) = 2.7764
+    assert e.value == 3 and e.high - 3 == pytest.approx(2.7764 * 1.5811 / math.sqrt(5), abs=2e-3)
+    # No collision in n episodes: the rule of three bounds the rate by 3/n.
+    e = mean_interval(np.zeros(60), counts=True)
+    assert (e.value, e.low, e.high) == (0.0, 0.0, 0.05)
