@@ -68,6 +68,7 @@ pub fn create(preset: &str, num_arenas: u32, seed: u64) -> pb::CreateSessionRequ
         seed,
         autoreset_mode: pb::AutoresetMode::SameStep as i32,
         agent_done_mode: pb::AgentDoneMode::Wait as i32,
+        agent_barrier: None,
     }
 }
 
@@ -84,6 +85,7 @@ pub fn single_uav(
         seed: 5,
         autoreset_mode: autoreset as i32,
         agent_done_mode: done as i32,
+        agent_barrier: None,
     }
 }
 

@@ -45,7 +45,7 @@ pub const PROTOCOL_VERSION: &str = "v1";
 /// Protocol minor version of this crate's `.proto` files, as reported in
 /// [`v1::GetServerInfoResponse::protocol_minor`]. Bump it with every
 /// compatible addition to v1.
-pub const PROTOCOL_MINOR: u32 = 0;
+pub const PROTOCOL_MINOR: u32 = 1;
 
 /// Fully qualified gRPC service name.
 pub const SERVICE_NAME: &str = "uav_env.v1.UavEnv";
@@ -60,6 +60,9 @@ pub mod capabilities {
     pub const LIDAR_3D: &str = "lidar_3d";
     /// Obstacles may move during an episode.
     pub const MOVING_OBSTACLES: &str = "moving_obstacles";
+    /// Independent learners drive one session together: AttachAgent, AgentReset, AgentStep,
+    /// DetachAgent (protocol_minor 1).
+    pub const AGENT_VIEW: &str = "agent_view";
 }
 
 impl v1::Vec3 {

@@ -82,9 +82,8 @@ class FlakyMethod:
 
 
 def test_idempotent_calls_retry_unavailable():
-    assert {"GetServerInfo", "GetSpec", "ListSessions", "GetArenaState", "CloseSession"} == set(
-        IDEMPOTENT_METHODS
-    )
+    expected = {"GetServerInfo", "GetSpec", "ListSessions", "GetArenaState", "CloseSession"}
+    assert expected | {"DetachAgent"} == set(IDEMPOTENT_METHODS)
     with Connection("127.0.0.1:1", timeout=5.0) as c:
         for method in IDEMPOTENT_METHODS:
             flaky = FlakyMethod(failures=2)

@@ -55,10 +55,10 @@ def test_get_set_attr_env_method_and_seed(address):
         assert env.get_attr("learning_rate_scale", indices=2) == [0.5]
         assert not env.has_attr("nonexistent")
         assert env.env_is_wrapped(VecMonitor) == [False] * 8
-        frames = env.env_method("render", indices=[0, 4])
-        assert all(f.shape == (64, 64, 3) for f in frames)
         assert env.seed(100) == list(range(100, 108))
         first = env.reset()
+        frames = env.env_method("render", indices=[0, 4])  # (arenas are drawn once reset)
+        assert all(f.shape == (64, 64, 3) for f in frames)
         env.step(np.zeros((8, 2), np.float32))
         env.seed(100)
         np.testing.assert_array_equal(env.reset(), first)

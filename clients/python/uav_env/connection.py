@@ -47,7 +47,7 @@ DEFAULT_TIMEOUT = 30.0
 MAX_MESSAGE_BYTES = 256 << 20
 #: RPCs that may be repeated safely after UNAVAILABLE.
 IDEMPOTENT_METHODS = frozenset(
-    {"GetServerInfo", "GetSpec", "ListSessions", "GetArenaState", "CloseSession"}
+    {"GetServerInfo", "GetSpec", "ListSessions", "GetArenaState", "CloseSession", "DetachAgent"}
 )
 
 CHANNEL_OPTIONS: tuple[tuple[str, Any], ...] = (

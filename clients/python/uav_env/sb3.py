@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
+from .agents import AgentView
 from .connection import DEFAULT_TIMEOUT
 from .render import render as render_arena_of
 from .vector import Address, Config, VectorClient
@@ -163,3 +164,64 @@ class UavVecEnv(VecEnv):
                 frames[slot.arena] = slot.render()
             out.append(frames[slot.arena])
         return out
+
+
+class AgentVecEnv(VecEnv):
+    """One learner's `AgentView` as a stable-baselines3 VecEnv: one slot per arena.
+
+    Same contract as `uav_env.sb3.UavVecEnv` (SAME_STEP: ``terminal_observation``,
+    ``TimeLimit.truncated`` and ``metrics`` in infos), for UAV `view.uav` only.
+    """
+
+    def __init__(self, view: AgentView) -> None:
+        self.view = view
+        self.render_mode = None
+        super().__init__(view.num_arenas, view.observation_space, view.action_space)
+        self._actions: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.view.reset()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return np.array(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float32)
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() without step_async()")
+        r = self.view.step(self._actions)
+        self._actions = None
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for end in r.episode_ends:
+            infos[end.arena] = {
+                "terminal_observation": np.array(end.final_observation),
+                "TimeLimit.truncated": end.truncated and not end.terminated,
+                "metrics": end.metrics,
+            }
+        return np.array(r.obs), r.reward.copy(), r.terminated | r.truncated, infos
+
+    def close(self) -> None:
+        try:
+            self.view.detach()
+        except Exception:  # the server may be gone; nothing is left to free
+            pass
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any):
+        return [getattr(self, method_name)(*args, **kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def _get_indices(self, indices: Any) -> Sequence[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)

@@ -117,6 +117,7 @@ impl Run {
                 seed: args.seed,
                 autoreset: AutoresetMode::SameStep,
                 done_mode: AgentDoneMode::Wait,
+                agent_barrier: None,
             })
             .await?;
         let target = session

@@ -300,6 +300,7 @@ async fn evaluate(client: &Client, args: &Args, policy: Policy) -> anyhow::Resul
             seed: args.seed,
             autoreset: AutoresetMode::SameStep,
             done_mode: AgentDoneMode::Wait,
+            agent_barrier: None,
         })
         .await?;
     let shape = session.shape();

@@ -76,6 +76,8 @@ pub struct SessionOptions {
     pub autoreset: AutoresetMode,
     /// What happens to a UAV whose episode ended.
     pub done_mode: AgentDoneMode,
+    /// Barrier of agent-view rounds (independent learners); `None`: the server's default.
+    pub agent_barrier: Option<uav_env_proto::v1::AgentBarrier>,
 }
 
 impl Default for SessionOptions {
@@ -89,6 +91,7 @@ impl Default for SessionOptions {
             seed: 0,
             autoreset: AutoresetMode::SameStep,
             done_mode: AgentDoneMode::Wait,
+            agent_barrier: None,
         }
     }
 }
@@ -396,6 +399,7 @@ impl Client {
             seed: options.seed,
             autoreset_mode: options.autoreset as i32,
             agent_done_mode: options.done_mode as i32,
+            agent_barrier: options.agent_barrier,
         };
         let response = self
             .unary("CreateSession", request, |mut c, r| async move {

@@ -22,6 +22,7 @@ fn options(num_arenas: u32, seed: u64) -> SessionOptions {
         seed,
         autoreset: AutoresetMode::SameStep,
         done_mode: AgentDoneMode::Wait,
+        agent_barrier: None,
     }
 }
 

@@ -27,6 +27,9 @@ pub enum ServiceError {
     /// The call is not allowed in the session's current state (FAILED_PRECONDITION).
     #[error("{0}")]
     FailedPrecondition(String),
+    /// A deadline inside the server passed, e.g. an agent-view round's (DEADLINE_EXCEEDED).
+    #[error("{0}")]
+    DeadlineExceeded(String),
     /// The server is shutting down (UNAVAILABLE).
     #[error("the server is shutting down")]
     ShuttingDown,
@@ -49,6 +52,22 @@ impl ServiceError {
         Self::invalid(field, e.to_string())
     }
 
+    /// An error with the same code and message (for sending one failure to several callers).
+    pub fn duplicate(&self) -> Self {
+        match self {
+            Self::SessionNotFound(id) => Self::SessionNotFound(id.clone()),
+            Self::InvalidArgument { field, message } => {
+                Self::invalid(field.clone(), message.clone())
+            }
+            Self::Config(e) => Self::invalid("config_json", e.to_string()),
+            Self::ResourceExhausted(m) => Self::ResourceExhausted(m.clone()),
+            Self::FailedPrecondition(m) => Self::FailedPrecondition(m.clone()),
+            Self::DeadlineExceeded(m) => Self::DeadlineExceeded(m.clone()),
+            Self::ShuttingDown => Self::ShuttingDown,
+            Self::Internal(m) => Self::Internal(m.clone()),
+        }
+    }
+
     /// Its gRPC code.
     pub fn code(&self) -> Code {
         match self {
@@ -56,6 +75,7 @@ impl ServiceError {
             Self::InvalidArgument { .. } | Self::Config(_) => Code::InvalidArgument,
             Self::ResourceExhausted(_) => Code::ResourceExhausted,
             Self::FailedPrecondition(_) => Code::FailedPrecondition,
+            Self::DeadlineExceeded(_) => Code::DeadlineExceeded,
             Self::ShuttingDown => Code::Unavailable,
             Self::Internal(_) => Code::Internal,
         }

@@ -19,6 +19,7 @@
 //! reflection are served beside the API; with tokens configured, the API and reflection require
 //! one and health stays open to probes.
 
+pub mod agents;
 pub mod auth;
 pub mod config;
 pub mod convert;

@@ -14,6 +14,7 @@ use tokio::sync::Mutex as AsyncMutex;
 use tokio::time::Instant;
 use uav_env_proto::v1 as pb;
 
+use crate::agents::AgentHub;
 use crate::error::ServiceError;
 use crate::session::{SessionInfo, SessionState};
 
@@ -27,6 +28,8 @@ pub struct Entry {
     pub info: SessionInfo,
     /// The batch, locked per call.
     pub state: Arc<AsyncMutex<SessionState>>,
+    /// Learners attached to its UAV slots, and their current barrier round.
+    pub agents: AgentHub,
 }
 
 #[derive(Debug, Default)]
@@ -74,7 +77,15 @@ impl SessionRegistry {
                 self.max_sessions
             )));
         }
+        let s = &info.spec;
+        let agents = AgentHub::new(
+            info.barrier,
+            s.num_arenas as usize,
+            s.uavs_per_arena as usize,
+            s.act_dim as usize,
+        );
         let entry = Arc::new(Entry {
+            agents,
             info,
             state: Arc::new(AsyncMutex::new(state)),
         });

@@ -256,6 +256,7 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
         seed: case.seed,
         autoreset_mode: [1, 2, 3, 1, 2, 3, 0, 4][case.autoreset as u8 as usize % 8],
         agent_done_mode: [1, 2, 1, 2, 0, 3][case.done_mode as u8 as usize % 6],
+        agent_barrier: None,
     };
     let mut state = match session::create(limits, &req) {
         Ok((state, spec, _)) => {

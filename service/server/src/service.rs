@@ -14,6 +14,7 @@ use uav_env_proto::v1 as pb;
 use uav_env_proto::v1::uav_env_server::UavEnv;
 use uav_sim::scenario;
 
+use crate::agents::{self, Kind, Outcome, ReadyRound, slice_uav};
 use crate::config::ServerConfig;
 use crate::convert;
 use crate::error::ServiceError;
@@ -98,6 +99,7 @@ impl UavEnvService {
     async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
         let started = std::time::Instant::now();
         let entry = self.registry.get(&req.session_id)?;
+        refuse_if_attached(&entry)?;
         let r = self
             .on_entry(&entry, move |s| s.step(req.actions.as_ref()))
             .await?;
@@ -106,6 +108,103 @@ impl UavEnvService {
             .step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
         Ok(r)
     }
+
+    /// Applies a complete agent round to the session, on a task of its own (so that no
+    /// learner's cancelled call can strand the others), and sends every learner the outcome.
+    fn apply_round(&self, entry: Arc<Entry>, mut round: ReadyRound) {
+        let this = self.clone();
+        tokio::spawn(async move {
+            let outcome = this.run_round(&entry, &mut round).await;
+            round.finish(outcome);
+        });
+    }
+
+    async fn run_round(&self, entry: &Arc<Entry>, round: &mut ReadyRound) -> Result<Outcome> {
+        // The session may have been closed while the round gathered.
+        self.registry.get(&entry.info.id)?;
+        match round.kind {
+            Kind::Reset => {
+                let req = pb::ResetRequest {
+                    session_id: entry.info.id.clone(),
+                    ..Default::default()
+                };
+                let r = self.on_entry(entry, move |s| s.reset(&req)).await?;
+                Ok(Outcome::Reset(r))
+            }
+            Kind::Step => {
+                let started = std::time::Instant::now();
+                let actions = std::mem::take(&mut round.actions);
+                let r = self
+                    .on_entry(entry, move |s| s.step_values(&actions))
+                    .await?;
+                entry.info.steps.fetch_add(1, Ordering::Relaxed);
+                self.metrics
+                    .step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
+                Ok(Outcome::Step(
+                    Box::new(r),
+                    std::mem::take(&mut round.hovered),
+                ))
+            }
+        }
+    }
+
+    /// Joins learner `attachment`'s call to its session's round and waits for the outcome.
+    async fn agent_round(
+        &self,
+        session_id: &str,
+        attachment: &str,
+        kind: Kind,
+        actions: impl FnOnce(&pb::EnvSpec) -> Result<Vec<f32>>,
+    ) -> Result<(usize, Arc<Outcome>)> {
+        let entry = self.registry.get(session_id)?;
+        let values = actions(&entry.info.spec)?;
+        let mut ticket = entry.agents.join(attachment, kind, &values)?;
+        entry.info.touch();
+        let uav = ticket.uav;
+        if let Some(ready) = ticket.ready.take() {
+            self.apply_round(Arc::clone(&entry), ready);
+        }
+        let outcome = entry
+            .agents
+            .wait(ticket, |ready| self.apply_round(Arc::clone(&entry), ready))
+            .await?;
+        Ok((uav, outcome))
+    }
+}
+
+/// Plain Reset and Step would race the learners' rounds: refuse them while any is attached.
+fn refuse_if_attached(entry: &Entry) -> Result<()> {
+    if entry.agents.attached() {
+        return Err(ServiceError::FailedPrecondition(
+            "this session has learners attached (AttachAgent): it is reset and stepped by their \
+             AgentReset and AgentStep calls; detach them first"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The `[A, D]` actions of an AgentStep request, checked against the session's spec.
+fn agent_actions(t: Option<&pb::Tensor>, spec: &pb::EnvSpec) -> Result<Vec<f32>> {
+    let (a, d) = (u64::from(spec.num_arenas), u64::from(spec.act_dim));
+    let t = t.ok_or_else(|| {
+        ServiceError::invalid(
+            "actions",
+            format!("is missing; expected a float32 tensor of shape [A={a}, act_dim={d}]"),
+        )
+    })?;
+    if t.shape != [a, d] {
+        return Err(ServiceError::invalid(
+            "actions.shape",
+            format!("is {:?}, expected [A={a}, act_dim={d}]", t.shape),
+        ));
+    }
+    t.to_f32_vec_finite()
+        .map_err(|e| ServiceError::tensor("actions", e))
+}
+
+fn outcome_mismatch() -> ServiceError {
+    ServiceError::Internal("an agent round produced the other kind of outcome".into())
 }
 
 type StepStreamOut =
@@ -135,6 +234,7 @@ impl UavEnv for UavEnvService {
                 uav_env_proto::capabilities::STEP_STREAM,
                 uav_env_proto::capabilities::LIDAR_3D,
                 uav_env_proto::capabilities::MOVING_OBSTACLES,
+                uav_env_proto::capabilities::AGENT_VIEW,
             ]
             .map(str::to_string)
             .to_vec(),
@@ -156,10 +256,12 @@ impl UavEnv for UavEnvService {
         // Building arenas allocates and validates: CPU work, so it runs on the step pool. Keeping
         // every session allocation on those few threads (not tokio's many blocking threads)
         // also lets the allocator reuse the memory of closed sessions.
+        let barrier = agents::Barrier::from_request(req.agent_barrier.as_ref())?;
         let config = Arc::clone(&self.config);
         let (state, spec, preset) = self.on_pool(move || session::create(&config, &req)).await?;
         let id = session::new_session_id()?;
-        let info = session::new_info(id.clone(), preset, spec.clone());
+        let mut info = session::new_info(id.clone(), preset, spec.clone());
+        info.barrier = barrier;
         self.registry.insert(info, state)?;
         tracing::info!(session = %id, arenas = spec.num_arenas, uavs = spec.uavs_per_arena, "session created");
         Ok(Response::new(pb::CreateSessionResponse {
@@ -183,8 +285,9 @@ impl UavEnv for UavEnvService {
         req: Request<pb::ResetRequest>,
     ) -> std::result::Result<Response<pb::ResetResponse>, Status> {
         let req = req.into_inner();
-        let id = req.session_id.clone();
-        let r = self.on_session(&id, move |s| s.reset(&req)).await?;
+        let entry = self.registry.get(&req.session_id)?;
+        refuse_if_attached(&entry)?;
+        let r = self.on_entry(&entry, move |s| s.reset(&req)).await?;
         Ok(Response::new(r))
     }
 
@@ -245,6 +348,12 @@ impl UavEnv for UavEnvService {
                         format!("is {}, must be < num_arenas = {n}", req.arena),
                     )
                 })?;
+                if arena.readiness() == uav_sim::arena::Readiness::NotReset {
+                    return Err(ServiceError::FailedPrecondition(format!(
+                        "arena {} has never been reset; call Reset first",
+                        req.arena
+                    )));
+                }
                 Ok(convert::arena_state(
                     req.arena as usize,
                     arena,
@@ -274,5 +383,85 @@ impl UavEnv for UavEnvService {
         Ok(Response::new(pb::ListSessionsResponse {
             sessions: self.registry.list(),
         }))
+    }
+
+    async fn attach_agent(
+        &self,
+        req: Request<pb::AttachAgentRequest>,
+    ) -> std::result::Result<Response<pb::AttachAgentResponse>, Status> {
+        let req = req.into_inner();
+        let entry = self.registry.get(&req.session_id)?;
+        let token = entry.agents.attach(req.uav, session::new_session_id()?)?;
+        entry.info.touch();
+        tracing::info!(session = %entry.info.id, uav = req.uav, "learner attached");
+        Ok(Response::new(pb::AttachAgentResponse {
+            attachment_id: token,
+            spec: Some(entry.info.spec.clone()),
+        }))
+    }
+
+    async fn agent_reset(
+        &self,
+        req: Request<pb::AgentResetRequest>,
+    ) -> std::result::Result<Response<pb::AgentResetResponse>, Status> {
+        let req = req.into_inner();
+        let (uav, outcome) = self
+            .agent_round(&req.session_id, &req.attachment_id, Kind::Reset, |_| {
+                Ok(Vec::new())
+            })
+            .await?;
+        let Outcome::Reset(r) = outcome.as_ref() else {
+            return Err(outcome_mismatch().into());
+        };
+        Ok(Response::new(pb::AgentResetResponse {
+            observations: Some(slice_uav(r.observations.as_ref(), uav)?),
+            active: Some(slice_uav(r.active.as_ref(), uav)?),
+            step_index: r.step_index,
+        }))
+    }
+
+    async fn agent_step(
+        &self,
+        req: Request<pb::AgentStepRequest>,
+    ) -> std::result::Result<Response<pb::AgentStepResponse>, Status> {
+        let req = req.into_inner();
+        let tensor = req.actions;
+        let (uav, outcome) = self
+            .agent_round(&req.session_id, &req.attachment_id, Kind::Step, |spec| {
+                agent_actions(tensor.as_ref(), spec)
+            })
+            .await?;
+        let Outcome::Step(r, hovered) = outcome.as_ref() else {
+            return Err(outcome_mismatch().into());
+        };
+        Ok(Response::new(pb::AgentStepResponse {
+            observations: Some(slice_uav(r.observations.as_ref(), uav)?),
+            rewards: Some(slice_uav(r.rewards.as_ref(), uav)?),
+            terminated: Some(slice_uav(r.terminated.as_ref(), uav)?),
+            truncated: Some(slice_uav(r.truncated.as_ref(), uav)?),
+            active: Some(slice_uav(r.active.as_ref(), uav)?),
+            episode_start: Some(slice_uav(r.episode_start.as_ref(), uav)?),
+            arena_done: r.arena_done.clone(),
+            episode_ends: r
+                .episode_ends
+                .iter()
+                .filter(|e| e.uav as usize == uav)
+                .cloned()
+                .collect(),
+            step_index: r.step_index,
+            hovered_uavs: hovered.clone(),
+        }))
+    }
+
+    async fn detach_agent(
+        &self,
+        req: Request<pb::DetachAgentRequest>,
+    ) -> std::result::Result<Response<pb::DetachAgentResponse>, Status> {
+        let req = req.into_inner();
+        let entry = self.registry.get(&req.session_id)?;
+        if let Some(ready) = entry.agents.detach(&req.attachment_id) {
+            self.apply_round(Arc::clone(&entry), ready);
+        }
+        Ok(Response::new(pb::DetachAgentResponse {}))
     }
 }

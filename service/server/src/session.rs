@@ -29,6 +29,8 @@ pub struct SessionInfo {
     last_used_ms: AtomicU64,
     /// Step calls completed.
     pub steps: AtomicU64,
+    /// Barrier settings of agent-view rounds.
+    pub barrier: crate::agents::Barrier,
 }
 
 impl SessionInfo {
@@ -156,7 +158,7 @@ impl SessionState {
     pub fn step(&mut self, actions: Option<&pb::Tensor>) -> Result<pb::StepResponse, ServiceError> {
         let (a, u) = self.dims();
         let t = self.batch.template();
-        let (od, ad, dt) = (t.obs_dim() as u64, t.act_dim() as u64, t.cfg.dt);
+        let ad = t.act_dim() as u64;
         let tensor = actions.ok_or_else(|| {
             ServiceError::invalid(
                 "actions",
@@ -189,6 +191,27 @@ impl SessionState {
         for (dst, src) in self.actions.iter_mut().zip(tensor.data.chunks_exact(4)) {
             *dst = f32::from_le_bytes([src[0], src[1], src[2], src[3]]);
         }
+        self.advance()
+    }
+
+    /// Steps every arena with `[A, U, D]` actions already checked for shape (the values are
+    /// checked by the simulator: NaN or infinity is INVALID_ARGUMENT).
+    pub fn step_values(&mut self, actions: &[f32]) -> Result<pb::StepResponse, ServiceError> {
+        if actions.len() != self.actions.len() {
+            return Err(ServiceError::Internal(format!(
+                "{} action values for {} slots",
+                actions.len(),
+                self.actions.len()
+            )));
+        }
+        self.actions.copy_from_slice(actions);
+        self.advance()
+    }
+
+    fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
+        let (a, u) = self.dims();
+        let t = self.batch.template();
+        let (od, dt) = (t.obs_dim() as u64, t.cfg.dt);
         self.batch.step(&self.actions, self.out.outputs())?;
         self.step_index += 1;
 
@@ -230,6 +253,7 @@ pub fn new_info(id: String, preset: String, spec: pb::EnvSpec) -> SessionInfo {
         created: Instant::now(),
         last_used_ms: AtomicU64::new(0),
         steps: AtomicU64::new(0),
+        barrier: crate::agents::Barrier::default(),
     }
 }
 

@@ -67,6 +67,19 @@ def train_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--framework", choices=["sb3", "torchrl"], default=None)
     p.add_argument("--mappo", action="store_true", help="torchrl: centralized critic (MAPPO)")
+    p.add_argument(
+        "--independent",
+        action="store_true",
+        help="sb3: one PPO learner per UAV index, each in its own process, all driving the "
+        "same arenas through agent views (the paper's set-up), instead of one shared policy",
+    )
+    p.add_argument(
+        "--on-missing",
+        choices=["fail", "hover"],
+        default="fail",
+        help="--independent: when a learner vanishes, the others stop with an error (fail) or "
+        "go on with its UAV hovering (hover)",
+    )
     p.add_argument("--stream", action="store_true", help="step over StepStream")
     p.add_argument(
         "--failover",
@@ -102,8 +115,9 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
     )
     framework = args.framework or "sb3"
     name = scenario.preset or "custom"
+    kind = f"{framework}-independent" if args.independent else framework
     return RunConfig(
-        out=args.out or Path("runs") / f"{framework}-{args.preset}-{name}",
+        out=args.out or Path("runs") / f"{kind}-{args.preset}-{name}",
         preset=preset.name,
         framework=framework,
         scenario=scenario,
@@ -116,6 +130,8 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         mappo=args.mappo,
         stream=args.stream,
         failover=args.failover,
+        independent=args.independent,
+        on_missing=args.on_missing,
         threads=1 if args.threads is None else args.threads,
         resume=args.resume,
         progress=not args.no_progress,
@@ -133,7 +149,11 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         f"-> {cfg.out}",
         file=sys.stderr,
     )
-    if cfg.framework == "torchrl":
+    if cfg.independent:
+        if cfg.framework != "sb3":
+            raise SystemExit("--independent trains with sb3")
+        from .independent import train
+    elif cfg.framework == "torchrl":
         from .torchrl_train import train
     else:
         from .sb3_train import train

@@ -71,11 +71,45 @@ class TorchRLController:
         return out.numpy().astype(np.float32)
 
 
+class IndependentController:
+    """The per-UAV PPO models of an independent run (``independent.json``): UAV slot k acts
+    with learner k's model on its own observation."""
+
+    uses_state = False
+
+    def __init__(self, manifest: Path, name: str = "ppo-independent") -> None:
+        import json
+
+        self.name = name
+        self.path = manifest
+        spec = json.loads(manifest.read_text())
+        self.controllers = [Sb3Controller(manifest.parent / m) for m in spec["models"]]
+
+    def bind(self, client: VectorClient) -> None:
+        if len(self.controllers) != client.uavs_per_arena:
+            raise ValueError(
+                f"{self.path} holds {len(self.controllers)} learners, the scenario has "
+                f"{client.uavs_per_arena} UAVs per arena"
+            )
+        for c in self.controllers:
+            c.bind(client)
+
+    def act(self, obs: np.ndarray, active: np.ndarray, client: VectorClient) -> np.ndarray:
+        columns = [
+            c.act(obs[:, k : k + 1], active[:, k : k + 1], client)
+            for k, c in enumerate(self.controllers)
+        ]
+        return np.concatenate(columns, axis=1)
+
+
 def load_controller(path: Path, name: str | None = None):
-    """The controller for a saved model: ``.zip`` → SB3, ``.pt`` → TorchRL."""
+    """The controller for a saved model: ``.zip`` → SB3, ``.pt`` → TorchRL, an independent
+    run's ``independent.json`` → one SB3 model per UAV."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no model at {path}")
+    if path.suffix == ".json":
+        return IndependentController(path, name or "ppo-independent")
     if path.suffix == ".pt":
         return TorchRLController(path, name or "ppo-torchrl")
     return Sb3Controller(path, name or "ppo")

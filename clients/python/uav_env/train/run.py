@@ -34,6 +34,10 @@ class RunConfig:
     mappo: bool = False
     stream: bool = False
     failover: bool = False
+    independent: bool = False
+    """One PPO learner per UAV index, each in its own process (agent views), not one shared."""
+    on_missing: str = "fail"
+    """Independent learners: what the others do when one is missing ("fail" or "hover")."""
     threads: int = 1
     resume: bool = False
     progress: bool = True

@@ -10,12 +10,21 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
+class MissingAgentPolicy(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    MISSING_AGENT_POLICY_UNSPECIFIED: _ClassVar[MissingAgentPolicy]
+    MISSING_AGENT_POLICY_FAIL: _ClassVar[MissingAgentPolicy]
+    MISSING_AGENT_POLICY_HOVER: _ClassVar[MissingAgentPolicy]
+
 class CollisionKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     COLLISION_KIND_UNSPECIFIED: _ClassVar[CollisionKind]
     COLLISION_KIND_UAV: _ClassVar[CollisionKind]
     COLLISION_KIND_OBSTACLE: _ClassVar[CollisionKind]
     COLLISION_KIND_WALL: _ClassVar[CollisionKind]
+MISSING_AGENT_POLICY_UNSPECIFIED: MissingAgentPolicy
+MISSING_AGENT_POLICY_FAIL: MissingAgentPolicy
+MISSING_AGENT_POLICY_HOVER: MissingAgentPolicy
 COLLISION_KIND_UNSPECIFIED: CollisionKind
 COLLISION_KIND_UAV: CollisionKind
 COLLISION_KIND_OBSTACLE: CollisionKind
@@ -68,20 +77,30 @@ class PresetInfo(_message.Message):
     def __init__(self, name: _Optional[str] = ..., description: _Optional[str] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
-    __slots__ = ("preset", "config_json", "num_arenas", "seed", "autoreset_mode", "agent_done_mode")
+    __slots__ = ("preset", "config_json", "num_arenas", "seed", "autoreset_mode", "agent_done_mode", "agent_barrier")
     PRESET_FIELD_NUMBER: _ClassVar[int]
     CONFIG_JSON_FIELD_NUMBER: _ClassVar[int]
     NUM_ARENAS_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     AUTORESET_MODE_FIELD_NUMBER: _ClassVar[int]
     AGENT_DONE_MODE_FIELD_NUMBER: _ClassVar[int]
+    AGENT_BARRIER_FIELD_NUMBER: _ClassVar[int]
     preset: str
     config_json: str
     num_arenas: int
     seed: int
     autoreset_mode: _spec_pb2.AutoresetMode
     agent_done_mode: _spec_pb2.AgentDoneMode
-    def __init__(self, preset: _Optional[str] = ..., config_json: _Optional[str] = ..., num_arenas: _Optional[int] = ..., seed: _Optional[int] = ..., autoreset_mode: _Optional[_Union[_spec_pb2.AutoresetMode, str]] = ..., agent_done_mode: _Optional[_Union[_spec_pb2.AgentDoneMode, str]] = ...) -> None: ...
+    agent_barrier: AgentBarrier
+    def __init__(self, preset: _Optional[str] = ..., config_json: _Optional[str] = ..., num_arenas: _Optional[int] = ..., seed: _Optional[int] = ..., autoreset_mode: _Optional[_Union[_spec_pb2.AutoresetMode, str]] = ..., agent_done_mode: _Optional[_Union[_spec_pb2.AgentDoneMode, str]] = ..., agent_barrier: _Optional[_Union[AgentBarrier, _Mapping]] = ...) -> None: ...
+
+class AgentBarrier(_message.Message):
+    __slots__ = ("timeout_ms", "on_missing")
+    TIMEOUT_MS_FIELD_NUMBER: _ClassVar[int]
+    ON_MISSING_FIELD_NUMBER: _ClassVar[int]
+    timeout_ms: int
+    on_missing: MissingAgentPolicy
+    def __init__(self, timeout_ms: _Optional[int] = ..., on_missing: _Optional[_Union[MissingAgentPolicy, str]] = ...) -> None: ...
 
 class CreateSessionResponse(_message.Message):
     __slots__ = ("session_id", "spec")
@@ -324,3 +343,83 @@ class SessionInfo(_message.Message):
     last_used_unix_ms: int
     steps: int
     def __init__(self, session_id: _Optional[str] = ..., num_arenas: _Optional[int] = ..., uavs_per_arena: _Optional[int] = ..., preset: _Optional[str] = ..., created_unix_ms: _Optional[int] = ..., last_used_unix_ms: _Optional[int] = ..., steps: _Optional[int] = ...) -> None: ...
+
+class AttachAgentRequest(_message.Message):
+    __slots__ = ("session_id", "uav")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    UAV_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    uav: int
+    def __init__(self, session_id: _Optional[str] = ..., uav: _Optional[int] = ...) -> None: ...
+
+class AttachAgentResponse(_message.Message):
+    __slots__ = ("attachment_id", "spec")
+    ATTACHMENT_ID_FIELD_NUMBER: _ClassVar[int]
+    SPEC_FIELD_NUMBER: _ClassVar[int]
+    attachment_id: str
+    spec: _spec_pb2.EnvSpec
+    def __init__(self, attachment_id: _Optional[str] = ..., spec: _Optional[_Union[_spec_pb2.EnvSpec, _Mapping]] = ...) -> None: ...
+
+class AgentResetRequest(_message.Message):
+    __slots__ = ("session_id", "attachment_id")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    ATTACHMENT_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    attachment_id: str
+    def __init__(self, session_id: _Optional[str] = ..., attachment_id: _Optional[str] = ...) -> None: ...
+
+class AgentResetResponse(_message.Message):
+    __slots__ = ("observations", "active", "step_index")
+    OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
+    ACTIVE_FIELD_NUMBER: _ClassVar[int]
+    STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
+    observations: _tensor_pb2.Tensor
+    active: _tensor_pb2.Tensor
+    step_index: int
+    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., step_index: _Optional[int] = ...) -> None: ...
+
+class AgentStepRequest(_message.Message):
+    __slots__ = ("session_id", "attachment_id", "actions")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    ATTACHMENT_ID_FIELD_NUMBER: _ClassVar[int]
+    ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    attachment_id: str
+    actions: _tensor_pb2.Tensor
+    def __init__(self, session_id: _Optional[str] = ..., attachment_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
+
+class AgentStepResponse(_message.Message):
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "episode_start", "arena_done", "episode_ends", "step_index", "hovered_uavs")
+    OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
+    REWARDS_FIELD_NUMBER: _ClassVar[int]
+    TERMINATED_FIELD_NUMBER: _ClassVar[int]
+    TRUNCATED_FIELD_NUMBER: _ClassVar[int]
+    ACTIVE_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_START_FIELD_NUMBER: _ClassVar[int]
+    ARENA_DONE_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_ENDS_FIELD_NUMBER: _ClassVar[int]
+    STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
+    HOVERED_UAVS_FIELD_NUMBER: _ClassVar[int]
+    observations: _tensor_pb2.Tensor
+    rewards: _tensor_pb2.Tensor
+    terminated: _tensor_pb2.Tensor
+    truncated: _tensor_pb2.Tensor
+    active: _tensor_pb2.Tensor
+    episode_start: _tensor_pb2.Tensor
+    arena_done: _tensor_pb2.Tensor
+    episode_ends: _containers.RepeatedCompositeFieldContainer[EpisodeEnd]
+    step_index: int
+    hovered_uavs: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., hovered_uavs: _Optional[_Iterable[int]] = ...) -> None: ...
+
+class DetachAgentRequest(_message.Message):
+    __slots__ = ("session_id", "attachment_id")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    ATTACHMENT_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    attachment_id: str
+    def __init__(self, session_id: _Optional[str] = ..., attachment_id: _Optional[str] = ...) -> None: ...
+
+class DetachAgentResponse(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...

@@ -113,6 +113,26 @@ class UavEnvStub:
                 request_serializer=uav__env_dot_v1_dot_uav__env__pb2.ListSessionsRequest.SerializeToString,
                 response_deserializer=uav__env_dot_v1_dot_uav__env__pb2.ListSessionsResponse.FromString,
                 _registered_method=True)
+        self.AttachAgent = channel.unary_unary(
+                '/uav_env.v1.UavEnv/AttachAgent',
+                request_serializer=uav__env_dot_v1_dot_uav__env__pb2.AttachAgentRequest.SerializeToString,
+                response_deserializer=uav__env_dot_v1_dot_uav__env__pb2.AttachAgentResponse.FromString,
+                _registered_method=True)
+        self.AgentReset = channel.unary_unary(
+                '/uav_env.v1.UavEnv/AgentReset',
+                request_serializer=uav__env_dot_v1_dot_uav__env__pb2.AgentResetRequest.SerializeToString,
+                response_deserializer=uav__env_dot_v1_dot_uav__env__pb2.AgentResetResponse.FromString,
+                _registered_method=True)
+        self.AgentStep = channel.unary_unary(
+                '/uav_env.v1.UavEnv/AgentStep',
+                request_serializer=uav__env_dot_v1_dot_uav__env__pb2.AgentStepRequest.SerializeToString,
+                response_deserializer=uav__env_dot_v1_dot_uav__env__pb2.AgentStepResponse.FromString,
+                _registered_method=True)
+        self.DetachAgent = channel.unary_unary(
+                '/uav_env.v1.UavEnv/DetachAgent',
+                request_serializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentRequest.SerializeToString,
+                response_deserializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentResponse.FromString,
+                _registered_method=True)
 
 
 class UavEnvServicer:
@@ -225,6 +245,46 @@ class UavEnvServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def AttachAgent(self, request, context):
+        """Agent views (since protocol_minor 1, capability "agent_view"): several
+        independent learners drive one session together, each the UAV slot it
+        attached to, in every arena. A learner attaches to its UAV index, then
+        calls AgentReset and AgentStep with only its own UAV's actions [A, D].
+        The session resets or steps once every UAV slot's learner has sent its
+        call for that round (a barrier), and each gets its own UAV's slice of the
+        result. Slots nobody has attached to yet are waited for too, so learners
+        that start at different times meet in their first round; detached slots
+        are not, and hover. See AgentBarrier for what happens when a learner is
+        missing at the deadline.
+        While a session has attachments, plain Reset and Step on it are
+        FAILED_PRECONDITION.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def AgentReset(self, request, context):
+        """One learner's part of a barrier Reset of every arena.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def AgentStep(self, request, context):
+        """One learner's part of a barrier Step.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def DetachAgent(self, request, context):
+        """Ends an attachment. Idempotent. Rounds no longer wait for that UAV; it
+        hovers (zero action) until a learner attaches to it again.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_UavEnvServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -272,6 +332,26 @@ def add_UavEnvServicer_to_server(servicer, server):
                     servicer.ListSessions,
                     request_deserializer=uav__env_dot_v1_dot_uav__env__pb2.ListSessionsRequest.FromString,
                     response_serializer=uav__env_dot_v1_dot_uav__env__pb2.ListSessionsResponse.SerializeToString,
+            ),
+            'AttachAgent': grpc.unary_unary_rpc_method_handler(
+                    servicer.AttachAgent,
+                    request_deserializer=uav__env_dot_v1_dot_uav__env__pb2.AttachAgentRequest.FromString,
+                    response_serializer=uav__env_dot_v1_dot_uav__env__pb2.AttachAgentResponse.SerializeToString,
+            ),
+            'AgentReset': grpc.unary_unary_rpc_method_handler(
+                    servicer.AgentReset,
+                    request_deserializer=uav__env_dot_v1_dot_uav__env__pb2.AgentResetRequest.FromString,
+                    response_serializer=uav__env_dot_v1_dot_uav__env__pb2.AgentResetResponse.SerializeToString,
+            ),
+            'AgentStep': grpc.unary_unary_rpc_method_handler(
+                    servicer.AgentStep,
+                    request_deserializer=uav__env_dot_v1_dot_uav__env__pb2.AgentStepRequest.FromString,
+                    response_serializer=uav__env_dot_v1_dot_uav__env__pb2.AgentStepResponse.SerializeToString,
+            ),
+            'DetachAgent': grpc.unary_unary_rpc_method_handler(
+                    servicer.DetachAgent,
+                    request_deserializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentRequest.FromString,
+                    response_serializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -551,6 +631,114 @@ class UavEnv:
             '/uav_env.v1.UavEnv/ListSessions',
             uav__env_dot_v1_dot_uav__env__pb2.ListSessionsRequest.SerializeToString,
             uav__env_dot_v1_dot_uav__env__pb2.ListSessionsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def AttachAgent(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/uav_env.v1.UavEnv/AttachAgent',
+            uav__env_dot_v1_dot_uav__env__pb2.AttachAgentRequest.SerializeToString,
+            uav__env_dot_v1_dot_uav__env__pb2.AttachAgentResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def AgentReset(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/uav_env.v1.UavEnv/AgentReset',
+            uav__env_dot_v1_dot_uav__env__pb2.AgentResetRequest.SerializeToString,
+            uav__env_dot_v1_dot_uav__env__pb2.AgentResetResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def AgentStep(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/uav_env.v1.UavEnv/AgentStep',
+            uav__env_dot_v1_dot_uav__env__pb2.AgentStepRequest.SerializeToString,
+            uav__env_dot_v1_dot_uav__env__pb2.AgentStepResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def DetachAgent(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/uav_env.v1.UavEnv/DetachAgent',
+            uav__env_dot_v1_dot_uav__env__pb2.DetachAgentRequest.SerializeToString,
+            uav__env_dot_v1_dot_uav__env__pb2.DetachAgentResponse.FromString,
             options,
             channel_credentials,
             insecure,
