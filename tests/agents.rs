@@ -512,3 +512,29 @@ async fn a_learner_that_detaches_releases_the_round_it_was_holding_up() {
     assert_eq!(r.hovered_uavs, vec![1]);
     assert_eq!(r.step_index, 1);
 }
+
+#[tokio::test]
+async fn a_stopping_server_releases_learners_waiting_in_a_round() {
+    let mut h = start(&[]).await;
+    // A 10-minute deadline: only the shutdown can end this round early.
+    let (id, _) = session(
+        &mut h.client,
+        pair(1, barrier(600_000, pb::MissingAgentPolicy::Fail)),
+    )
+    .await;
+    let token = attach(&mut h.client, &id, 0).await;
+    let mut c = connect(h.server.addr()).await;
+    let waiting = tokio::spawn(async move { c.agent_reset(agent_reset(&id, &token)).await });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let status = std::process::Command::new("kill")
+        .args(["-TERM", &h.server.pid().to_string()])
+        .status()
+        .expect("kill");
+    assert!(status.success());
+    let r = tokio::time::timeout(Duration::from_secs(30), waiting)
+        .await
+        .expect("released long before the round's deadline")
+        .expect("join");
+    let s = r.expect_err("the round cannot complete");
+    assert_eq!(s.code(), Code::Unavailable, "{}", s.message());
+}

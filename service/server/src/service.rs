@@ -164,10 +164,15 @@ impl UavEnvService {
         if let Some(ready) = ticket.ready.take() {
             self.apply_round(Arc::clone(&entry), ready);
         }
-        let outcome = entry
-            .agents
-            .wait(ticket, |ready| self.apply_round(Arc::clone(&entry), ready))
-            .await?;
+        // A round may wait up to its deadline (minutes, for training): a stopping server does
+        // not wait that long for it, the learners get UNAVAILABLE instead.
+        let mut shutdown = self.shutdown.clone();
+        let outcome = tokio::select! {
+            r = entry
+                .agents
+                .wait(ticket, |ready| self.apply_round(Arc::clone(&entry), ready)) => r?,
+            _ = crate::stopped(&mut shutdown) => return Err(ServiceError::ShuttingDown),
+        };
         Ok((uav, outcome))
     }
 }
