@@ -197,3 +197,26 @@ def test_t_quantiles_and_mean_intervals():
     # No collision in n episodes: the rule of three bounds the rate by 3/n.
     e = mean_interval(np.zeros(60), counts=True)
     assert (e.value, e.low, e.high) == (0.0, 0.0, 0.05)
+
+
+def test_torchrl_ippo_trains_resumes_and_evaluates(address, tmp_path, capsys):
+    pytest.importorskip("torchrl")
+    out = tmp_path / "ippo"
+    base = ["--framework", "torchrl", *TINY, "--server", address, "--out", str(out),
+            "--no-progress", "--checkpoint-every", str(ROLLOUT)]  # fmt: skip
+    assert train_main([*base, "--timesteps", str(2 * ROLLOUT)]) == 0
+    assert sorted(p.name for p in (out / "checkpoints").glob("*.pt")) == [
+        f"model_{ROLLOUT}_steps.pt",
+        f"model_{2 * ROLLOUT}_steps.pt",
+    ]
+    tags = _tb_tags(out)
+    assert {"train/loss_objective", "train/explained_variance", "episode/success_rate"} <= tags
+    # Resume to a larger budget: it continues from the last checkpoint's step count.
+    assert train_main(["--resume", "--out", str(out), "--timesteps", str(3 * ROLLOUT),
+                       "--no-progress"]) == 0  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resumed_from"] == 2 * ROLLOUT and summary["agent_steps"] == 3 * ROLLOUT
+    capsys.readouterr()
+    assert eval_main(["--model", str(out / "final_model.pt"), "--episodes", "2", "--arenas", "2",
+                      "--server", address, "--no-plot"]) == 0  # fmt: skip
+    assert "ppo-torchrl" in capsys.readouterr().out

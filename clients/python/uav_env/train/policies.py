@@ -67,7 +67,7 @@ class TorchRLController:
         import torch
 
         with torch.no_grad():
-            out = self.actor(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+            out = self.actor(torch.from_numpy(np.array(obs, dtype=np.float32)))
         return out.numpy().astype(np.float32)
 
 

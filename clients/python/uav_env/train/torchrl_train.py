@@ -162,6 +162,9 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             entropy_coeff=h["ent_coef"],
             critic_coeff=h["vf_coef"],
             normalize_advantage=True,
+            # Advantages are [A, T, U, 1]: normalize each UAV's separately, as TorchRL's
+            # multi-agent tutorials do.
+            normalize_advantage_exclude_dims=(-2,),
         )
         loss.set_keys(
             reward=(GROUP, "reward"),
@@ -266,11 +269,12 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                         update += 1
                         for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
                             if key in values.keys():
-                                logs.setdefault(key, []).append(float(values[key]))
+                                logs.setdefault(key, []).append(float(values[key].detach()))
                 collector.update_policy_weights_()
                 done_steps += data.numel() * u
                 value = data[GROUP, "state_value"]
-                target = data[GROUP, "value_target"]
+                # GAE writes its targets where its tensor_keys say (the root in torchrl 0.15).
+                target = data.get(loss.value_estimator.tensor_keys.value_target)
                 explained = 1 - float((target - value).var() / target.var().clamp_min(1e-8))
                 for key, vals in logs.items():
                     writer.add_scalar(f"train/{key}", sum(vals) / len(vals), done_steps)
