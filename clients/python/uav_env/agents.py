@@ -32,7 +32,7 @@ from . import tensors
 from ._proto import spec_pb2, tensor_pb2, uav_env_pb2
 from .connection import Connection
 from .spaces import action_space, observation_space
-from .vector import EpisodeEnd, metrics_to_dict
+from .vector import EpisodeEnd, episode_end
 
 ON_MISSING = {
     "fail": uav_env_pb2.MISSING_AGENT_POLICY_FAIL,
@@ -154,17 +154,7 @@ class AgentView:
             active=tensors.decode_bool(r.active),
             episode_start=tensors.decode_bool(r.episode_start),
             arena_done=tensors.decode_bool(r.arena_done),
-            episode_ends=[
-                EpisodeEnd(
-                    arena=e.arena,
-                    uav=e.uav,
-                    terminated=e.terminated,
-                    truncated=e.truncated,
-                    final_observation=tensors.decode(e.final_observation),
-                    metrics=metrics_to_dict(e.metrics),
-                )
-                for e in r.episode_ends
-            ],
+            episode_ends=[episode_end(e) for e in r.episode_ends],
             hovered=tuple(r.hovered_uavs),
             step_index=int(r.step_index),
         )

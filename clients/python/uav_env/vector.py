@@ -190,6 +190,18 @@ def metrics_to_dict(metrics: uav_env_pb2.EpisodeMetrics) -> dict[str, Any]:
     return out
 
 
+def episode_end(e: uav_env_pb2.EpisodeEnd, arena_offset: int = 0) -> EpisodeEnd:
+    """An `EpisodeEnd` of the wire, its arena index shifted by `arena_offset`."""
+    return EpisodeEnd(
+        arena=e.arena + arena_offset,
+        uav=e.uav,
+        terminated=e.terminated,
+        truncated=e.truncated,
+        final_observation=tensors.decode(e.final_observation),
+        metrics=metrics_to_dict(e.metrics),
+    )
+
+
 @dataclass
 class _Part:
     """The share of the batch held by one server: global arenas [offset, offset + count)."""
@@ -622,17 +634,7 @@ class VectorClient:
             truncated.append(tensors.decode_bool(r.truncated))
             start.append(tensors.decode_bool(r.episode_start))
             arena_done.append(tensors.decode_bool(r.arena_done))
-            ends.extend(
-                EpisodeEnd(
-                    arena=e.arena + part.offset,
-                    uav=e.uav,
-                    terminated=e.terminated,
-                    truncated=e.truncated,
-                    final_observation=tensors.decode(e.final_observation),
-                    metrics=metrics_to_dict(e.metrics),
-                )
-                for e in r.episode_ends
-            )
+            ends.extend(episode_end(e, part.offset) for e in r.episode_ends)
         return StepResult(
             obs=_concat(obs),
             reward=_concat(reward),

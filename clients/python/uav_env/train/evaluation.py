@@ -35,6 +35,7 @@ import numpy as np
 from ..vector import VectorClient
 from .baselines import Controller, PotentialFieldController, StraightController
 from .orca import OrcaController
+from .run import json_safe
 from .scenario import SCENARIO_FILE, Scenario, load_resolved, parse_scenario
 
 #: Base seed of evaluation episodes (episode k: seed + k), away from training's small seeds.
@@ -433,7 +434,7 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         if args.sweep:
             written.append(plots.sweep(report["sweep"], plot_dir / "sweep.png"))
         (plot_dir / "eval.md").write_text(format_table(rows, markdown=True) + "\n")
-        (plot_dir / "eval.json").write_text(json.dumps(_json_safe(report), indent=2) + "\n")
+        (plot_dir / "eval.json").write_text(json.dumps(json_safe(report), indent=2) + "\n")
         written += [plot_dir / "eval.md", plot_dir / "eval.json"]
         print("wrote " + ", ".join(str(p) for p in written if p is not None), file=sys.stderr)
     return 0
@@ -478,13 +479,3 @@ def run_sweep(
                     file=sys.stderr,
                 )
     return rows
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    return value

@@ -75,13 +75,14 @@ class RunConfig:
         return cls.from_dict(json.loads((run_dir / TRAIN_CONFIG).read_text()))
 
 
-def _finite(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
+    """`value` with NaN and infinities replaced by None (JSON has neither), recursively."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_finite(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -112,7 +113,7 @@ def write_summary(
         "final_metrics": final,
         "history": history,
     }
-    (cfg.out / SUMMARY).write_text(json.dumps(_finite(summary), indent=2) + "\n")
+    (cfg.out / SUMMARY).write_text(json.dumps(json_safe(summary), indent=2) + "\n")
     return summary
 
 
