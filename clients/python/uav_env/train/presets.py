@@ -71,6 +71,17 @@ class TrainPreset:
         return out
 
 
+#: The shaped reward as `fast` and `quick` train on it. Over the shaped preset's defaults, a
+#: collision costs 50 (not 10) and every step 0.05 (not 0.01): with the progress term paying
+#: ~5 per metre, a UAV that crashed near its target had kept most of an episode's reward, and
+#: one that hovered lost almost nothing. Measured on paper-crossing (1M agent steps, seed 0,
+#: 100 evaluation episodes): the defaults 94.0% success / 0.13 collisions per episode, -50
+#: alone 95.5% / 0.05, both 95.8% / 0.02 (BENCHMARKS.md, "Training").
+FAST_REWARD: dict[str, Any] = {
+    "reward": {"preset": "shaped", "collision_penalty": 50.0, "time_penalty": 0.05}
+}
+
+
 def _with(**changes: Any) -> dict[str, Any]:
     return {**PAPER_HPARAMS, **changes}
 
@@ -97,8 +108,9 @@ PRESETS: dict[str, TrainPreset] = {
         ),
         TrainPreset(
             name="fast",
-            description="Ours: the shaped reward, 32 arenas (128 UAV slots), large batches, "
-            "lr 3e-4 decaying, observation and reward normalization, 1M agent steps.",
+            description="Ours: the shaped reward with a -50 collision penalty and a -0.05 "
+            "step cost, 32 arenas (128 UAV slots), large batches, lr 3e-4 decaying, "
+            "observation and reward normalization, 1M agent steps.",
             timesteps=1_000_000,
             arenas=32,
             hparams=_with(
@@ -114,7 +126,7 @@ PRESETS: dict[str, TrainPreset] = {
                 normalize_obs=True,
                 normalize_reward=True,
             ),
-            scenario_overrides={"reward": {"preset": "shaped"}},
+            scenario_overrides=FAST_REWARD,
         ),
         TrainPreset(
             name="quick",
@@ -133,7 +145,7 @@ PRESETS: dict[str, TrainPreset] = {
                 normalize_obs=True,
                 normalize_reward=True,
             ),
-            scenario_overrides={"reward": {"preset": "shaped"}},
+            scenario_overrides=FAST_REWARD,
         ),
     )
 }
