@@ -1,4 +1,4 @@
-"""Training presets: the paper's PPO set-ups, our tuned one, and a tiny one for the quickstart.
+"""Training presets: the paper's PPO set-ups, our tuned one, and a smoke-sized one.
 
 A preset is a scenario patch, a number of arenas, a step budget and one flat dict of
 hyperparameters; ``--hparams '{"learning_rate": 1e-4}'`` overrides any of them. Step budgets and
@@ -130,8 +130,9 @@ PRESETS: dict[str, TrainPreset] = {
         ),
         TrainPreset(
             name="quick",
-            description="A few minutes on 2 cores for the quickstart: `fast` on a 150k-step "
-            "budget.",
+            description="Smoke-sized: `fast`'s reward on a 150k-step budget, for trying the "
+            "commands and for tests. It learns nothing useful on paper-crossing (success "
+            "stays at 0 for the first ~450k agent steps of `fast`).",
             timesteps=150_000,
             arenas=16,
             hparams=_with(
