@@ -73,6 +73,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod agent;
 pub mod client;
 pub mod error;
 pub mod local_server;
@@ -81,6 +82,7 @@ pub mod session;
 pub mod sharded;
 pub mod stream;
 
+pub use agent::AgentView;
 pub use client::{BearerToken, Client, ClientOptions, RawClient, SessionOptions};
 pub use error::{ClientError, Result};
 pub use local_server::{LocalServer, LocalServerOptions};

@@ -315,3 +315,46 @@ async fn every_ended_episode_is_reported_with_metrics() -> TestResult {
     session.close().await?;
     Ok(())
 }
+
+#[tokio::test]
+async fn agent_views_step_a_shared_session_together() -> TestResult {
+    let (_server, client) = connect().await?;
+    let session = client
+        .create_session(SessionOptions {
+            done_mode: AgentDoneMode::Respawn,
+            ..options(2, 3)
+        })
+        .await?;
+    let mut views = Vec::new();
+    for uav in 0..session.uavs_per_arena() as u32 {
+        views.push(uav_env_client::AgentView::attach(&client, session.id(), uav).await?);
+    }
+    let resets = futures::future::join_all(views.iter().map(|v| v.reset())).await;
+    for (k, r) in resets.into_iter().enumerate() {
+        let r = r?;
+        assert_eq!(
+            r.observations.map(|t| t.shape),
+            Some(vec![2, session.obs_dim() as u64]),
+            "uav {k}"
+        );
+    }
+    let zeros = vec![0.0; 2 * session.act_dim()];
+    let steps = futures::future::join_all(views.iter().map(|v| v.step(&zeros))).await;
+    for r in steps {
+        let r = r?;
+        assert_eq!(r.step_index, 1);
+        assert!(r.hovered_uavs.is_empty());
+    }
+    // A wrong action length is the server's INVALID_ARGUMENT, naming the shape.
+    match views[0].step(&[0.0; 3]).await {
+        Err(ClientError::Status { code, message, .. }) => {
+            assert_eq!(code, Code::InvalidArgument);
+            assert!(message.contains("actions.shape"), "{message}");
+        }
+        other => panic!("expected INVALID_ARGUMENT, got {other:?}"),
+    }
+    for v in &views {
+        v.detach().await?;
+    }
+    Ok(())
+}

@@ -264,7 +264,11 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                         )
                         optim.zero_grad()
                         total.backward()
-                        nn.utils.clip_grad_norm_(loss.parameters(), h["max_grad_norm"])
+                        # Clip the actor's and the critic's gradients separately: the
+                        # critic's loss is on the scale of the returns (tens here), and one
+                        # joint norm would let it shrink every policy step to nothing.
+                        nn.utils.clip_grad_norm_(actor_net.parameters(), h["max_grad_norm"])
+                        nn.utils.clip_grad_norm_(critic_net.parameters(), h["max_grad_norm"])
                         optim.step()
                         update += 1
                         for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
