@@ -103,10 +103,15 @@ impl UavEnvService {
         let r = self
             .on_entry(&entry, move |s| s.step(req.actions.as_ref()))
             .await?;
+        self.count_step(&entry, started);
+        Ok(r)
+    }
+
+    /// Counts a completed step of `entry` (session statistics and metrics).
+    fn count_step(&self, entry: &Entry, started: std::time::Instant) {
         entry.info.steps.fetch_add(1, Ordering::Relaxed);
         self.metrics
             .step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
-        Ok(r)
     }
 
     /// Applies a complete agent round to the session, on a task of its own (so that no
@@ -137,9 +142,7 @@ impl UavEnvService {
                 let r = self
                     .on_entry(entry, move |s| s.step_values(&actions))
                     .await?;
-                entry.info.steps.fetch_add(1, Ordering::Relaxed);
-                self.metrics
-                    .step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
+                self.count_step(entry, started);
                 Ok(Outcome::Step(
                     Box::new(r),
                     std::mem::take(&mut round.hovered),
