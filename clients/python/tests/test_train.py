@@ -220,3 +220,21 @@ def test_torchrl_ippo_trains_resumes_and_evaluates(address, tmp_path, capsys):
     assert eval_main(["--model", str(out / "final_model.pt"), "--episodes", "2", "--arenas", "2",
                       "--server", address, "--no-plot"]) == 0  # fmt: skip
     assert "ppo-torchrl" in capsys.readouterr().out
+
+
+def test_return_scaler_divides_by_the_std_of_discounted_returns():
+    pytest.importorskip("torchrl")
+    from uav_env.train.torchrl_train import ReturnScaler
+
+    rng = np.random.default_rng(0)
+    scaler, gamma = ReturnScaler(0.9, (3, 2)), 0.9
+    returns, seen = np.zeros((3, 2)), []
+    for _ in range(200):
+        reward = rng.normal(5.0, 3.0, size=(3, 2))
+        done = rng.random((3, 2)) < 0.1
+        scaled = scaler(reward, done)
+        returns = returns * gamma + reward  # the same recursion, computed independently
+        seen.append(returns.copy())
+        returns[done] = 0.0
+        std = np.sqrt(np.var(np.concatenate(seen)))
+        np.testing.assert_allclose(scaled, np.clip(reward / std, -10, 10), rtol=2e-3)

@@ -14,11 +14,13 @@ model_<agent steps>_steps.pt`` (with the optimizer, for ``--resume``), ``tb/`` a
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -33,18 +35,47 @@ CHECKPOINT_RE = re.compile(r"model_(\d+)_steps\.pt$")
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
+class ReturnScaler:
+    """Divides rewards by the running standard deviation of the discounted return, as SB3's
+    `VecNormalize(norm_reward=True)` does (the `normalize_reward` hyperparameter): the critic
+    then regresses targets of order 1 whatever the reward's scale."""
+
+    def __init__(self, gamma: float, shape: tuple[int, ...], clip: float = 10.0) -> None:
+        self.gamma, self.clip = gamma, clip
+        self.returns = np.zeros(shape)
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
+        self.returns = self.returns * self.gamma + reward
+        batch = self.returns.ravel()
+        n, m, v = batch.size, float(batch.mean()), float(batch.var())
+        total = self.count + n
+        delta = m - self.mean
+        self.mean += delta * n / total
+        self.var = (self.var * self.count + v * n + delta**2 * self.count * n / total) / total
+        self.count = total
+        self.returns[done] = 0.0
+        scaled = reward / np.sqrt(self.var + 1e-8)
+        return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
+
+
 class _MetricsEnv(UavTorchRLEnv):
     """`UavTorchRLEnv` that also keeps the EpisodeMetrics of every UAV episode that ends
-    (the adapter puts only flags in the tensordict), for the TensorBoard curves."""
+    (the adapter puts only flags in the tensordict), for the TensorBoard curves, and scales
+    the rewards the learner sees with `scaler` when one is set."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.ended: list[dict[str, Any]] = []
+        self.scaler: ReturnScaler | None = None
         step = self.client.step
 
         def recording_step(actions):
             result = step(actions)
             self.ended.extend(e.metrics for e in result.episode_ends if e.metrics)
+            if self.scaler is not None:
+                done = result.terminated | result.truncated
+                result = dataclasses.replace(result, reward=self.scaler(result.reward, done))
             return result
 
         self.client.step = recording_step  # type: ignore[method-assign]
@@ -137,6 +168,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         cfg.save()
         save_resolved(env.client.spec.scenario_json, out)
         a, u = env.num_arenas, env.uavs_per_arena
+        if h["normalize_reward"]:
+            env.scaler = ReturnScaler(h["gamma"], (a, u))
         obs_dim, act_dim = env.client.obs_dim, env.client.act_dim
         actor_net, critic_net = _networks(obs_dim, act_dim, u, h, cfg.mappo)
         actor = ProbabilisticActor(
