@@ -59,6 +59,36 @@ class ReturnScaler:
         return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
 
 
+class ObsNormalizer:
+    """Running per-feature mean and variance of the observations, applied as (obs − mean) / std
+    clipped to ±10, as SB3's `VecNormalize(norm_obs=True)` (the `normalize_obs` hyperparameter).
+    The statistics are saved with the actor, which applies them at evaluation."""
+
+    def __init__(self, dim: int, clip: float = 10.0) -> None:
+        self.clip = clip
+        self.mean, self.var, self.count = np.zeros(dim), np.ones(dim), 1e-4
+
+    def update(self, obs: np.ndarray) -> None:
+        batch = obs.reshape(-1, self.mean.size)
+        n, m, v = len(batch), batch.mean(axis=0), batch.var(axis=0)
+        total = self.count + n
+        delta = m - self.mean
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + v * n + delta**2 * self.count * n / total) / total
+        self.count = total
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        out = (obs - self.mean) / np.sqrt(self.var + 1e-8)
+        return np.clip(out, -self.clip, self.clip).astype(np.float32)
+
+    def state(self) -> dict[str, Any]:
+        return {"mean": self.mean.tolist(), "var": self.var.tolist(), "count": self.count}
+
+    def load(self, state: dict[str, Any]) -> None:
+        self.mean, self.var = np.asarray(state["mean"]), np.asarray(state["var"])
+        self.count = float(state["count"])
+
+
 class _MetricsEnv(UavTorchRLEnv):
     """`UavTorchRLEnv` that also keeps the EpisodeMetrics of every UAV episode that ends
     (the adapter puts only flags in the tensordict), for the TensorBoard curves, and scales
@@ -68,7 +98,8 @@ class _MetricsEnv(UavTorchRLEnv):
         super().__init__(*args, **kwargs)
         self.ended: list[dict[str, Any]] = []
         self.scaler: ReturnScaler | None = None
-        step = self.client.step
+        self.normalizer: ObsNormalizer | None = None
+        step, reset = self.client.step, self.client.reset
 
         def recording_step(actions):
             result = step(actions)
@@ -76,7 +107,27 @@ class _MetricsEnv(UavTorchRLEnv):
             if self.scaler is not None:
                 done = result.terminated | result.truncated
                 result = dataclasses.replace(result, reward=self.scaler(result.reward, done))
+            if self.normalizer is not None:
+                norm = self.normalizer
+                norm.update(result.obs)
+                result = dataclasses.replace(
+                    result,
+                    obs=norm(result.obs),
+                    episode_ends=[
+                        dataclasses.replace(e, final_observation=norm(e.final_observation))
+                        for e in result.episode_ends
+                    ],
+                )
             return result
+
+        def normalized_reset(*args, **kwargs):
+            obs, active = reset(*args, **kwargs)
+            if self.normalizer is not None:
+                self.normalizer.update(obs)
+                obs = self.normalizer(obs)
+            return obs, active
+
+        self.client.reset = normalized_reset  # type: ignore[method-assign]
 
         self.client.step = recording_step  # type: ignore[method-assign]
 
@@ -103,13 +154,20 @@ def _networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: b
 
 
 class DeterministicActor(nn.Module):
-    """obs [..., U, O] → the policy's mean action tanh(loc) [..., U, D]."""
+    """obs [..., U, O] → the policy's mean action tanh(loc) [..., U, D], after the training
+    run's observation normalization when it had one."""
 
-    def __init__(self, net: nn.Module) -> None:
+    def __init__(self, net: nn.Module, obs_norm: dict[str, Any] | None = None) -> None:
         super().__init__()
         self.net = net
+        self.normalizer = None
+        if obs_norm is not None:
+            self.normalizer = ObsNormalizer(len(obs_norm["mean"]))
+            self.normalizer.load(obs_norm)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.normalizer is not None:
+            obs = torch.from_numpy(self.normalizer(obs.numpy()))
         loc, _ = self.net(obs)
         return torch.tanh(loc)
 
@@ -123,7 +181,7 @@ def load_actor(path: Path) -> tuple[DeterministicActor, dict[str, Any]]:
     )
     actor.load_state_dict(saved["actor"])
     actor.eval()
-    return DeterministicActor(actor), meta
+    return DeterministicActor(actor, saved.get("obs_norm")), meta
 
 
 def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
@@ -171,6 +229,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         if h["normalize_reward"]:
             env.scaler = ReturnScaler(h["gamma"], (a, u))
         obs_dim, act_dim = env.client.obs_dim, env.client.act_dim
+        if h["normalize_obs"]:
+            env.normalizer = ObsNormalizer(obs_dim)
         actor_net, critic_net = _networks(obs_dim, act_dim, u, h, cfg.mappo)
         actor = ProbabilisticActor(
             TensorDictModule(
@@ -222,6 +282,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             critic_net.load_state_dict(saved["critic"])
             if "optim" in saved:
                 optim.load_state_dict(saved["optim"])
+            if env.normalizer is not None and "obs_norm" in saved:
+                env.normalizer.load(saved["obs_norm"])
             done_steps = resumed_from = int(saved["agent_steps"])
 
         frames_per_batch = h["n_steps"] * a
@@ -252,6 +314,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 "critic": critic_net.state_dict(),
                 "agent_steps": done_steps,
             }
+            if env.normalizer is not None:
+                state["obs_norm"] = env.normalizer.state()
             if with_optim:
                 state["optim"] = optim.state_dict()
             torch.save(state, path)
