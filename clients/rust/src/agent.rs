@@ -19,11 +19,12 @@
 
 use uav_env_proto::v1::{
     AgentResetRequest, AgentResetResponse, AgentStepRequest, AgentStepResponse, AttachAgentRequest,
-    DetachAgentRequest, EnvSpec, Tensor,
+    DetachAgentRequest, EnvSpec,
 };
 
 use crate::client::Client;
 use crate::error::{ClientError, Result};
+use crate::output::f32_tensor_or_flat;
 
 /// One learner's attachment to UAV slot `uav` of a session.
 #[derive(Debug, Clone)]
@@ -110,17 +111,8 @@ impl AgentView {
     pub async fn step(&self, actions: &[f32]) -> Result<AgentStepResponse> {
         // As for Session::step, a wrong length goes to the server as a flat tensor, which
         // rejects it with its INVALID_ARGUMENT message naming the expected shape.
-        let (a, d) = (self.spec.num_arenas as u64, self.spec.act_dim as u64);
-        let shape = if actions.len() as u64 == a * d {
-            vec![a, d]
-        } else {
-            vec![actions.len() as u64]
-        };
-        let actions = Tensor {
-            dtype: uav_env_proto::v1::DType::DtypeFloat32 as i32,
-            shape,
-            data: actions.iter().flat_map(|v| v.to_le_bytes()).collect(),
-        };
+        let shape = [self.spec.num_arenas as u64, self.spec.act_dim as u64];
+        let actions = f32_tensor_or_flat(&shape, actions);
         let request = AgentStepRequest {
             session_id: self.session_id.clone(),
             attachment_id: self.attachment_id.clone(),

@@ -201,13 +201,19 @@ pub(crate) fn decode_step(shape: BatchShape, r: StepResponse) -> Result<StepOutp
 /// the single judge of request validity, rejects it with `INVALID_ARGUMENT`
 /// naming the expected shape.
 pub(crate) fn actions_tensor(shape: BatchShape, actions: &[f32]) -> Tensor {
-    let dims: Vec<u64> = if actions.len() == shape.action_len() {
-        shape.action_shape().to_vec()
+    f32_tensor_or_flat(&shape.action_shape(), actions)
+}
+
+/// `values` as a float32 tensor of `shape` when the lengths agree, else as a 1-D tensor (for
+/// the server to reject with a message naming the expected shape).
+pub(crate) fn f32_tensor_or_flat(shape: &[u64], values: &[f32]) -> Tensor {
+    let dims: Vec<u64> = if values.len() as u64 == shape.iter().product::<u64>() {
+        shape.to_vec()
     } else {
-        vec![actions.len() as u64]
+        vec![values.len() as u64]
     };
-    let mut data = Vec::with_capacity(actions.len() * 4);
-    for value in actions {
+    let mut data = Vec::with_capacity(values.len() * 4);
+    for value in values {
         data.extend_from_slice(&value.to_le_bytes());
     }
     Tensor {

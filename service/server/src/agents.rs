@@ -9,6 +9,7 @@
 //!
 //! The hub's lock is a `std::sync::Mutex` held only for bookkeeping, never across an await.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
@@ -193,6 +194,9 @@ pub struct AgentHub {
     uavs: usize,
     act_dim: usize,
     inner: Mutex<Inner>,
+    /// Attached learners, kept beside the slots (changed under the lock) so that plain Steps
+    /// check for attachments without taking it.
+    attached: AtomicUsize,
 }
 
 impl AgentHub {
@@ -213,6 +217,7 @@ impl AgentHub {
             uavs,
             act_dim,
             inner: Mutex::new(inner),
+            attached: AtomicUsize::new(0),
         }
     }
 
@@ -223,7 +228,7 @@ impl AgentHub {
 
     /// Whether any learner is attached (plain Reset and Step are then refused).
     pub fn attached(&self) -> bool {
-        self.lock().slots.iter().any(|s| s.token.is_some())
+        self.attached.load(Ordering::Relaxed) > 0
     }
 
     /// Attaches a learner to UAV slot `uav` and returns its token.
@@ -242,6 +247,7 @@ impl AgentHub {
             token: Some(token.clone()),
             awaited: true,
         };
+        self.attached.fetch_add(1, Ordering::Relaxed);
         Ok(token)
     }
 
@@ -267,6 +273,7 @@ impl AgentHub {
             token: None,
             awaited: false,
         };
+        self.attached.fetch_sub(1, Ordering::Relaxed);
         self.take_if_complete(&mut inner)
     }
 

@@ -35,6 +35,22 @@ CHECKPOINT_RE = re.compile(r"model_(\d+)_steps\.pt$")
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
+class RunningMeanVar:
+    """Running per-feature mean and (population) variance, merged batch by batch (Chan et al.),
+    starting from a unit-variance prior of weight 1e-4 as SB3's RunningMeanStd."""
+
+    def __init__(self, dim: int | tuple[()] = ()) -> None:
+        self.mean, self.var, self.count = np.zeros(dim), np.ones(dim), 1e-4
+
+    def update(self, batch: np.ndarray) -> None:
+        n, m, v = len(batch), batch.mean(axis=0), batch.var(axis=0)
+        total = self.count + n
+        delta = m - self.mean
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + v * n + delta**2 * self.count * n / total) / total
+        self.count = total
+
+
 class ReturnScaler:
     """Divides rewards by the running standard deviation of the discounted return, as SB3's
     `VecNormalize(norm_reward=True)` does (the `normalize_reward` hyperparameter): the critic
@@ -43,19 +59,13 @@ class ReturnScaler:
     def __init__(self, gamma: float, shape: tuple[int, ...], clip: float = 10.0) -> None:
         self.gamma, self.clip = gamma, clip
         self.returns = np.zeros(shape)
-        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+        self.stats = RunningMeanVar()
 
     def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
         self.returns = self.returns * self.gamma + reward
-        batch = self.returns.ravel()
-        n, m, v = batch.size, float(batch.mean()), float(batch.var())
-        total = self.count + n
-        delta = m - self.mean
-        self.mean += delta * n / total
-        self.var = (self.var * self.count + v * n + delta**2 * self.count * n / total) / total
-        self.count = total
+        self.stats.update(self.returns.ravel())
         self.returns[done] = 0.0
-        scaled = reward / np.sqrt(self.var + 1e-8)
+        scaled = reward / np.sqrt(self.stats.var + 1e-8)
         return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
 
 
@@ -66,27 +76,22 @@ class ObsNormalizer:
 
     def __init__(self, dim: int, clip: float = 10.0) -> None:
         self.clip = clip
-        self.mean, self.var, self.count = np.zeros(dim), np.ones(dim), 1e-4
+        self.stats = RunningMeanVar(dim)
 
     def update(self, obs: np.ndarray) -> None:
-        batch = obs.reshape(-1, self.mean.size)
-        n, m, v = len(batch), batch.mean(axis=0), batch.var(axis=0)
-        total = self.count + n
-        delta = m - self.mean
-        self.mean = self.mean + delta * n / total
-        self.var = (self.var * self.count + v * n + delta**2 * self.count * n / total) / total
-        self.count = total
+        self.stats.update(obs.reshape(-1, self.stats.mean.size))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        out = (obs - self.mean) / np.sqrt(self.var + 1e-8)
+        out = (obs - self.stats.mean) / np.sqrt(self.stats.var + 1e-8)
         return np.clip(out, -self.clip, self.clip).astype(np.float32)
 
     def state(self) -> dict[str, Any]:
-        return {"mean": self.mean.tolist(), "var": self.var.tolist(), "count": self.count}
+        st = self.stats
+        return {"mean": st.mean.tolist(), "var": st.var.tolist(), "count": st.count}
 
     def load(self, state: dict[str, Any]) -> None:
-        self.mean, self.var = np.asarray(state["mean"]), np.asarray(state["var"])
-        self.count = float(state["count"])
+        self.stats.mean, self.stats.var = np.asarray(state["mean"]), np.asarray(state["var"])
+        self.stats.count = float(state["count"])
 
 
 class _MetricsEnv(UavTorchRLEnv):
