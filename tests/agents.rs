@@ -538,3 +538,52 @@ async fn a_stopping_server_releases_learners_waiting_in_a_round() {
     let s = r.expect_err("the round cannot complete");
     assert_eq!(s.code(), Code::Unavailable, "{}", s.message());
 }
+
+#[tokio::test]
+async fn a_learner_making_another_call_than_its_round_or_calling_twice_is_refused() {
+    let mut h = start(&[]).await;
+    let (id, spec) = session(
+        &mut h.client,
+        pair(2, barrier(600_000, pb::MissingAgentPolicy::Fail)),
+    )
+    .await;
+    let d = spec.act_dim as u64;
+    let t0 = attach(&mut h.client, &id, 0).await;
+    let t1 = attach(&mut h.client, &id, 1).await;
+    // uav 0 opens a reset round and waits in it.
+    let mut c0 = connect(h.server.addr()).await;
+    let (id0, t0c) = (id.clone(), t0.clone());
+    let waiting = tokio::spawn(async move { c0.agent_reset(agent_reset(&id0, &t0c)).await });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let (code, msg) = err(h
+        .client
+        .agent_step(agent_step(&id, &t1, 1, d, &[0.0, 0.0]))
+        .await);
+    assert_eq!(code, Code::FailedPrecondition, "{msg}");
+    assert!(
+        msg.contains("uav 1 sent AgentStep while the other learners' round is an AgentReset"),
+        "{msg}"
+    );
+    let (code, msg) = err(h.client.agent_reset(agent_reset(&id, &t0)).await);
+    assert_eq!(code, Code::FailedPrecondition, "{msg}");
+    assert!(msg.contains("uav 0 already sent its AgentReset"), "{msg}");
+    let (code, msg) = err(h
+        .client
+        .agent_step(pb::AgentStepRequest {
+            session_id: id.clone(),
+            attachment_id: t1.clone(),
+            actions: None,
+        })
+        .await);
+    assert_eq!(code, Code::InvalidArgument, "{msg}");
+    assert!(
+        msg.contains("actions: is missing; expected a float32 tensor of shape [A=1, act_dim=2]"),
+        "{msg}"
+    );
+    // The round is intact: uav 1's reset completes it.
+    h.client
+        .agent_reset(agent_reset(&id, &t1))
+        .await
+        .expect("uav 1 joins the reset");
+    waiting.await.expect("join").expect("uav 0's reset");
+}
