@@ -202,7 +202,9 @@ def test_t_quantiles_and_mean_intervals():
 def test_torchrl_ippo_trains_resumes_and_evaluates(address, tmp_path, capsys):
     pytest.importorskip("torchrl")
     out = tmp_path / "ippo"
+    # 40-step episodes: arena restarts (sync_arenas) leave few episodes ending otherwise.
     base = ["--framework", "torchrl", *TINY, "--server", address, "--out", str(out),
+            "--override", '{"max_steps": 40}',
             "--no-progress", "--checkpoint-every", str(ROLLOUT)]  # fmt: skip
     assert train_main([*base, "--timesteps", str(2 * ROLLOUT)]) == 0
     assert sorted(p.name for p in (out / "checkpoints").glob("*.pt")) == [

@@ -12,6 +12,12 @@ next episode; the ``("uav", "_reset")`` that TorchRL then issues for the agent (
 first observation. A reset of agents whose episode has not ended resets their whole arenas on
 the server, so it must select every agent of those arenas; a reset without ``_reset`` resets
 every arena.
+
+With ``sync_arenas=True`` (for training) an arena is also restarted on the server once each of
+its UAVs has ended an episode (`uav_env.restarts.ArenaRestarts`): on that step the UAVs still
+flying a respawned episode come back done and truncated with their last observation, and the
+``_reset`` that follows hands every UAV of the arena the first observation of the arena's new
+episode.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .connection import DEFAULT_TIMEOUT
+from .restarts import ArenaRestarts
 from .vector import Address, Config, VectorClient
 
 
@@ -44,6 +51,7 @@ class UavTorchRLEnv(EnvBase):
         timeout: float = DEFAULT_TIMEOUT,
         device: torch.device | str = "cpu",
         failover: bool = False,
+        sync_arenas: bool = False,
     ) -> None:
         self.client = VectorClient(
             address,
@@ -68,6 +76,10 @@ class UavTorchRLEnv(EnvBase):
         # Agents whose new episode has started on the server but not yet been handed out.
         self._respawned = np.zeros((a, u), dtype=bool)
         self._seed: int | None = None
+        self.restarts: ArenaRestarts | None = None
+        if sync_arenas:
+            limit = self.client.spec.max_episode_steps
+            self.restarts = ArenaRestarts(a, u, limit, seed)
 
     def _make_specs(self) -> None:
         a, u = self.num_arenas, self.uavs_per_arena
@@ -110,6 +122,8 @@ class UavTorchRLEnv(EnvBase):
             requested = tensordict.get((self.group, "_reset"), None)
         if requested is None:
             arenas = np.ones(self.num_arenas, dtype=bool)
+            if self.restarts is not None:
+                self.restarts.start()
         else:
             wanted = requested.reshape(self.num_arenas, self.uavs_per_arena).cpu().numpy()
             # Requested agents without a new episode waiting need their arena reset.
@@ -141,14 +155,23 @@ class UavTorchRLEnv(EnvBase):
         obs = np.array(r.obs)
         for end in r.episode_ends:
             obs[end.arena, end.uav] = end.final_observation
-        done = r.terminated | r.truncated
+        truncated = np.array(r.truncated)
+        done = r.terminated | truncated
+        if self.restarts is not None:
+            restart = self.restarts.update(done)
+            if restart.any():
+                # Cut off the episodes still flying in these arenas, then restart them.
+                truncated[restart] |= ~done[restart]
+                done[restart] = True
+                fresh, _ = self.client.reset(mask=restart)
+                self._server_obs[restart] = fresh[restart]
         self._respawned |= done
         return self._agent_td(
             observation=obs,
             reward=r.reward[..., None].copy(),
             done=done[..., None].copy(),
             terminated=r.terminated[..., None].copy(),
-            truncated=r.truncated[..., None].copy(),
+            truncated=truncated[..., None],
         )
 
     def _set_seed(self, seed: int | None) -> None:

@@ -14,8 +14,9 @@ Hyperparameters (SB3 PPO's names; TorchRL reads the same keys):
   log_std_init;
 - normalize_obs, normalize_reward: SB3 `VecNormalize` (running mean/std; saved with the model);
 - sync_arenas: restart an arena (new obstacles, all its UAVs together) once each of its UAVs
-  has finished an episode, as evaluation episodes run (`uav_env.train.wrappers.SyncedArenas`);
-  False leaves the arenas in plain RESPAWN mode, never reset.
+  has finished an episode, as evaluation episodes run (`uav_env.restarts.ArenaRestarts`: SB3's
+  `SyncedArenas` wrapper, TorchRL's ``UavTorchRLEnv(sync_arenas=True)``); False leaves the
+  arenas in plain RESPAWN mode, never reset.
 """
 
 from __future__ import annotations

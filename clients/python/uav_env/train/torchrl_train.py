@@ -133,8 +133,15 @@ class _MetricsEnv(UavTorchRLEnv):
             return obs, active
 
         self.client.reset = normalized_reset  # type: ignore[method-assign]
-
         self.client.step = recording_step  # type: ignore[method-assign]
+
+    def _step(self, tensordict):
+        out = super()._step(tensordict)
+        if self.scaler is not None:
+            # Episodes cut off by an arena restart end here too, not only the server's.
+            done = out.get((self.group, "done")).reshape(self.scaler.returns.shape).numpy()
+            self.scaler.returns[done] = 0.0
+        return out
 
 
 def _networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: bool):
@@ -223,6 +230,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         group=GROUP,
         stream=cfg.stream,
         failover=cfg.failover,
+        sync_arenas=h["sync_arenas"],
         **cfg.scenario.client_kwargs(),
     )
     collector = None

@@ -1,17 +1,7 @@
 """VecEnv wrappers between `UavVecEnv` and SB3.
 
-`SyncedArenas` restarts an arena once every UAV in it has finished an episode. `UavVecEnv`
-runs RESPAWN mode, so an arena that is never reset keeps the obstacles of its first episode
-forever, and its UAVs drift out of step until the synchronized crossing that evaluation tests
-(every UAV starting at once, all paths crossing at the centre) no longer happens. With the
-wrapper, each arena episode has new obstacles and starts all its UAVs together, the way an
-evaluation episode does. A UAV that has respawned and is still flying when its arena restarts
-has its episode cut off as a time-limit truncation (``done`` with ``TimeLimit.truncated`` and
-its last observation as ``terminal_observation``), so PPO bootstraps it instead of treating it
-as a terminal state. Started together, the arenas would stay in step with each other and every
-rollout would hold one phase of the episodes only (all starts, or all timeouts); so the first
-episode of arena k is cut off at a random step in [1, max_episode_steps], which spreads the
-arenas over the episode once and for all.
+`SyncedArenas` restarts an arena once every UAV in it has finished an episode, as
+`uav_env.restarts.ArenaRestarts` explains (why, and how the UAVs still flying are cut off).
 
 `EpisodeInfo` fills the Monitor keys SB3 logs from (see `callbacks`).
 """
@@ -23,6 +13,7 @@ import time
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from ..restarts import ArenaRestarts
 from ..sb3 import UavVecEnv
 
 
@@ -32,24 +23,22 @@ class SyncedArenas(VecEnvWrapper):
     def __init__(self, venv: UavVecEnv, seed: int = 0) -> None:
         super().__init__(venv)
         self.uav_env = venv
-        self.arenas, self.uavs = venv.num_arenas, venv.uavs_per_arena
-        self._ended = np.zeros((self.arenas, self.uavs), dtype=bool)
-        self._rng = np.random.default_rng(seed)
-        self._countdown = np.zeros(self.arenas, dtype=int)
-        #: Arena restarts so far.
-        self.restarts = 0
+        self.uavs = venv.uavs_per_arena
+        limit = venv.client.spec.max_episode_steps
+        self.schedule = ArenaRestarts(venv.num_arenas, self.uavs, limit, seed)
+
+    @property
+    def restarts(self) -> int:
+        """Arena restarts so far."""
+        return self.schedule.restarts
 
     def reset(self):
-        self._ended[:] = False
-        limit = max(int(self.uav_env.client.spec.max_episode_steps), 1)
-        self._countdown = self._rng.integers(1, limit + 1, size=self.arenas)
+        self.schedule.start()
         return self.venv.reset()
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
-        self._ended |= dones.reshape(self.arenas, self.uavs)
-        self._countdown -= 1
-        restart = self._ended.all(axis=1) | (self._countdown == 0)
+        restart = self.schedule.update(dones)
         if not restart.any():
             return obs, rewards, dones, infos
         obs = np.array(obs)
@@ -66,8 +55,6 @@ class SyncedArenas(VecEnvWrapper):
         fresh, _ = self.uav_env.client.reset(mask=restart)
         rows = np.repeat(restart, self.uavs)
         obs[rows] = fresh[restart].reshape(-1, obs.shape[1])
-        self._ended[restart] = False
-        self.restarts += int(restart.sum())
         return obs, rewards, dones, infos
 
 

@@ -1,0 +1,167 @@
+"""Arena restarts for training (`ArenaRestarts`), through SB3's `SyncedArenas` and TorchRL's
+``sync_arenas=True``: checked against what the server itself reports (its done flags, and each
+arena's ``episode_step`` from GetArenaState, 0 right after a reset)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_env.restarts import ArenaRestarts
+
+#: Straight-to-goal UAVs on this scenario collide at the centre at different steps, so arenas
+#: hold UAVs that have respawned while others still fly their first episode.
+STAGGERED = {"max_steps": 40}
+STEPS = 150
+
+
+def test_schedule_cuts_each_first_episode_once_then_waits_for_every_uav():
+    limit = 5
+    s = ArenaRestarts(arenas=3, uavs=2, max_episode_steps=limit, seed=4)
+    s.start()
+    none = np.zeros((3, 2), bool)
+    first = [np.flatnonzero(s.update(none)) for _ in range(limit)]
+    # Each arena's first episode is cut off exactly once, at a step in [1, limit].
+    assert sorted(np.concatenate(first).tolist()) == [0, 1, 2]
+    assert all(not s.update(none).any() for _ in range(3 * limit))
+    # From now on an arena restarts on the step its last UAV ends an episode.
+    done = none.copy()
+    done[0, 0] = True
+    assert not s.update(done).any()
+    assert not s.update(none).any()
+    done = none.copy()
+    done[0, 1] = done[1, 0] = True
+    np.testing.assert_array_equal(s.update(done), [True, False, False])
+    assert not s.update(none).any()  # arena 0 starts over; arena 1 still waits for UAV 1
+    done = none.copy()
+    done[1] = True
+    np.testing.assert_array_equal(s.update(done), [False, True, False])
+    assert s.restarts == 5
+
+
+def test_schedule_is_reproducible_and_spread_over_the_episode():
+    def cutoffs(seed):
+        s = ArenaRestarts(arenas=64, uavs=4, max_episode_steps=300, seed=seed)
+        s.start()
+        none = np.zeros((64, 4), bool)
+        at = np.zeros(64, int)
+        for step in range(1, 301):
+            at[s.update(none)] = step
+        return at
+
+    a = cutoffs(0)
+    np.testing.assert_array_equal(a, cutoffs(0))
+    assert a.min() >= 1 and a.max() <= 300 and len(set(a.tolist())) > 32
+
+
+class ServerRecorder:
+    """Wraps a VectorClient's step and reset to keep what the server answered."""
+
+    def __init__(self, client):
+        self.client = client
+        self.step_result = None
+        self.reset_obs = None
+        step, reset = client.step, client.reset
+
+        def recording_step(actions):
+            self.step_result = step(actions)
+            return self.step_result
+
+        def recording_reset(*args, **kwargs):
+            obs, active = reset(*args, **kwargs)
+            self.reset_obs = np.array(obs)
+            return obs, active
+
+        client.step, client.reset = recording_step, recording_reset
+
+    def restarted(self) -> np.ndarray:
+        """Arenas the server reset on this step (episode_step 0 after stepping)."""
+        n = self.client.num_arenas
+        return np.array([self.client.arena_state(i).episode_step == 0 for i in range(n)])
+
+
+def straight(client, obs):
+    return np.ascontiguousarray(obs[..., client.layout["target_direction"]], dtype=np.float32)
+
+
+def test_torchrl_sync_arenas_against_the_server(address):
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("torchrl")
+    from uav_env.torchrl import UavTorchRLEnv
+
+    env = UavTorchRLEnv(address, num_arenas=3, config=STAGGERED, seed=2, sync_arenas=True)
+    rec = ServerRecorder(env.client)
+    mixed = 0
+    try:
+        td = env.reset()
+        for _ in range(STEPS):
+            obs = td["uav", "observation"].numpy()
+            td["uav", "action"] = torch.from_numpy(straight(env.client, obs))
+            rec.reset_obs = None
+            stepped, td = env.step_and_maybe_reset(td)
+            r, restarted = rec.step_result, rec.restarted()
+            server_done = r.terminated | r.truncated
+            nxt = stepped["next", "uav"]
+            done, trunc = nxt["done"][..., 0].numpy(), nxt["truncated"][..., 0].numpy()
+            np.testing.assert_array_equal(nxt["terminated"][..., 0].numpy(), r.terminated)
+            np.testing.assert_array_equal(done[~restarted], server_done[~restarted])
+            np.testing.assert_array_equal(trunc[~restarted], r.truncated[~restarted])
+            assert done[restarted].all()
+            np.testing.assert_array_equal(trunc[restarted], (r.truncated | ~server_done)[restarted])
+            if restarted.any():
+                # Every UAV of a restarted arena starts the arena's new episode.
+                np.testing.assert_array_equal(
+                    td["uav", "observation"].numpy()[restarted], rec.reset_obs[restarted]
+                )
+            else:
+                assert rec.reset_obs is None
+            mixed += int(
+                (server_done[restarted].any(axis=1) & ~server_done[restarted].all(axis=1)).sum()
+            )
+        assert env.restarts.restarts >= 3 + 3  # the first cut-offs, then full arenas
+        assert mixed > 0  # some restart cut off a UAV flying a respawned episode
+    finally:
+        env.close()
+
+
+def test_sb3_synced_arenas_against_the_server(address):
+    pytest.importorskip("stable_baselines3")
+    from uav_env.sb3 import UavVecEnv
+    from uav_env.train.wrappers import SyncedArenas
+
+    raw = UavVecEnv(address, num_arenas=3, config=STAGGERED, seed=2)
+    env = SyncedArenas(raw, seed=2)
+    rec = ServerRecorder(raw.client)
+    mixed = 0
+    try:
+        obs = env.reset()
+        for _ in range(STEPS):
+            rec.reset_obs = None
+            obs, _, dones, infos = env.step(
+                straight(raw.client, obs.reshape(3, 4, -1)).reshape(12, -1)
+            )
+            r, restarted = rec.step_result, rec.restarted()
+            server_done = (r.terminated | r.truncated).ravel()
+            rows = np.repeat(restarted, 4)
+            np.testing.assert_array_equal(dones[~rows], server_done[~rows])
+            assert dones[rows].all()
+            for slot in np.flatnonzero(rows & ~server_done):
+                assert infos[slot]["TimeLimit.truncated"] is True
+                np.testing.assert_array_equal(
+                    infos[slot]["terminal_observation"], r.obs.reshape(12, -1)[slot]
+                )
+                assert "metrics" not in infos[slot]  # not an episode the server ended
+            if restarted.any():
+                np.testing.assert_array_equal(
+                    obs[rows], rec.reset_obs[restarted].reshape(-1, obs.shape[1])
+                )
+            mixed += int(
+                (
+                    server_done[rows].reshape(-1, 4).any(axis=1)
+                    & ~server_done[rows].reshape(-1, 4).all(axis=1)
+                ).sum()
+            )
+        assert env.restarts >= 6
+        assert mixed > 0
+    finally:
+        env.close()
