@@ -6,7 +6,10 @@
 Scenario: paper-crossing (4 UAVs, 64 LiDAR rays), RESPAWN + SAME_STEP so arenas never stop,
 random actions drawn once up front. For every arena count it measures unary Step and
 StepStream on one server, and both again over two local servers (the arenas split between
-them; skipped for A = 1). Each configuration runs
+them; skipped for A = 1), and StepStream with the batch split into two half batches (two
+sessions on one server) stepped EnvPool-style with `step_async` / `step_wait`: one half's
+step is in flight while the other's result is read and its next step sent ("lanes 2").
+Each configuration runs
 `--warmup` untimed steps, then `--steps` timed ones; "agent-steps/s" is A·U·steps / elapsed and
 "p50"/"p99" are per-step latencies. The servers are `uav-env-server` processes found as
 LocalServer finds them (release build first); all of them share this machine's cores with
@@ -71,6 +74,62 @@ def bench(addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: i
     }
 
 
+def bench_lanes(address, arenas: int, steps: int, warmup: int, seed: int, lanes: int = 2) -> dict:
+    """StepStream over `lanes` VectorClients of arenas / lanes each, kept in flight in turn."""
+    assert arenas % lanes == 0
+    share = arenas // lanes
+    clients = [
+        VectorClient(
+            address,
+            preset="paper-crossing",
+            num_arenas=share,
+            seed=seed + k * share,
+            autoreset="same_step",
+            done_mode="respawn",
+            stream=True,
+        )
+        for k in range(lanes)
+    ]
+    try:
+        u, d = clients[0].uavs_per_arena, clients[0].act_dim
+        rng = np.random.default_rng(seed)
+        actions = rng.uniform(-1, 1, size=(16, lanes, share, u, d)).astype(np.float32)
+        for c in clients:
+            c.reset()
+        for k, c in enumerate(clients):
+            c.step_async(actions[0, k])
+        latencies = np.empty(steps)
+        start = time.perf_counter()
+        for i in range(1, warmup + steps + 1):
+            if i == warmup + 1:
+                start = time.perf_counter()
+            t0 = time.perf_counter()
+            for k, c in enumerate(clients):
+                c.step_wait()
+                c.step_async(actions[i % 16, k])
+            if i > warmup:
+                latencies[i - warmup - 1] = time.perf_counter() - t0
+        elapsed = time.perf_counter() - start
+        for c in clients:
+            c.step_wait()
+    finally:
+        for c in clients:
+            c.close()
+    return {
+        "arenas": arenas,
+        "uavs": u,
+        "agents": arenas * u,
+        "transport": f"stream, {lanes} lanes",
+        "servers": 1,
+        "steps": steps,
+        "agent_steps_per_s": arenas * u * steps / elapsed,
+        "steps_per_s": steps / elapsed,
+        "p50_us": float(np.percentile(latencies, 50) * 1e6),
+        "p99_us": float(np.percentile(latencies, 99) * 1e6),
+        "mean_us": float(statistics.fmean(latencies) * 1e6),
+    }
+
+
 def markdown(rows: list[dict]) -> str:
     lines = [
         "| arenas (A) | agents (A·U) | transport | servers | agent-steps/s | steps/s | p50 | p99 |",
@@ -98,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--binary", help="uav-env-server to run (default: as LocalServer finds it)")
     parser.add_argument("--server-threads", type=int, default=0, help="--threads of each server")
     parser.add_argument("--no-two-servers", action="store_true")
+    parser.add_argument("--lanes", type=int, default=2, help="half batches in flight (1: off)")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
 
@@ -109,6 +169,14 @@ def main(argv: list[str] | None = None) -> int:
         file=sys.stderr,
     )
     rows = []
+
+    def report(row: dict) -> None:
+        print(
+            f"A={row['arenas']:4d} {row['transport']:15s} servers={row['servers']}: "
+            f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs",
+            file=sys.stderr,
+        )
+
     with LocalServer(binary, args=server_args) as one, LocalServer(binary, args=server_args) as two:
         for arenas in args.arenas:
             configs = [([one.address], False), ([one.address], True)]
@@ -117,11 +185,13 @@ def main(argv: list[str] | None = None) -> int:
             for addresses, stream in configs:
                 row = bench(addresses, arenas, stream, args.steps, args.warmup, args.seed)
                 rows.append(row)
-                print(
-                    f"A={arenas:4d} {row['transport']:6s} servers={len(addresses)}: "
-                    f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs",
-                    file=sys.stderr,
+                report(row)
+            if args.lanes > 1 and arenas % args.lanes == 0 and arenas > 1:
+                row = bench_lanes(
+                    one.address, arenas, args.steps, args.warmup, args.seed, args.lanes
                 )
+                rows.append(row)
+                report(row)
     print(markdown(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))

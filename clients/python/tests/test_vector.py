@@ -248,6 +248,57 @@ def test_stream_recovers_after_an_error(address):
         assert r.active.all()
 
 
+@pytest.mark.parametrize("stream", [False, True])
+def test_two_pipelined_half_batches_equal_stepping_each_alone(address, stream):
+    # Two clients stepped EnvPool-style (one's step in flight while the other's result is
+    # read) give the bytes each gives stepped on its own.
+    actions = random_actions(20, (2, 3, 4, 2), seed=21)
+    kw = dict(config=SHORT_EPISODES, num_arenas=3, done_mode="respawn")
+    alone = []
+    for half in range(2):
+        with uav_env.VectorClient(address, seed=40 + half, **kw) as env:
+            alone.append(rollout(env, actions[:, half])[1])
+    with (
+        uav_env.VectorClient(address, seed=40, stream=stream, **kw) as a,
+        uav_env.VectorClient(address, seed=41, stream=stream, **kw) as b,
+    ):
+        a.reset(), b.reset()
+        got: list[list] = [[], []]
+        a.step_async(actions[0, 0])
+        for t in range(len(actions)):
+            b.step_async(actions[t, 1])
+            got[0].append(a.step_wait())
+            if t + 1 < len(actions):
+                a.step_async(actions[t + 1, 0])
+            got[1].append(b.step_wait())
+    for expected, pipelined in zip(alone, got, strict=True):
+        for x, y in zip(expected, pipelined, strict=True):
+            assert_same_result(x, y)
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_step_async_misuse_and_errors(address, stream):
+    with uav_env.VectorClient(address, stream=stream) as env:
+        env.reset()
+        zeros = np.zeros((1, 4, 2), np.float32)
+        with pytest.raises(errors.UavEnvError, match="no step_async"):
+            env.step_wait()
+        with pytest.raises(errors.InvalidArgument, match=r"expected \[A=1, U=4, act_dim=2\]"):
+            env.step_async(np.zeros((2, 4, 2), np.float32))
+        env.step_async(zeros)
+        for call in (lambda: env.step_async(zeros), lambda: env.step(zeros), env.reset):
+            with pytest.raises(errors.UavEnvError, match="pending") as e:
+                call()
+            assert e.value.code.name == "FAILED_PRECONDITION"
+        assert env.step_wait().active.all()
+        bad = zeros.copy()
+        bad[0, 1, 1] = np.nan
+        env.step_async(bad)  # the server rejects it: the error comes with the result
+        with pytest.raises(errors.InvalidArgument, match="actions"):
+            env.step_wait()
+        assert env.step(zeros).active.all()
+
+
 @pytest.fixture(scope="module")
 def second_server(server_binary):
     with uav_env.LocalServer(server_binary) as s:

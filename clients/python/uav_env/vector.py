@@ -34,7 +34,7 @@ import logging
 import os
 import sys
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -277,6 +277,8 @@ class VectorClient:
         self._closed = False
         self._pool: ThreadPoolExecutor | None = None
         self._pool_size = 0
+        #: The parts and in-flight calls of a step_async() not yet collected.
+        self._pending: tuple[list[_Part], list[Any]] | None = None
         try:
             connections = self._open_connections(
                 address, timeout, _credentials(credentials, tls_ca, token)
@@ -420,6 +422,11 @@ class VectorClient:
             entries (None keeps an arena's own random stream), or {arena: seed}.
         """
         self._check_open()
+        if self._pending is not None:
+            raise UavEnvError(
+                grpc.StatusCode.FAILED_PRECONDITION,
+                "reset: a step_async() is pending; call step_wait() first",
+            )
         selected = self._arena_mask(mask)
         seed_of = self._arena_seeds(seeds, selected)
         calls = []
@@ -492,7 +499,58 @@ class VectorClient:
     def step(self, actions: np.ndarray) -> StepResult:
         """Applies actions [A, U, D] (float32; inactive UAVs' rows are ignored but must be
         finite) to every arena and advances the batch by one step."""
+        requests = self._step_requests(actions)
+        parts = list(self._parts)
+        if self.stream:
+            outcomes = self._stream_outcomes(requests)
+        else:
+            outcomes = self._outcomes("Step", list(zip(parts, requests, strict=True)))
+        return self._step_result(parts, outcomes)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Sends a step's actions (as `step` takes them) and returns without waiting;
+        `step_wait` returns its result. The caller can work in between, e.g. compute the
+        actions of another VectorClient's arenas while the servers step these (the
+        asynchronous stepping of EnvPool: two half batches keep client and servers busy at
+        once). One step may be pending at a time; `step` waits for its own."""
+        if self._pending is not None:
+            raise UavEnvError(
+                grpc.StatusCode.FAILED_PRECONDITION,
+                "step_async: a step is already pending; call step_wait() first",
+            )
+        requests = self._step_requests(actions)
+        parts = list(self._parts)
+        if self.stream:
+            handles: list[Any] = self._stream_send(requests)
+        else:
+            pool = self._calls_pool(len(parts))
+            handles = [
+                pool.submit(p.connection.call, "Step", r)
+                for p, r in zip(parts, requests, strict=True)
+            ]
+        self._pending = (parts, handles)
+
+    def step_wait(self) -> StepResult:
+        """The result of the step `step_async` sent (errors as `step` raises them)."""
+        if self._pending is None:
+            raise UavEnvError(
+                grpc.StatusCode.FAILED_PRECONDITION, "step_wait: no step_async() is pending"
+            )
+        parts, handles = self._pending
+        self._pending = None
+        if self.stream:
+            outcomes = self._stream_receive(parts, handles)
+        else:
+            outcomes = [_result(f) for f in handles]
+        return self._step_result(parts, outcomes)
+
+    def _step_requests(self, actions: np.ndarray) -> list[uav_env_pb2.StepRequest]:
         self._check_open()
+        if self._pending is not None:
+            raise UavEnvError(
+                grpc.StatusCode.FAILED_PRECONDITION,
+                "step: a step_async() is pending; call step_wait() first",
+            )
         actions = np.ascontiguousarray(actions, dtype="<f4")
         expected = (self._num_arenas, self.uavs_per_arena, self.act_dim)
         if actions.shape != expected:
@@ -508,11 +566,10 @@ class VectorClient:
                 dtype=tensor_pb2.DTYPE_FLOAT32, shape=chunk.shape, data=chunk.tobytes()
             )
             requests.append(uav_env_pb2.StepRequest(session_id=part.session_id, actions=tensor))
-        parts = list(self._parts)
-        if self.stream:
-            outcomes = self._stream_outcomes(requests)
-        else:
-            outcomes = self._outcomes("Step", list(zip(parts, requests, strict=True)))
+        return requests
+
+    def _step_result(self, parts: list[_Part], outcomes: list[Any]) -> StepResult:
+        """Combines the parts' step outcomes, failing over lost servers if asked to."""
         dead = self._lost_servers(parts, outcomes)
         if not dead:
             return self._combine(outcomes)
@@ -659,40 +716,47 @@ class VectorClient:
         *others, (last_part, last_request) = calls
         futures = []
         if others:
-            if self._pool is None or self._pool_size < len(others):
-                if self._pool is not None:  # failover split a server's share: more calls
-                    self._pool.shutdown(wait=False)
-                self._pool_size = len(others)
-                self._pool = ThreadPoolExecutor(
-                    max_workers=len(others), thread_name_prefix="uav-env-rpc"
-                )
-            futures = [self._pool.submit(p.connection.call, method, r) for p, r in others]
+            pool = self._calls_pool(len(others))
+            futures = [pool.submit(p.connection.call, method, r) for p, r in others]
         try:
             last: Any = last_part.connection.call(method, last_request)
         except UavEnvError as e:
             last = e
-        results: list[Any] = []
-        for f in futures:  # wait for every call, even after a failure
-            try:
-                results.append(f.result())
-            except UavEnvError as e:
-                results.append(e)
-        return [*results, last]
+        # Wait for every call, even after a failure.
+        return [*(_result(f) for f in futures), last]
+
+    def _calls_pool(self, calls: int) -> ThreadPoolExecutor:
+        """The pool for `calls` concurrent unary calls (grown when a failover adds parts)."""
+        if self._pool is None or self._pool_size < calls:
+            if self._pool is not None:
+                self._pool.shutdown(wait=False)
+            self._pool_size = calls
+            self._pool = ThreadPoolExecutor(max_workers=calls, thread_name_prefix="uav-env-rpc")
+        return self._pool
 
     def _stream_outcomes(self, requests: list[uav_env_pb2.StepRequest]) -> list[Any]:
         """Sends each part's request on its StepStream, then collects responses or errors.
 
         Streams that did answer stay usable; failed ones reopen on the next step.
         """
-        outcomes: list[Any] = [None] * len(requests)
+        return self._stream_receive(list(self._parts), self._stream_send(requests))
+
+    def _stream_send(self, requests: list[uav_env_pb2.StepRequest]) -> list[Any]:
+        """Sends each part's request; per part None (sent) or the error sending raised."""
+        sent: list[Any] = [None] * len(requests)
         for i, (part, request) in enumerate(zip(self._parts, requests, strict=True)):
             try:
                 if part.stream is None or part.stream.broken:
                     part.stream = part.connection.step_stream()
                 part.stream.send(request)
             except UavEnvError as e:
-                outcomes[i] = e
-        for i, part in enumerate(self._parts):
+                sent[i] = e
+        return sent
+
+    def _stream_receive(self, parts: list[_Part], sent: list[Any]) -> list[Any]:
+        """Each part's response, or the error sending or receiving it raised."""
+        outcomes = list(sent)
+        for i, part in enumerate(parts):
             if outcomes[i] is not None:
                 continue
             assert part.stream is not None
@@ -760,6 +824,14 @@ class VectorClient:
             f"VectorClient(A={self._num_arenas}, U={self.uavs_per_arena}, "
             f"O={self.obs_dim}, D={self.act_dim}, servers=[{servers}])"
         )
+
+
+def _result(future: Future) -> Any:
+    """A call's response, or the `UavEnvError` it failed with."""
+    try:
+        return future.result()
+    except UavEnvError as e:
+        return e
 
 
 def _concat(arrays: list[np.ndarray]) -> np.ndarray:

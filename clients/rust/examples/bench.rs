@@ -10,7 +10,11 @@
 //!    `StepStream` (p50/p99 over `--latency-steps` steps);
 //! 2. the throughput of a batched Step of `--arenas` arenas in agent-steps/s
 //!    (arenas × UAVs × steps / s), unary and streaming;
-//! 3. the in-process `uav-sim` ceiling for the same batch (`ArenaBatch`,
+//! 3. the same batch split into `--lanes` sessions of `arenas / lanes`
+//!    arenas, each stepped over its own `StepStream`, all in flight at once
+//!    (EnvPool's asynchronous mode): while the server steps one lane, the
+//!    others' responses are on the wire and their next actions computed;
+//! 4. the in-process `uav-sim` ceiling for the same batch (`ArenaBatch`,
 //!    same seed and modes, no network, no encoding), and the same plus the
 //!    protobuf codec work of a Step (server tensors, encode, decode, client
 //!    conversion), which splits the remote gap into serialization and
@@ -56,6 +60,9 @@ struct Args {
     /// Unmeasured warm-up steps before each run.
     #[arg(long, default_value_t = 50)]
     warmup: usize,
+    /// Sessions the batch is split into for the pipelined run (1: skip it).
+    #[arg(long, default_value_t = 2)]
+    lanes: u32,
     /// Base seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -284,6 +291,22 @@ impl Throughput {
     }
 }
 
+/// Runs every lane concurrently over its own stepper.
+async fn go_all(
+    lanes: &mut [Run],
+    streams: &mut [Stepper],
+    warmup: usize,
+    steps: usize,
+) -> anyhow::Result<Vec<(Vec<Duration>, Duration)>> {
+    futures::future::try_join_all(
+        lanes
+            .iter_mut()
+            .zip(streams.iter_mut())
+            .map(|(lane, stream)| lane.go(stream, warmup, steps)),
+    )
+    .await
+}
+
 /// Best-of-rounds results.
 #[derive(Debug, Default)]
 struct Results {
@@ -291,6 +314,7 @@ struct Results {
     stream: Option<Latency>,
     batch_unary: Option<Throughput>,
     batch_stream: Option<Throughput>,
+    lanes: Option<Throughput>,
     in_process: Option<f64>,
     in_process_codec: Option<f64>,
 }
@@ -301,6 +325,7 @@ async fn round(
     args: &Args,
     single: &mut Run,
     batched: &mut Run,
+    lanes: &mut [Run],
     results: &mut Results,
 ) -> anyhow::Result<()> {
     // (a) 1-arena round trips.
@@ -336,7 +361,27 @@ async fn round(
         s.close().await?;
     }
 
-    // (c) in-process ceiling (the server is idle meanwhile).
+    // (c) the same batch in lanes, all in flight at once.
+    if !lanes.is_empty() {
+        let mut streams: Vec<Stepper> = lanes
+            .iter()
+            .map(|l| Stepper::Stream(l.session.stream()))
+            .collect();
+        go_all(lanes, &mut streams, args.warmup, 0).await?;
+        let started = Instant::now();
+        let runs = go_all(lanes, &mut streams, 0, args.batch_steps).await?;
+        let wall = started.elapsed();
+        let latencies = runs.into_iter().flat_map(|(lat, _)| lat).collect();
+        let t = Throughput::of(agents, args.batch_steps, wall, latencies);
+        results.lanes = Some(t.best(results.lanes));
+        for stream in streams {
+            if let Stepper::Stream(s) = stream {
+                s.close().await?;
+            }
+        }
+    }
+
+    // (d) in-process ceiling (the server is idle meanwhile).
     let local = in_process(args, false)?;
     results.in_process = Some(results.in_process.map_or(local, |r| r.max(local)));
     let codec = in_process(args, true)?;
@@ -364,12 +409,27 @@ async fn main() -> anyhow::Result<()> {
     let client = Client::connect(&addr).await?;
     let mut single = Run::new(&client, &args, 1).await?;
     let mut batched = Run::new(&client, &args, args.arenas).await?;
+    let mut lanes = Vec::new();
+    if args.lanes > 1 {
+        anyhow::ensure!(
+            args.arenas % args.lanes == 0,
+            "--arenas {} is not a multiple of --lanes {}",
+            args.arenas,
+            args.lanes
+        );
+        for _ in 0..args.lanes {
+            lanes.push(Run::new(&client, &args, args.arenas / args.lanes).await?);
+        }
+    }
     let mut results = Results::default();
     for _ in 0..args.rounds.max(1) {
-        round(&args, &mut single, &mut batched, &mut results).await?;
+        round(&args, &mut single, &mut batched, &mut lanes, &mut results).await?;
     }
     single.session.close().await?;
     batched.session.close().await?;
+    for lane in &lanes {
+        lane.session.close().await?;
+    }
     let (Some(unary), Some(stream), Some(b_unary), Some(b_stream), Some(local), Some(codec)) = (
         results.unary,
         results.stream,
@@ -416,7 +476,12 @@ async fn main() -> anyhow::Result<()> {
         "  {:<12} {:>16} {:>12} {:>14}",
         "mode", "agent-steps/s", "p50 step ms", "vs in-process"
     );
-    for (name, t) in [("unary", b_unary), ("stream", b_stream)] {
+    let lanes_name = format!("stream ×{}", args.lanes);
+    let mut rows = vec![("unary", b_unary), ("stream", b_stream)];
+    if let Some(t) = results.lanes {
+        rows.push((lanes_name.as_str(), t));
+    }
+    for (name, t) in rows {
         println!(
             "  {name:<12} {:>16.0} {:>12.3} {:>13.1}%",
             t.agent_steps_per_s,
