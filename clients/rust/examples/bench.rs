@@ -267,18 +267,66 @@ impl Latency {
     }
 }
 
+/// CPU time used so far by every thread of process `pid` (Linux:
+/// `/proc/<pid>/task/*/schedstat`, nanoseconds on CPU); None elsewhere.
+fn cpu_time(pid: u32) -> Option<Duration> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(Duration::from_nanos(total))
+}
+
+/// CPU time of the client (this process) and of the server when the bench
+/// spawned it, at one instant.
+#[derive(Debug, Clone, Copy)]
+struct CpuSample {
+    client: Option<Duration>,
+    server: Option<Duration>,
+    server_pid: Option<u32>,
+}
+
+impl CpuSample {
+    fn now(server_pid: Option<u32>) -> Self {
+        Self {
+            client: cpu_time(std::process::id()),
+            server: server_pid.and_then(cpu_time),
+            server_pid,
+        }
+    }
+
+    /// CPU µs per step of (client, server) since this sample, over `steps`.
+    fn per_step(self, steps: usize) -> (Option<f64>, Option<f64>) {
+        let later = Self::now(self.server_pid);
+        let us = |a: Option<Duration>, b: Option<Duration>| {
+            Some((b?.saturating_sub(a?)).as_secs_f64() * 1e6 / steps.max(1) as f64)
+        };
+        (us(self.client, later.client), us(self.server, later.server))
+    }
+}
+
 /// Throughput summary of one batched run.
 #[derive(Debug, Clone, Copy)]
 struct Throughput {
     agent_steps_per_s: f64,
     p50_step_ms: f64,
+    /// CPU µs per step of (client, server), where measurable.
+    cpu_us: (Option<f64>, Option<f64>),
 }
 
 impl Throughput {
-    fn of(agents: usize, steps: usize, wall: Duration, latencies: Vec<Duration>) -> Self {
+    fn of(
+        agents: usize,
+        steps: usize,
+        wall: Duration,
+        latencies: Vec<Duration>,
+        cpu_us: (Option<f64>, Option<f64>),
+    ) -> Self {
         Self {
             agent_steps_per_s: (agents * steps) as f64 / wall.as_secs_f64(),
             p50_step_ms: Latency::of(latencies).p50 / 1e3,
+            cpu_us,
         }
     }
 
@@ -317,6 +365,8 @@ struct Results {
     lanes: Option<Throughput>,
     in_process: Option<f64>,
     in_process_codec: Option<f64>,
+    in_process_cpu: Option<f64>,
+    in_process_codec_cpu: Option<f64>,
 }
 
 /// One round of every measurement. The streams are opened per round; the
@@ -326,6 +376,7 @@ async fn round(
     single: &mut Run,
     batched: &mut Run,
     lanes: &mut [Run],
+    server_pid: Option<u32>,
     results: &mut Results,
 ) -> anyhow::Result<()> {
     // (a) 1-arena round trips.
@@ -345,18 +396,21 @@ async fn round(
 
     // (b) batched throughput.
     let agents = batched.session.shape().num_agents();
+    let all_steps = args.warmup + args.batch_steps;
     let mut unary = Stepper::Unary(batched.session.clone());
+    let cpu = CpuSample::now(server_pid);
     let (lat, wall) = batched
         .go(&mut unary, args.warmup, args.batch_steps)
         .await?;
-    results.batch_unary =
-        Some(Throughput::of(agents, args.batch_steps, wall, lat).best(results.batch_unary));
+    let t = Throughput::of(agents, args.batch_steps, wall, lat, cpu.per_step(all_steps));
+    results.batch_unary = Some(t.best(results.batch_unary));
     let mut stream = Stepper::Stream(batched.session.stream());
+    let cpu = CpuSample::now(server_pid);
     let (lat, wall) = batched
         .go(&mut stream, args.warmup, args.batch_steps)
         .await?;
-    results.batch_stream =
-        Some(Throughput::of(agents, args.batch_steps, wall, lat).best(results.batch_stream));
+    let t = Throughput::of(agents, args.batch_steps, wall, lat, cpu.per_step(all_steps));
+    results.batch_stream = Some(t.best(results.batch_stream));
     if let Stepper::Stream(s) = stream {
         s.close().await?;
     }
@@ -368,11 +422,18 @@ async fn round(
             .map(|l| Stepper::Stream(l.session.stream()))
             .collect();
         go_all(lanes, &mut streams, args.warmup, 0).await?;
+        let cpu = CpuSample::now(server_pid);
         let started = Instant::now();
         let runs = go_all(lanes, &mut streams, 0, args.batch_steps).await?;
         let wall = started.elapsed();
         let latencies = runs.into_iter().flat_map(|(lat, _)| lat).collect();
-        let t = Throughput::of(agents, args.batch_steps, wall, latencies);
+        let t = Throughput::of(
+            agents,
+            args.batch_steps,
+            wall,
+            latencies,
+            cpu.per_step(args.batch_steps),
+        );
         results.lanes = Some(t.best(results.lanes));
         for stream in streams {
             if let Stepper::Stream(s) = stream {
@@ -382,10 +443,20 @@ async fn round(
     }
 
     // (d) in-process ceiling (the server is idle meanwhile).
+    let cpu = CpuSample::now(None);
     let local = in_process(args, false)?;
-    results.in_process = Some(results.in_process.map_or(local, |r| r.max(local)));
+    let local_cpu = cpu.per_step(all_steps).0;
+    if results.in_process.is_none_or(|r| local > r) {
+        results.in_process = Some(local);
+        results.in_process_cpu = local_cpu;
+    }
+    let cpu = CpuSample::now(None);
     let codec = in_process(args, true)?;
-    results.in_process_codec = Some(results.in_process_codec.map_or(codec, |r| r.max(codec)));
+    let codec_cpu = cpu.per_step(all_steps).0;
+    if results.in_process_codec.is_none_or(|r| codec > r) {
+        results.in_process_codec = Some(codec);
+        results.in_process_codec_cpu = codec_cpu;
+    }
     Ok(())
 }
 
@@ -396,10 +467,12 @@ async fn round(
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let _server;
+    let mut server_pid = None;
     let addr = match &args.server {
         Some(addr) => addr.clone(),
         None => {
             let server = LocalServer::start()?;
+            server_pid = Some(server.pid());
             let addr = server.addr().to_owned();
             eprintln!("started {} on {addr}", server.binary().display());
             _server = server;
@@ -423,7 +496,15 @@ async fn main() -> anyhow::Result<()> {
     }
     let mut results = Results::default();
     for _ in 0..args.rounds.max(1) {
-        round(&args, &mut single, &mut batched, &mut lanes, &mut results).await?;
+        round(
+            &args,
+            &mut single,
+            &mut batched,
+            &mut lanes,
+            server_pid,
+            &mut results,
+        )
+        .await?;
     }
     single.session.close().await?;
     batched.session.close().await?;
@@ -473,28 +554,41 @@ async fn main() -> anyhow::Result<()> {
         args.batch_steps
     );
     println!(
-        "  {:<12} {:>16} {:>12} {:>14}",
-        "mode", "agent-steps/s", "p50 step ms", "vs in-process"
+        "  {:<13} {:>15} {:>12} {:>14} {:>15} {:>15}",
+        "mode", "agent-steps/s", "p50 step ms", "vs in-process", "client CPU µs", "server CPU µs"
     );
+    let us = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.0}"));
     let lanes_name = format!("stream ×{}", args.lanes);
     let mut rows = vec![("unary", b_unary), ("stream", b_stream)];
     if let Some(t) = results.lanes {
         rows.push((lanes_name.as_str(), t));
     }
+    rows.push((
+        "in-proc+codec",
+        Throughput {
+            agent_steps_per_s: codec,
+            p50_step_ms: 1e3 * agents as f64 / codec,
+            cpu_us: (results.in_process_codec_cpu, None),
+        },
+    ));
+    rows.push((
+        "in-process",
+        Throughput {
+            agent_steps_per_s: local,
+            p50_step_ms: 1e3 * agents as f64 / local,
+            cpu_us: (results.in_process_cpu, None),
+        },
+    ));
     for (name, t) in rows {
         println!(
-            "  {name:<12} {:>16.0} {:>12.3} {:>13.1}%",
+            "  {name:<13} {:>15.0} {:>12.3} {:>13.1}% {:>15} {:>15}",
             t.agent_steps_per_s,
             t.p50_step_ms,
-            100.0 * t.agent_steps_per_s / local
+            100.0 * t.agent_steps_per_s / local,
+            us(t.cpu_us.0),
+            us(t.cpu_us.1)
         );
     }
-    for (name, rate) in [("in-proc+codec", codec), ("in-process", local)] {
-        println!(
-            "  {name:<13} {rate:>15.0} {:>12.3} {:>13.1}%",
-            1e3 * agents as f64 / rate,
-            100.0 * rate / local
-        );
-    }
+    println!("  (CPU: per step, all threads of each process; in-process rows: mean step time)");
     Ok(())
 }

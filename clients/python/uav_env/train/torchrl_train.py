@@ -6,6 +6,14 @@ policy is one `MultiAgentMLP` shared by every UAV and fed each UAV's own observa
 centralized over the arena: each UAV's value is computed from the observations of every UAV of
 its arena (centralized training, decentralized execution). Without, it is IPPO.
 
+The PPO details follow SB3's `MlpPolicy`, so the two frameworks train the same algorithm on the
+same hyperparameters: a state-independent learned log-std, orthogonal initialization (gain √2,
+0.01 on the policy's output layer, 1 on the value's), a squared-error value loss, Adam with
+eps 1e-5, advantages normalized per minibatch (here per UAV), observation normalization and
+return scaling as `VecNormalize` does, and arena restarts as `SyncedArenas` does. The action
+distribution is TanhNormal (TorchRL's bounded Gaussian) where SB3 clips a Gaussian, and the
+actor's and the critic's gradients are clipped separately (one joint norm measured worse).
+
 Agent steps = collected frames × U (a frame is one arena step). The run directory holds
 ``final_model.pt`` (actor, critic and the metadata `load_actor` needs), ``checkpoints/
 model_<agent steps>_steps.pt`` (with the optimizer, for ``--resume``), ``tb/`` and the same
@@ -15,6 +23,7 @@ model_<agent steps>_steps.pt`` (with the optimizer, for ``--resume``), ``tb/`` a
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import time
 from pathlib import Path
@@ -144,8 +153,34 @@ class _MetricsEnv(UavTorchRLEnv):
         return out
 
 
+class GaussianHead(nn.Module):
+    """obs → (loc, scale): the mean from `net`, the scale from one learned log-std per action
+    dimension, independent of the state (SB3's `DiagGaussianDistribution`)."""
+
+    def __init__(self, net: nn.Module, act_dim: int, log_std_init: float) -> None:
+        super().__init__()
+        self.net = net
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.net(obs)
+        return loc, self.log_std.exp().expand_as(loc)
+
+
+def _orthogonal_init(net: nn.Module, out_gain: float) -> None:
+    """SB3's initialization: orthogonal weights (gain √2 in hidden layers, `out_gain` in the
+    output layer), zero biases. `MultiAgentMLP` keeps its layers' parameters in ``params``."""
+    layers = sorted({key[0] for key in net.params.keys(True, True)}, key=int)
+    with torch.no_grad():
+        for layer in layers:
+            gain = out_gain if layer == layers[-1] else math.sqrt(2)
+            nn.init.orthogonal_(net.params[layer, "weight"], gain=gain)
+            nn.init.zeros_(net.params[layer, "bias"])
+
+
 def _networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: bool):
-    from tensordict.nn import NormalParamExtractor
+    """The actor (a `GaussianHead` over a `MultiAgentMLP`) and the critic, built and
+    initialized as SB3's `MlpPolicy` builds its policy and value networks."""
     from torchrl.modules import MultiAgentMLP
 
     common = {
@@ -155,14 +190,13 @@ def _networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: b
         "num_cells": list(h["net_arch"]),
         "activation_class": ACTIVATIONS[h["activation"]],
     }
-    actor = nn.Sequential(
-        MultiAgentMLP(
-            n_agent_inputs=obs_dim, n_agent_outputs=2 * act_dim, centralized=False, **common
-        ),
-        NormalParamExtractor(),
+    mean = MultiAgentMLP(
+        n_agent_inputs=obs_dim, n_agent_outputs=act_dim, centralized=False, **common
     )
+    _orthogonal_init(mean, out_gain=0.01)
     critic = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=1, centralized=mappo, **common)
-    return actor, critic
+    _orthogonal_init(critic, out_gain=1.0)
+    return GaussianHead(mean, act_dim, h["log_std_init"]), critic
 
 
 class DeterministicActor(nn.Module):
@@ -268,6 +302,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             entropy_coeff=h["ent_coef"],
             critic_coeff=h["vf_coef"],
             normalize_advantage=True,
+            loss_critic_type="l2",
             # Advantages are [A, T, U, 1]: normalize each UAV's separately, as TorchRL's
             # multi-agent tutorials do.
             normalize_advantage_exclude_dims=(-2,),
@@ -281,7 +316,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             sample_log_prob=(GROUP, "action_log_prob"),
         )
         loss.make_value_estimator(ValueEstimators.GAE, gamma=h["gamma"], lmbda=h["gae_lambda"])
-        optim = torch.optim.Adam(loss.parameters(), lr=h["learning_rate"])
+        optim = torch.optim.Adam(loss.parameters(), lr=h["learning_rate"], eps=1e-5)
 
         done_steps = 0
         resumed_from = None
