@@ -6,9 +6,9 @@
 Scenario: paper-crossing (4 UAVs, 64 LiDAR rays), RESPAWN + SAME_STEP so arenas never stop,
 random actions drawn once up front. For every arena count it measures unary Step and
 StepStream on one server, and both again over two local servers (the arenas split between
-them; skipped for A = 1), and StepStream with the batch split into two half batches (two
+them; skipped for A = 1), and both again with the batch split into two half batches (two
 sessions on one server) stepped EnvPool-style with `step_async` / `step_wait`: one half's
-step is in flight while the other's result is read and its next step sent ("lanes 2").
+step is in flight while the other's result is read and its next step sent ("2 lanes").
 Each configuration runs
 `--warmup` untimed steps, then `--steps` timed ones; "agent-steps/s" is A·U·steps / elapsed and
 "p50"/"p99" are per-step latencies. The servers are `uav-env-server` processes found as
@@ -35,7 +35,38 @@ from uav_env import LocalServer, VectorClient
 from uav_env.server import find_server_binary
 
 
-def bench(addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: int) -> dict:
+def cpu_seconds(pid: int | None) -> float | None:
+    """CPU time of every thread of process `pid` so far (Linux schedstat), else None."""
+    if pid is None:
+        return None
+    try:
+        tasks = Path(f"/proc/{pid}/task").iterdir()
+        return sum(int((t / "schedstat").read_text().split()[0]) for t in tasks) / 1e9
+    except OSError:
+        return None
+
+
+class CpuMeter:
+    """Client (this process) and server CPU per step over a timed loop."""
+
+    def __init__(self, server_pids: list[int | None]) -> None:
+        self.pids = server_pids
+        self.client = time.process_time()
+        self.server = [cpu_seconds(p) for p in server_pids]
+
+    def per_step(self, steps: int) -> dict:
+        server = [cpu_seconds(p) for p in self.pids]
+        pairs = zip(self.server, server, strict=True)
+        known = [b - a for a, b in pairs if a is not None and b is not None]
+        return {
+            "client_cpu_us": (time.process_time() - self.client) / steps * 1e6,
+            "server_cpu_us": sum(known) / steps * 1e6 if known else None,
+        }
+
+
+def bench(
+    addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: int, pids=()
+) -> dict:
     with VectorClient(
         addresses,
         preset="paper-crossing",
@@ -53,13 +84,16 @@ def bench(addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: i
         for i in range(warmup):
             env.step(actions[i % 16])
         latencies = np.empty(steps)
+        cpu = CpuMeter(list(pids))
         start = time.perf_counter()
         for i in range(steps):
             t0 = time.perf_counter()
             env.step(actions[i % 16])
             latencies[i] = time.perf_counter() - t0
         elapsed = time.perf_counter() - start
+        used = cpu.per_step(steps)
     return {
+        **used,
         "arenas": arenas,
         "uavs": u,
         "agents": arenas * u,
@@ -74,8 +108,17 @@ def bench(addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: i
     }
 
 
-def bench_lanes(address, arenas: int, steps: int, warmup: int, seed: int, lanes: int = 2) -> dict:
-    """StepStream over `lanes` VectorClients of arenas / lanes each, kept in flight in turn."""
+def bench_lanes(
+    address,
+    arenas: int,
+    stream: bool,
+    steps: int,
+    warmup: int,
+    seed: int,
+    lanes: int = 2,
+    pid: int | None = None,
+) -> dict:
+    """`lanes` VectorClients of arenas / lanes each, their steps kept in flight in turn."""
     assert arenas % lanes == 0
     share = arenas // lanes
     clients = [
@@ -86,7 +129,7 @@ def bench_lanes(address, arenas: int, steps: int, warmup: int, seed: int, lanes:
             seed=seed + k * share,
             autoreset="same_step",
             done_mode="respawn",
-            stream=True,
+            stream=stream,
         )
         for k in range(lanes)
     ]
@@ -100,9 +143,11 @@ def bench_lanes(address, arenas: int, steps: int, warmup: int, seed: int, lanes:
             c.step_async(actions[0, k])
         latencies = np.empty(steps)
         start = time.perf_counter()
+        cpu = CpuMeter([pid])
         for i in range(1, warmup + steps + 1):
             if i == warmup + 1:
                 start = time.perf_counter()
+                cpu = CpuMeter([pid])
             t0 = time.perf_counter()
             for k, c in enumerate(clients):
                 c.step_wait()
@@ -110,16 +155,18 @@ def bench_lanes(address, arenas: int, steps: int, warmup: int, seed: int, lanes:
             if i > warmup:
                 latencies[i - warmup - 1] = time.perf_counter() - t0
         elapsed = time.perf_counter() - start
+        used = cpu.per_step(steps)
         for c in clients:
             c.step_wait()
     finally:
         for c in clients:
             c.close()
     return {
+        **used,
         "arenas": arenas,
         "uavs": u,
         "agents": arenas * u,
-        "transport": f"stream, {lanes} lanes",
+        "transport": f"{'stream' if stream else 'unary'}, {lanes} lanes",
         "servers": 1,
         "steps": steps,
         "agent_steps_per_s": arenas * u * steps / elapsed,
@@ -132,19 +179,23 @@ def bench_lanes(address, arenas: int, steps: int, warmup: int, seed: int, lanes:
 
 def markdown(rows: list[dict]) -> str:
     lines = [
-        "| arenas (A) | agents (A·U) | transport | servers | agent-steps/s | steps/s | p50 | p99 |",
-        "|---:|---:|---|---:|---:|---:|---:|---:|",
+        "| arenas (A) | agents (A·U) | transport | servers | agent-steps/s | steps/s | p50 | p99 "
+        "| client CPU / step | server CPU / step |",
+        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r['arenas']} | {r['agents']} | {r['transport']} | {r['servers']} "
             f"| {r['agent_steps_per_s']:,.0f} | {r['steps_per_s']:,.0f} "
-            f"| {_us(r['p50_us'])} | {_us(r['p99_us'])} |"
+            f"| {_us(r['p50_us'])} | {_us(r['p99_us'])} "
+            f"| {_us(r['client_cpu_us'])} | {_us(r['server_cpu_us'])} |"
         )
     return "\n".join(lines)
 
 
-def _us(value: float) -> str:
+def _us(value: float | None) -> str:
+    if value is None:
+        return "-"
     return f"{value:,.0f} µs" if value < 10_000 else f"{value / 1000:,.1f} ms"
 
 
@@ -173,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     def report(row: dict) -> None:
         print(
             f"A={row['arenas']:4d} {row['transport']:15s} servers={row['servers']}: "
-            f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs",
+            f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs, "
+            f"CPU/step client {_us(row['client_cpu_us'])}, server {_us(row['server_cpu_us'])}",
             file=sys.stderr,
         )
 
@@ -183,15 +235,19 @@ def main(argv: list[str] | None = None) -> int:
             if not args.no_two_servers and arenas > 1:
                 configs += [([one.address, two.address], False), ([one.address, two.address], True)]
             for addresses, stream in configs:
-                row = bench(addresses, arenas, stream, args.steps, args.warmup, args.seed)
+                pids = [s.pid for s in (one, two) if s.address in addresses]
+                row = bench(addresses, arenas, stream, args.steps, args.warmup, args.seed, pids)
                 rows.append(row)
                 report(row)
             if args.lanes > 1 and arenas % args.lanes == 0 and arenas > 1:
-                row = bench_lanes(
-                    one.address, arenas, args.steps, args.warmup, args.seed, args.lanes
-                )
-                rows.append(row)
-                report(row)
+                for stream in (False, True):
+                    row = bench_lanes(
+                        one.address,
+                        *(arenas, stream, args.steps, args.warmup, args.seed, args.lanes),
+                        pid=one.pid,
+                    )
+                    rows.append(row)
+                    report(row)
     print(markdown(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))

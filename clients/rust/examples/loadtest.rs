@@ -62,7 +62,7 @@ async fn worker(addr: String, id: usize, deadline: Instant) -> Tally {
     let mut round = 0u64;
     while Instant::now() < deadline {
         round += 1;
-        let preset = if (id + round as usize) % 3 == 0 {
+        let preset = if (id + round as usize).is_multiple_of(3) {
             "dynamic"
         } else {
             "paper-crossing"

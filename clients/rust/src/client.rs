@@ -17,6 +17,9 @@ use uav_env_proto::v1::{
 use crate::error::{ClientError, Result};
 use crate::session::Session;
 
+/// The largest HTTP/2 DATA frame this client accepts (the protocol's default is 16 KiB).
+const MAX_FRAME_BYTES: u32 = 1 << 20;
+
 /// Connection settings.
 #[derive(Debug, Clone)]
 pub struct ClientOptions {
@@ -242,7 +245,11 @@ impl Client {
             // Large flow-control windows so a batched response of a few
             // hundred KiB arrives without waiting for WINDOW_UPDATE frames.
             .initial_stream_window_size(Some(8 * 1024 * 1024))
-            .initial_connection_window_size(Some(16 * 1024 * 1024));
+            .initial_connection_window_size(Some(16 * 1024 * 1024))
+            // ... in one DATA frame: with HTTP/2's 16 KiB default a 290 KB response
+            // is 18 frames, each its own writev on the server (measured at 256
+            // arenas: 19.5 → 1.5 writev per step; loopback throughput unchanged).
+            .max_frame_size(Some(MAX_FRAME_BYTES));
         if let Some(ca) = &options.tls_ca {
             let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(ca));
             if let Some(domain) = &options.tls_domain {

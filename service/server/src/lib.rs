@@ -155,9 +155,12 @@ pub async fn serve(
     };
     // Large flow-control windows: a batched Step response is hundreds of kilobytes, and the
     // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
+    // Clients may send frames of up to 1 MiB (the Rust client accepts as much, so it gets a
+    // batched response in one DATA frame and one write).
     let served = builder
         .initial_stream_window_size(Some(8 << 20))
         .initial_connection_window_size(Some(16 << 20))
+        .max_frame_size(Some(1 << 20))
         .layer(metrics::RpcMetricsLayer::new(Arc::clone(&metrics)))
         .add_service(health)
         .add_service(reflection)
