@@ -64,6 +64,32 @@ class CpuMeter:
         }
 
 
+def result_row(
+    arenas: int,
+    uavs: int,
+    transport: str,
+    servers: int,
+    latencies: np.ndarray,
+    elapsed: float,
+    cpu: dict,
+) -> dict:
+    steps = len(latencies)
+    return {
+        **cpu,
+        "arenas": arenas,
+        "uavs": uavs,
+        "agents": arenas * uavs,
+        "transport": transport,
+        "servers": servers,
+        "steps": steps,
+        "agent_steps_per_s": arenas * uavs * steps / elapsed,
+        "steps_per_s": steps / elapsed,
+        "p50_us": float(np.percentile(latencies, 50) * 1e6),
+        "p99_us": float(np.percentile(latencies, 99) * 1e6),
+        "mean_us": float(statistics.fmean(latencies) * 1e6),
+    }
+
+
 def bench(
     addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: int, pids=()
 ) -> dict:
@@ -92,20 +118,8 @@ def bench(
             latencies[i] = time.perf_counter() - t0
         elapsed = time.perf_counter() - start
         used = cpu.per_step(steps)
-    return {
-        **used,
-        "arenas": arenas,
-        "uavs": u,
-        "agents": arenas * u,
-        "transport": "stream" if stream else "unary",
-        "servers": len(addresses),
-        "steps": steps,
-        "agent_steps_per_s": arenas * u * steps / elapsed,
-        "steps_per_s": steps / elapsed,
-        "p50_us": float(np.percentile(latencies, 50) * 1e6),
-        "p99_us": float(np.percentile(latencies, 99) * 1e6),
-        "mean_us": float(statistics.fmean(latencies) * 1e6),
-    }
+    transport = "stream" if stream else "unary"
+    return result_row(arenas, u, transport, len(addresses), latencies, elapsed, used)
 
 
 def bench_lanes(
@@ -161,20 +175,8 @@ def bench_lanes(
     finally:
         for c in clients:
             c.close()
-    return {
-        **used,
-        "arenas": arenas,
-        "uavs": u,
-        "agents": arenas * u,
-        "transport": f"{'stream' if stream else 'unary'}, {lanes} lanes",
-        "servers": 1,
-        "steps": steps,
-        "agent_steps_per_s": arenas * u * steps / elapsed,
-        "steps_per_s": steps / elapsed,
-        "p50_us": float(np.percentile(latencies, 50) * 1e6),
-        "p99_us": float(np.percentile(latencies, 99) * 1e6),
-        "mean_us": float(statistics.fmean(latencies) * 1e6),
-    }
+    transport = f"{'stream' if stream else 'unary'}, {lanes} lanes"
+    return result_row(arenas, u, transport, 1, latencies, elapsed, used)
 
 
 def markdown(rows: list[dict]) -> str:

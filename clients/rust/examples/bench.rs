@@ -563,22 +563,16 @@ async fn main() -> anyhow::Result<()> {
     if let Some(t) = results.lanes {
         rows.push((lanes_name.as_str(), t));
     }
+    let ceiling = |rate: f64, cpu: Option<f64>| Throughput {
+        agent_steps_per_s: rate,
+        p50_step_ms: 1e3 * agents as f64 / rate,
+        cpu_us: (cpu, None),
+    };
     rows.push((
         "in-proc+codec",
-        Throughput {
-            agent_steps_per_s: codec,
-            p50_step_ms: 1e3 * agents as f64 / codec,
-            cpu_us: (results.in_process_codec_cpu, None),
-        },
+        ceiling(codec, results.in_process_codec_cpu),
     ));
-    rows.push((
-        "in-process",
-        Throughput {
-            agent_steps_per_s: local,
-            p50_step_ms: 1e3 * agents as f64 / local,
-            cpu_us: (results.in_process_cpu, None),
-        },
-    ));
+    rows.push(("in-process", ceiling(local, results.in_process_cpu)));
     for (name, t) in rows {
         println!(
             "  {name:<13} {:>15.0} {:>12.3} {:>13.1}% {:>15} {:>15}",
