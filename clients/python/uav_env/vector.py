@@ -422,11 +422,7 @@ class VectorClient:
             entries (None keeps an arena's own random stream), or {arena: seed}.
         """
         self._check_open()
-        if self._pending is not None:
-            raise UavEnvError(
-                grpc.StatusCode.FAILED_PRECONDITION,
-                "reset: a step_async() is pending; call step_wait() first",
-            )
+        self._check_not_pending("reset")
         selected = self._arena_mask(mask)
         seed_of = self._arena_seeds(seeds, selected)
         calls = []
@@ -513,11 +509,7 @@ class VectorClient:
         actions of another VectorClient's arenas while the servers step these (the
         asynchronous stepping of EnvPool: two half batches keep client and servers busy at
         once). One step may be pending at a time; `step` waits for its own."""
-        if self._pending is not None:
-            raise UavEnvError(
-                grpc.StatusCode.FAILED_PRECONDITION,
-                "step_async: a step is already pending; call step_wait() first",
-            )
+        self._check_not_pending("step_async")
         requests = self._step_requests(actions)
         parts = list(self._parts)
         if self.stream:
@@ -546,11 +538,7 @@ class VectorClient:
 
     def _step_requests(self, actions: np.ndarray) -> list[uav_env_pb2.StepRequest]:
         self._check_open()
-        if self._pending is not None:
-            raise UavEnvError(
-                grpc.StatusCode.FAILED_PRECONDITION,
-                "step: a step_async() is pending; call step_wait() first",
-            )
+        self._check_not_pending("step")
         actions = np.ascontiguousarray(actions, dtype="<f4")
         expected = (self._num_arenas, self.uavs_per_arena, self.act_dim)
         if actions.shape != expected:
@@ -783,6 +771,13 @@ class VectorClient:
         return state
 
     # -- lifetime ------------------------------------------------------------------------------
+
+    def _check_not_pending(self, call: str) -> None:
+        if self._pending is not None:
+            raise UavEnvError(
+                grpc.StatusCode.FAILED_PRECONDITION,
+                f"{call}: a step_async() is pending; call step_wait() first",
+            )
 
     def _check_open(self) -> None:
         if self._closed:
