@@ -224,6 +224,20 @@ def test_torchrl_ippo_trains_resumes_and_evaluates(address, tmp_path, capsys):
     assert "ppo-torchrl" in capsys.readouterr().out
 
 
+def test_torchrl_mappo_trains_and_evaluates(address, tmp_path, capsys):
+    pytest.importorskip("torchrl")
+    out = tmp_path / "mappo"
+    assert train_main(["--framework", "torchrl", "--mappo", *TINY, "--server", address,
+                       "--out", str(out), "--no-progress", "--timesteps", str(ROLLOUT),
+                       "--override", '{"max_steps": 40}']) == 0  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["framework"] == "torchrl-mappo" and summary["agent_steps"] == ROLLOUT
+    capsys.readouterr()
+    assert eval_main(["--model", str(out / "final_model.pt"), "--episodes", "2", "--arenas", "2",
+                      "--server", address, "--no-plot"]) == 0  # fmt: skip
+    assert "ppo-torchrl" in capsys.readouterr().out
+
+
 def test_return_scaler_divides_by_the_std_of_discounted_returns():
     pytest.importorskip("torchrl")
     from uav_env.train.torchrl_train import ReturnScaler
