@@ -223,6 +223,7 @@ async fn invalid_argument_names_the_field_and_the_expected_shape() {
     let wrong_shape = pb::StepRequest {
         session_id: id.clone(),
         actions: Some(f32_tensor(&[2, 4, 3], &[0.0; 24])),
+        ..Default::default()
     };
     let (code, msg) = err(c.step(wrong_shape).await);
     assert_eq!(code, Code::InvalidArgument);
@@ -234,6 +235,7 @@ async fn invalid_argument_names_the_field_and_the_expected_shape() {
     let wrong_dtype = pb::StepRequest {
         session_id: id.clone(),
         actions: Some(pb::Tensor::from_f64(vec![2, 4, 2], &[0.0; 16]).expect("tensor")),
+        ..Default::default()
     };
     let (code, msg) = err(c.step(wrong_dtype).await);
     assert_eq!(code, Code::InvalidArgument);
@@ -245,6 +247,7 @@ async fn invalid_argument_names_the_field_and_the_expected_shape() {
         .step(pb::StepRequest {
             session_id: id.clone(),
             actions: Some(short),
+            ..Default::default()
         })
         .await);
     assert_eq!(code, Code::InvalidArgument);
@@ -253,6 +256,7 @@ async fn invalid_argument_names_the_field_and_the_expected_shape() {
     let missing = pb::StepRequest {
         session_id: id.clone(),
         actions: None,
+        ..Default::default()
     };
     assert_eq!(err(c.step(missing).await).0, Code::InvalidArgument);
 

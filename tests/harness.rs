@@ -117,6 +117,7 @@ pub fn step_req(id: &str, spec: &pb::EnvSpec, values: &[f32]) -> pb::StepRequest
     pb::StepRequest {
         session_id: id.into(),
         actions: Some(f32_tensor(&shape, values)),
+        ..Default::default()
     }
 }
 

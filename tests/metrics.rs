@@ -88,6 +88,7 @@ async fn metrics_report_the_steps_taken_and_errors_by_code() {
         .step(pb::StepRequest {
             session_id: "0".repeat(32),
             actions: None,
+            ..Default::default()
         })
         .await;
     assert_eq!(err(unknown).0, tonic::Code::NotFound);
@@ -104,6 +105,7 @@ async fn metrics_report_the_steps_taken_and_errors_by_code() {
     let bad = pb::StepRequest {
         session_id: session.id().to_owned(),
         actions: None,
+        ..Default::default()
     };
     let mut replies = raw
         .step_stream(tokio_stream::iter(vec![bad]))

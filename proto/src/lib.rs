@@ -45,7 +45,7 @@ pub const PROTOCOL_VERSION: &str = "v1";
 /// Protocol minor version of this crate's `.proto` files, as reported in
 /// [`v1::GetServerInfoResponse::protocol_minor`]. Bump it with every
 /// compatible addition to v1.
-pub const PROTOCOL_MINOR: u32 = 1;
+pub const PROTOCOL_MINOR: u32 = 2;
 
 /// Fully qualified gRPC service name.
 pub const SERVICE_NAME: &str = "uav_env.v1.UavEnv";
@@ -63,6 +63,9 @@ pub mod capabilities {
     /// Independent learners drive one session together: AttachAgent, AgentReset, AgentStep,
     /// DetachAgent (protocol_minor 1).
     pub const AGENT_VIEW: &str = "agent_view";
+    /// Same-host shared memory for Step tensors: MapSharedMemory and
+    /// `StepRequest.shared_memory` (protocol_minor 2).
+    pub const SHARED_MEMORY: &str = "shared_memory";
 }
 
 impl v1::Vec3 {

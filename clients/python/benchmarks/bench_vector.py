@@ -9,6 +9,8 @@ StepStream on one server, and both again over two local servers (the arenas spli
 them; skipped for A = 1), and both again with the batch split into two half batches (two
 sessions on one server) stepped EnvPool-style with `step_async` / `step_wait`: one half's
 step is in flight while the other's result is read and its next step sent ("2 lanes").
+Every configuration runs over in-message tensors and again over same-host shared memory
+("+shm": the tensors go through a file the client and server map, see uav_env.shm).
 Each configuration runs
 `--warmup` untimed steps, then `--steps` timed ones; "agent-steps/s" is A·U·steps / elapsed and
 "p50"/"p99" are per-step latencies. The servers are `uav-env-server` processes found as
@@ -90,8 +92,19 @@ def result_row(
     }
 
 
+def transport_name(stream: bool, shm: bool) -> str:
+    return ("stream" if stream else "unary") + ("+shm" if shm else "")
+
+
 def bench(
-    addresses, arenas: int, stream: bool, steps: int, warmup: int, seed: int, pids=()
+    addresses,
+    arenas: int,
+    stream: bool,
+    steps: int,
+    warmup: int,
+    seed: int,
+    pids=(),
+    shm: bool = False,
 ) -> dict:
     with VectorClient(
         addresses,
@@ -101,7 +114,9 @@ def bench(
         autoreset="same_step",
         done_mode="respawn",
         stream=stream,
+        shared_memory=shm,
     ) as env:
+        assert len(env.shared_memory_servers) == (len(addresses) if shm else 0)
         u, d = env.uavs_per_arena, env.act_dim
         assert env.spec.lidar.num_rays == 64 and u == 4
         rng = np.random.default_rng(seed)
@@ -118,7 +133,7 @@ def bench(
             latencies[i] = time.perf_counter() - t0
         elapsed = time.perf_counter() - start
         used = cpu.per_step(steps)
-    transport = "stream" if stream else "unary"
+    transport = transport_name(stream, shm)
     return result_row(arenas, u, transport, len(addresses), latencies, elapsed, used)
 
 
@@ -131,6 +146,7 @@ def bench_lanes(
     seed: int,
     lanes: int = 2,
     pid: int | None = None,
+    shm: bool = False,
 ) -> dict:
     """`lanes` VectorClients of arenas / lanes each, their steps kept in flight in turn."""
     assert arenas % lanes == 0
@@ -144,6 +160,7 @@ def bench_lanes(
             autoreset="same_step",
             done_mode="respawn",
             stream=stream,
+            shared_memory=shm,
         )
         for k in range(lanes)
     ]
@@ -175,7 +192,7 @@ def bench_lanes(
     finally:
         for c in clients:
             c.close()
-    transport = f"{'stream' if stream else 'unary'}, {lanes} lanes"
+    transport = f"{transport_name(stream, shm)}, {lanes} lanes"
     return result_row(arenas, u, transport, 1, latencies, elapsed, used)
 
 
@@ -211,6 +228,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--server-threads", type=int, default=0, help="--threads of each server")
     parser.add_argument("--no-two-servers", action="store_true")
     parser.add_argument("--lanes", type=int, default=2, help="half batches in flight (1: off)")
+    parser.add_argument(
+        "--shm",
+        choices=("both", "off", "only"),
+        default="both",
+        help="in-message tensors (off), same-host shared memory (only), or each in turn",
+    )
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
 
@@ -222,10 +245,11 @@ def main(argv: list[str] | None = None) -> int:
         file=sys.stderr,
     )
     rows = []
+    shm_modes = {"both": (False, True), "off": (False,), "only": (True,)}[args.shm]
 
     def report(row: dict) -> None:
         print(
-            f"A={row['arenas']:4d} {row['transport']:15s} servers={row['servers']}: "
+            f"A={row['arenas']:4d} {row['transport']:20s} servers={row['servers']}: "
             f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs, "
             f"CPU/step client {_us(row['client_cpu_us'])}, server {_us(row['server_cpu_us'])}",
             file=sys.stderr,
@@ -236,20 +260,25 @@ def main(argv: list[str] | None = None) -> int:
             configs = [([one.address], False), ([one.address], True)]
             if not args.no_two_servers and arenas > 1:
                 configs += [([one.address, two.address], False), ([one.address, two.address], True)]
-            for addresses, stream in configs:
-                pids = [s.pid for s in (one, two) if s.address in addresses]
-                row = bench(addresses, arenas, stream, args.steps, args.warmup, args.seed, pids)
-                rows.append(row)
-                report(row)
-            if args.lanes > 1 and arenas % args.lanes == 0 and arenas > 1:
-                for stream in (False, True):
-                    row = bench_lanes(
-                        one.address,
-                        *(arenas, stream, args.steps, args.warmup, args.seed, args.lanes),
-                        pid=one.pid,
+            for shm in shm_modes:
+                for addresses, stream in configs:
+                    pids = [s.pid for s in (one, two) if s.address in addresses]
+                    row = bench(
+                        addresses, arenas, stream, args.steps, args.warmup, args.seed, pids, shm
                     )
                     rows.append(row)
                     report(row)
+            if args.lanes > 1 and arenas % args.lanes == 0 and arenas > 1:
+                for shm in shm_modes:
+                    for stream in (False, True):
+                        row = bench_lanes(
+                            one.address,
+                            *(arenas, stream, args.steps, args.warmup, args.seed, args.lanes),
+                            pid=one.pid,
+                            shm=shm,
+                        )
+                        rows.append(row)
+                        report(row)
     print(markdown(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))

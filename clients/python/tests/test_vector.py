@@ -54,7 +54,7 @@ def test_shapes_dtypes_and_read_only_arrays(address):
             flag = getattr(r, name)
             assert flag.shape == (a, u) and flag.dtype == np.bool_, name
         assert r.arena_done.shape == (a,) and r.arena_done.dtype == np.bool_
-        assert not r.obs.flags.writeable  # zero-copy views of the received bytes
+        assert not r.obs.flags.writeable  # views of the received bytes, or copies out of shm
         assert np.isfinite(r.obs).all()
 
 

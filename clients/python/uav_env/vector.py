@@ -43,6 +43,7 @@ import grpc
 import numpy as np
 
 from . import tensors
+from .shm import SharedMemory
 from ._proto import spec_pb2, tensor_pb2, uav_env_pb2
 from .connection import (
     DEFAULT_TIMEOUT,
@@ -212,6 +213,8 @@ class _Part:
     count: int
     spec: spec_pb2.EnvSpec
     stream: StepStream | None = None
+    #: The session's mapped shared-memory file, when the server shares this host.
+    shm: SharedMemory | None = None
     obs: np.ndarray | None = None
     active: np.ndarray | None = None
 
@@ -228,6 +231,10 @@ class VectorClient:
     autoreset: "same_step", "next_step" or "disabled" (see AutoresetMode in spec.proto).
     done_mode: "wait" (a done UAV leaves the world until its arena resets) or "respawn".
     stream: step over one StepStream per server instead of unary Step calls.
+    shared_memory: step the sessions of servers on this host through a file both map
+        (MapSharedMemory): the Step messages then carry no tensors. Servers elsewhere, or
+        without the capability, keep in-message tensors; `shared_memory_servers` lists the
+        servers that use it. False: always in-message tensors.
     timeout: deadline in seconds of every call.
     failover: survive the loss of a server by recreating its arenas on the others (see the
         module docstring); False raises the error (`ServerUnavailable` for a killed server).
@@ -246,6 +253,7 @@ class VectorClient:
         autoreset: str = "same_step",
         done_mode: str = "wait",
         stream: bool = False,
+        shared_memory: bool = True,
         timeout: float = DEFAULT_TIMEOUT,
         failover: bool = False,
         tls_ca: Pem | None = None,
@@ -267,6 +275,7 @@ class VectorClient:
         self.autoreset = autoreset.lower()
         self.done_mode = done_mode.lower()
         self.stream = stream
+        self.shared_memory = shared_memory
         self.seed = seed
         self.failover = failover
         #: Every failover so far, oldest first.
@@ -322,9 +331,24 @@ class VectorClient:
             request.num_arenas = n
             request.seed = (self.seed + offset) % _U64
             response = connection.call("CreateSession", request)
-            parts.append(_Part(connection, response.session_id, offset, n, response.spec))
+            part = _Part(connection, response.session_id, offset, n, response.spec)
+            parts.append(part)
+            if self.shared_memory:
+                part.shm = self._map_shared_memory(part)
             offset += n
         return parts
+
+    def _map_shared_memory(self, part: _Part) -> SharedMemory | None:
+        """The part's session's shared memory, if its server offers it and shares this host."""
+        if "shared_memory" not in part.connection.server_info().capabilities:
+            return None
+        response = part.connection.call(
+            "MapSharedMemory", uav_env_pb2.MapSharedMemoryRequest(session_id=part.session_id)
+        )
+        try:
+            return SharedMemory.open(response)
+        except ValueError as e:
+            raise UavEnvError(grpc.StatusCode.INTERNAL, str(e)) from None
 
     def _open_connections(
         self, address: Any, timeout: float, credentials: Credentials
@@ -401,6 +425,11 @@ class VectorClient:
     def connections(self) -> list[Connection]:
         """The connection to each server holding arenas, in server order."""
         return [p.connection for p in self._parts]
+
+    @property
+    def shared_memory_servers(self) -> list[str]:
+        """Addresses of the servers whose sessions step through shared memory."""
+        return [p.connection.address for p in self._parts if p.shm is not None]
 
     @property
     def arena_offsets(self) -> list[int]:
@@ -550,6 +579,12 @@ class VectorClient:
         requests = []
         for part in self._parts:
             chunk = actions[part.offset : part.offset + part.count]
+            if part.shm is not None:
+                part.shm.write_actions(chunk)
+                requests.append(
+                    uav_env_pb2.StepRequest(session_id=part.session_id, shared_memory=True)
+                )
+                continue
             tensor = tensor_pb2.Tensor(
                 dtype=tensor_pb2.DTYPE_FLOAT32, shape=chunk.shape, data=chunk.tobytes()
             )
@@ -649,6 +684,8 @@ class VectorClient:
         self._parts[index : index + 1] = new_parts
         if lost.stream is not None:
             lost.stream.close()
+        if lost.shm is not None:
+            lost.shm.close()
         record = Failover(
             lost.connection.address,
             range(lost.offset, lost.offset + lost.count),
@@ -670,15 +707,16 @@ class VectorClient:
         obs, reward, terminated, truncated, active, start, arena_done = ([] for _ in range(7))
         ends: list[EpisodeEnd] = []
         for part, r in zip(self._parts, responses, strict=True):
-            part.obs = tensors.decode(r.observations)
-            part.active = tensors.decode_bool(r.active)
+            out = _outputs(part, r)
+            part.obs = out["observations"]
+            part.active = out["active"]
             obs.append(part.obs)
             active.append(part.active)
-            reward.append(tensors.decode(r.rewards))
-            terminated.append(tensors.decode_bool(r.terminated))
-            truncated.append(tensors.decode_bool(r.truncated))
-            start.append(tensors.decode_bool(r.episode_start))
-            arena_done.append(tensors.decode_bool(r.arena_done))
+            reward.append(out["rewards"])
+            terminated.append(out["terminated"])
+            truncated.append(out["truncated"])
+            start.append(out["episode_start"])
+            arena_done.append(out["arena_done"])
             ends.extend(episode_end(e, part.offset) for e in r.episode_ends)
         return StepResult(
             obs=_concat(obs),
@@ -796,6 +834,8 @@ class VectorClient:
         for part in self._parts:
             if part.stream is not None:
                 part.stream.close()
+            if part.shm is not None:
+                part.shm.close()
             try:
                 part.connection.close_session(part.session_id)
             except UavEnvError:
@@ -819,6 +859,24 @@ class VectorClient:
             f"VectorClient(A={self._num_arenas}, U={self.uavs_per_arena}, "
             f"O={self.obs_dim}, D={self.act_dim}, servers=[{servers}])"
         )
+
+
+_FLAGS = ("terminated", "truncated", "active", "episode_start", "arena_done")
+
+
+def _outputs(part: _Part, r: uav_env_pb2.StepResponse) -> dict[str, np.ndarray]:
+    """A part's dense step outputs by field name: from its shared memory when the response
+    says they are there, else decoded from the message."""
+    if r.shared_memory:
+        if part.shm is None:
+            raise UavEnvError(
+                grpc.StatusCode.INTERNAL, "a Step was answered in shared memory never mapped"
+            )
+        return {name: part.shm.read(name) for name in ("observations", "rewards", *_FLAGS)}
+    out = {name: tensors.decode_bool(getattr(r, name)) for name in _FLAGS}
+    out["observations"] = tensors.decode(r.observations)
+    out["rewards"] = tensors.decode(r.rewards)
+    return out
 
 
 def _result(future: Future) -> Any:

@@ -14,7 +14,10 @@
 //!    arenas, each stepped over its own `StepStream`, all in flight at once
 //!    (EnvPool's asynchronous mode): while the server steps one lane, the
 //!    others' responses are on the wire and their next actions computed;
-//! 4. the in-process `uav-sim` ceiling for the same batch (`ArenaBatch`,
+//! 4. (1)-(3) over streams again with [`Session::stream_shared`]: the
+//!    tensors go through a file shared with the server (same host only) and
+//!    the messages carry none ("shm" rows);
+//! 5. the in-process `uav-sim` ceiling for the same batch (`ArenaBatch`,
 //!    same seed and modes, no network, no encoding), and the same plus the
 //!    protobuf codec work of a Step (server tensors, encode, decode, client
 //!    conversion), which splits the remote gap into serialization and
@@ -98,6 +101,28 @@ enum Stepper {
 }
 
 impl Stepper {
+    /// A `StepStream` on `session`, through shared memory if `shared`.
+    async fn stream(session: &Session, shared: bool) -> anyhow::Result<Self> {
+        let stream = if shared {
+            let s = session.stream_shared().await?;
+            anyhow::ensure!(
+                s.uses_shared_memory(),
+                "the server does not share this host"
+            );
+            s
+        } else {
+            session.stream()
+        };
+        Ok(Self::Stream(stream))
+    }
+
+    async fn close(self) -> anyhow::Result<()> {
+        if let Self::Stream(s) = self {
+            s.close().await?;
+        }
+        Ok(())
+    }
+
     async fn step(&mut self, actions: &[f32]) -> uav_env_client::Result<Vec<f32>> {
         match self {
             Self::Unary(session) => Ok(session.step(actions).await?.observations),
@@ -224,6 +249,7 @@ fn in_process(args: &Args, codec: bool) -> anyhow::Result<f64> {
             episode_ends: Vec::new(),
             step_index: k as u64,
             episode_start: Some(Tensor::from_bool(vec![a, u], &out.episode_start)?),
+            shared_memory: false,
         };
         let wire = prost::bytes::Bytes::from(response.encode_to_vec());
         let decoded = StepResponse::decode(wire)?;
@@ -359,10 +385,11 @@ async fn go_all(
 #[derive(Debug, Default)]
 struct Results {
     unary: Option<Latency>,
-    stream: Option<Latency>,
+    /// Over in-message tensors, then over shared memory.
+    stream: [Option<Latency>; 2],
     batch_unary: Option<Throughput>,
-    batch_stream: Option<Throughput>,
-    lanes: Option<Throughput>,
+    batch_stream: [Option<Throughput>; 2],
+    lanes: [Option<Throughput>; 2],
     in_process: Option<f64>,
     in_process_codec: Option<f64>,
     in_process_cpu: Option<f64>,
@@ -385,13 +412,13 @@ async fn round(
         .go(&mut unary, args.warmup, args.latency_steps)
         .await?;
     results.unary = Some(Latency::of(lat).best(results.unary));
-    let mut stream = Stepper::Stream(single.session.stream());
-    let (lat, _) = single
-        .go(&mut stream, args.warmup, args.latency_steps)
-        .await?;
-    results.stream = Some(Latency::of(lat).best(results.stream));
-    if let Stepper::Stream(s) = stream {
-        s.close().await?;
+    for (k, shared) in [false, true].into_iter().enumerate() {
+        let mut stream = Stepper::stream(&single.session, shared).await?;
+        let (lat, _) = single
+            .go(&mut stream, args.warmup, args.latency_steps)
+            .await?;
+        results.stream[k] = Some(Latency::of(lat).best(results.stream[k]));
+        stream.close().await?;
     }
 
     // (b) batched throughput.
@@ -404,23 +431,26 @@ async fn round(
         .await?;
     let t = Throughput::of(agents, args.batch_steps, wall, lat, cpu.per_step(all_steps));
     results.batch_unary = Some(t.best(results.batch_unary));
-    let mut stream = Stepper::Stream(batched.session.stream());
-    let cpu = CpuSample::now(server_pid);
-    let (lat, wall) = batched
-        .go(&mut stream, args.warmup, args.batch_steps)
-        .await?;
-    let t = Throughput::of(agents, args.batch_steps, wall, lat, cpu.per_step(all_steps));
-    results.batch_stream = Some(t.best(results.batch_stream));
-    if let Stepper::Stream(s) = stream {
-        s.close().await?;
+    for (k, shared) in [false, true].into_iter().enumerate() {
+        let mut stream = Stepper::stream(&batched.session, shared).await?;
+        let cpu = CpuSample::now(server_pid);
+        let (lat, wall) = batched
+            .go(&mut stream, args.warmup, args.batch_steps)
+            .await?;
+        let t = Throughput::of(agents, args.batch_steps, wall, lat, cpu.per_step(all_steps));
+        results.batch_stream[k] = Some(t.best(results.batch_stream[k]));
+        stream.close().await?;
     }
 
     // (c) the same batch in lanes, all in flight at once.
-    if !lanes.is_empty() {
-        let mut streams: Vec<Stepper> = lanes
-            .iter()
-            .map(|l| Stepper::Stream(l.session.stream()))
-            .collect();
+    for (k, shared) in [false, true].into_iter().enumerate() {
+        if lanes.is_empty() {
+            break;
+        }
+        let mut streams = Vec::with_capacity(lanes.len());
+        for lane in lanes.iter() {
+            streams.push(Stepper::stream(&lane.session, shared).await?);
+        }
         go_all(lanes, &mut streams, args.warmup, 0).await?;
         let cpu = CpuSample::now(server_pid);
         let started = Instant::now();
@@ -434,11 +464,9 @@ async fn round(
             latencies,
             cpu.per_step(args.batch_steps),
         );
-        results.lanes = Some(t.best(results.lanes));
+        results.lanes[k] = Some(t.best(results.lanes[k]));
         for stream in streams {
-            if let Stepper::Stream(s) = stream {
-                s.close().await?;
-            }
+            stream.close().await?;
         }
     }
 
@@ -511,14 +539,22 @@ async fn main() -> anyhow::Result<()> {
     for lane in &lanes {
         lane.session.close().await?;
     }
-    let (Some(unary), Some(stream), Some(b_unary), Some(b_stream), Some(local), Some(codec)) = (
+    let (
+        Some(unary),
+        [Some(stream), Some(shm_stream)],
+        Some(b_unary),
+        [Some(b_stream), Some(b_shm)],
+        Some(local),
+        Some(codec),
+    ) = (
         results.unary,
         results.stream,
         results.batch_unary,
         results.batch_stream,
         results.in_process,
         results.in_process_codec,
-    ) else {
+    )
+    else {
         anyhow::bail!("no round ran");
     };
     let agents = batched.session.shape().num_agents();
@@ -540,7 +576,11 @@ async fn main() -> anyhow::Result<()> {
         "  {:<10} {:>10} {:>10} {:>10}",
         "transport", "p50 µs", "p99 µs", "mean µs"
     );
-    for (name, l) in [("unary", unary), ("stream", stream)] {
+    for (name, l) in [
+        ("unary", unary),
+        ("stream", stream),
+        ("shm stream", shm_stream),
+    ] {
         println!(
             "  {name:<10} {:>10.1} {:>10.1} {:>10.1}",
             l.p50, l.p99, l.mean
@@ -559,9 +599,14 @@ async fn main() -> anyhow::Result<()> {
     );
     let us = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.0}"));
     let lanes_name = format!("stream ×{}", args.lanes);
+    let shm_lanes_name = format!("shm ×{}", args.lanes);
     let mut rows = vec![("unary", b_unary), ("stream", b_stream)];
-    if let Some(t) = results.lanes {
+    if let Some(t) = results.lanes[0] {
         rows.push((lanes_name.as_str(), t));
+    }
+    rows.push(("shm stream", b_shm));
+    if let Some(t) = results.lanes[1] {
+        rows.push((shm_lanes_name.as_str(), t));
     }
     let ceiling = |rate: f64, cpu: Option<f64>| Throughput {
         agent_steps_per_s: rate,

@@ -10,7 +10,9 @@
 //! - [`Session`] ([`session`]): a session id plus its [`EnvSpec`];
 //!   `reset`, `step`, `state` (`GetArenaState`) and `close`.
 //! - [`StepStream`] ([`stream`]): Step over the bidirectional `StepStream`
-//!   RPC, one request and one response at a time.
+//!   RPC, one request and one response at a time; with
+//!   [`Session::stream_shared`] its tensors go through a file shared with a
+//!   server on the same host ([`shm`]).
 //! - [`ResetOutput`], [`StepOutput`], [`BatchShape`] ([`output`]): decoded
 //!   results.
 //! - [`ClientError`] ([`error`]): gRPC statuses keep their code and message.
@@ -80,6 +82,7 @@ pub mod local_server;
 pub mod output;
 pub mod session;
 pub mod sharded;
+pub mod shm;
 pub mod stream;
 
 pub use agent::AgentView;

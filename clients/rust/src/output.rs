@@ -261,6 +261,7 @@ mod tests {
             arena_done: Some(Tensor::from_bool(vec![2], &[false, true])?),
             episode_ends: Vec::new(),
             step_index: 7,
+            shared_memory: false,
         };
         let out = decode_step(s, response.clone())?;
         assert_eq!(out.obs(1, 2), &[20.0, 21.0, 22.0, 23.0]);

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use uav_env_proto::v1::{
     ArenaSeed, CloseSessionRequest, EnvSpec, GetArenaStateRequest, GetArenaStateResponse,
-    ObservationSegment, ResetRequest, StepRequest, Tensor,
+    MapSharedMemoryRequest, ObservationSegment, ResetRequest, StepRequest, Tensor,
 };
 
 use crate::client::Client;
@@ -15,6 +15,7 @@ use crate::error::Result;
 use crate::output::{
     BatchShape, ResetOutput, StepOutput, actions_tensor, decode_reset, decode_step,
 };
+use crate::shm::SharedMemory;
 use crate::stream::StepStream;
 
 /// A session: its id, its [`EnvSpec`] and the connection it is driven on.
@@ -154,6 +155,7 @@ impl Session {
         let request = StepRequest {
             session_id: self.id.to_string(),
             actions: Some(actions),
+            shared_memory: false,
         };
         let response = self
             .client
@@ -217,5 +219,41 @@ impl Session {
             self.shape,
             self.client.call_timeout(),
         )
+    }
+
+    /// A [`Session::stream`] whose steps go through shared memory when this
+    /// process runs on the server's host (`MapSharedMemory`): actions and
+    /// outputs are copied through a file both processes map, and the
+    /// messages carry no tensors. Where the server is elsewhere (the file
+    /// cannot be opened or holds another token), or lacks the
+    /// `shared_memory` capability, this is a plain [`Session::stream`]; see
+    /// [`StepStream::uses_shared_memory`].
+    ///
+    /// The stream owns the session's shared memory: use one such stream per
+    /// session, and no other Step on the session while it is in use.
+    ///
+    /// # Errors
+    /// [`ClientError::Status`] (`NOT_FOUND` for a closed session),
+    /// [`ClientError::Timeout`], [`ClientError::Protocol`] for regions that do
+    /// not match the session's shape.
+    pub async fn stream_shared(&self) -> Result<StepStream> {
+        let request = MapSharedMemoryRequest {
+            session_id: self.id.to_string(),
+        };
+        let mapped = self
+            .client
+            .unary("MapSharedMemory", request, |mut c, r| async move {
+                c.map_shared_memory(r).await
+            })
+            .await;
+        let shared = match mapped {
+            Ok(response) => SharedMemory::open(self.shape, &response)?,
+            Err(crate::ClientError::Status {
+                code: tonic::Code::Unimplemented,
+                ..
+            }) => None,
+            Err(e) => return Err(e),
+        };
+        Ok(self.stream().with_shared_memory(shared))
     }
 }

@@ -13,6 +13,7 @@ use crate::client::RawClient;
 
 use crate::error::{ClientError, Result};
 use crate::output::{BatchShape, StepOutput, actions_tensor, decode_step};
+use crate::shm::SharedMemory;
 
 /// The not yet awaited `StepStream` call (it resolves once the server has
 /// answered with response headers).
@@ -51,6 +52,8 @@ pub struct StepStream {
     /// Feeds the request stream; dropping it half-closes the stream.
     requests: Option<mpsc::Sender<StepRequest>>,
     state: State,
+    /// The session's shared-memory file, when the stream steps through it.
+    shared: Option<SharedMemory>,
 }
 
 impl std::fmt::Debug for StepStream {
@@ -64,6 +67,7 @@ impl std::fmt::Debug for StepStream {
             .field("session_id", &self.session_id)
             .field("shape", &self.shape)
             .field("state", &state)
+            .field("shared_memory", &self.shared.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -85,7 +89,20 @@ impl StepStream {
             timeout,
             requests: Some(tx),
             state: State::Pending(call),
+            shared: None,
         }
+    }
+
+    /// The same stream, stepping through `shared` (the session's mapped file).
+    pub(crate) fn with_shared_memory(self, shared: Option<SharedMemory>) -> Self {
+        Self { shared, ..self }
+    }
+
+    /// Whether steps go through the session's shared memory (see
+    /// [`crate::Session::stream_shared`]).
+    #[must_use]
+    pub fn uses_shared_memory(&self) -> bool {
+        self.shared.is_some()
     }
 
     /// The session this stream steps.
@@ -109,7 +126,27 @@ impl StepStream {
     /// timeout (the stream is then abandoned), [`ClientError::StreamClosed`]
     /// once the stream has ended, [`ClientError::Tensor`] or
     /// [`ClientError::Protocol`] for a malformed response.
+    ///
+    /// Through shared memory, the actions go into the file and the response
+    /// carries no tensors; a slice of the wrong length is sent in the message
+    /// instead, for the server to reject with the expected shape.
     pub async fn step(&mut self, actions: &[f32]) -> Result<StepOutput> {
+        if let Some(shared) = self.shared.as_mut()
+            && shared.write_actions(actions)
+        {
+            let request = StepRequest {
+                session_id: self.session_id.clone(),
+                actions: None,
+                shared_memory: true,
+            };
+            let response = self.send(request).await?;
+            return match &self.shared {
+                Some(shared) if response.shared_memory => shared.read_step(response),
+                _ => Err(ClientError::Protocol(
+                    "a shared-memory Step was answered with in-message tensors".to_owned(),
+                )),
+            };
+        }
         self.step_tensor(actions_tensor(self.shape, actions)).await
     }
 
@@ -121,21 +158,27 @@ impl StepStream {
         let request = StepRequest {
             session_id: self.session_id.clone(),
             actions: Some(actions),
+            shared_memory: false,
         };
-        let response = match self.timeout {
+        let response = self.send(request).await?;
+        decode_step(self.shape, response)
+    }
+
+    /// Exchanges one request for its response within the per-call timeout.
+    async fn send(&mut self, request: StepRequest) -> Result<StepResponse> {
+        match self.timeout {
             Some(after) => match tokio::time::timeout(after, self.exchange(request)).await {
                 Ok(response) => response,
                 Err(_) => {
                     self.close_with(format!("a step timed out after {after:?}"));
-                    return Err(ClientError::Timeout {
+                    Err(ClientError::Timeout {
                         operation: "StepStream",
                         after,
-                    });
+                    })
                 }
             },
             None => self.exchange(request).await,
-        }?;
-        decode_step(self.shape, response)
+        }
     }
 
     /// Half-closes the request stream and waits for the server to end the

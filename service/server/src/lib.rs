@@ -31,6 +31,7 @@ pub mod registry;
 pub mod robustness;
 pub mod service;
 pub mod session;
+pub mod shm;
 pub mod tls;
 
 use std::future::Future;

@@ -219,6 +219,7 @@ const METHODS: &[&str] = &[
     "uav_env.v1.UavEnv/AgentReset",
     "uav_env.v1.UavEnv/AgentStep",
     "uav_env.v1.UavEnv/DetachAgent",
+    "uav_env.v1.UavEnv/MapSharedMemory",
     "grpc.health.v1.Health/Check",
     "grpc.health.v1.Health/Watch",
     "grpc.reflection.v1.ServerReflection/ServerReflectionInfo",

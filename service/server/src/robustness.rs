@@ -128,6 +128,14 @@ pub enum Op {
         /// Per-arena seeds.
         seeds: Vec<(u8, u64)>,
     },
+    /// MapSharedMemory (when `map`), then a Step through shared memory, with or without a
+    /// tensor in the message too (only the former is valid, after a map).
+    SharedStep {
+        /// Map (or remap) the session's file first.
+        map: bool,
+        /// Also put a zero tensor in the message.
+        with_actions: bool,
+    },
     /// GetArenaState.
     State {
         /// Arena index.
@@ -288,7 +296,7 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
                     shape: shape.iter().take(6).map(|d| u64::from(*d)).collect(),
                     data: data.clone(),
                 };
-                state.step(Some(&t)).map(|_| ())
+                state.step(Some(&t), false).map(|_| ())
             }
             Op::Steps { count, values } => {
                 let n = a * u * ad;
@@ -301,7 +309,7 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
                     };
                     let t = pb::Tensor::from_f32(vec![a as u64, u as u64, ad as u64], &v)
                         .map_err(|e| format!("tensor: {e}"))?;
-                    r = state.step(Some(&t)).map(|_| ());
+                    r = state.step(Some(&t), false).map(|_| ());
                     if r.is_err() {
                         break;
                     }
@@ -323,6 +331,31 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
                         .collect(),
                 };
                 state.reset(&req).map(|_| ())
+            }
+            Op::SharedStep { map, with_actions } => {
+                let mapped = if *map {
+                    state.map_shared_memory().map(|_| ())
+                } else {
+                    Ok(())
+                };
+                let t = pb::Tensor::from_f32(
+                    vec![a as u64, u as u64, ad as u64],
+                    &vec![0.0; a * u * ad],
+                )
+                .map_err(|e| format!("tensor: {e}"))?;
+                mapped.and_then(|()| {
+                    state
+                        .step(with_actions.then_some(&t), true)
+                        .and_then(|r| {
+                            if r.shared_memory && r.observations.is_none() {
+                                Ok(())
+                            } else {
+                                Err(ServiceError::Internal(
+                                    "a shared-memory step answered with tensors".into(),
+                                ))
+                            }
+                        })
+                })
             }
             Op::State {
                 arena,

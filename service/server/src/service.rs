@@ -101,7 +101,9 @@ impl UavEnvService {
         let entry = self.registry.get(&req.session_id)?;
         refuse_if_attached(&entry)?;
         let r = self
-            .on_entry(&entry, move |s| s.step(req.actions.as_ref()))
+            .on_entry(&entry, move |s| {
+                s.step(req.actions.as_ref(), req.shared_memory)
+            })
             .await?;
         self.count_step(&entry, started);
         Ok(r)
@@ -243,6 +245,7 @@ impl UavEnv for UavEnvService {
                 uav_env_proto::capabilities::LIDAR_3D,
                 uav_env_proto::capabilities::MOVING_OBSTACLES,
                 uav_env_proto::capabilities::AGENT_VIEW,
+                uav_env_proto::capabilities::SHARED_MEMORY,
             ]
             .map(str::to_string)
             .to_vec(),
@@ -471,5 +474,14 @@ impl UavEnv for UavEnvService {
             self.apply_round(Arc::clone(&entry), ready);
         }
         Ok(Response::new(pb::DetachAgentResponse {}))
+    }
+
+    async fn map_shared_memory(
+        &self,
+        req: Request<pb::MapSharedMemoryRequest>,
+    ) -> std::result::Result<Response<pb::MapSharedMemoryResponse>, Status> {
+        let entry = self.registry.get(&req.get_ref().session_id)?;
+        let r = self.on_entry(&entry, |s| s.map_shared_memory()).await?;
+        Ok(Response::new(r))
     }
 }

@@ -74,6 +74,8 @@ pub struct SessionState {
     out: StepBuffers,
     actions: Vec<f32>,
     step_index: u64,
+    /// The same-host shared-memory file, once the client asked for one.
+    shared: Option<crate::shm::SharedStep>,
 }
 
 fn tensor_err(field: &str) -> impl Fn(uav_env_proto::TensorError) -> ServiceError + '_ {
@@ -92,6 +94,7 @@ impl SessionState {
             out,
             actions,
             step_index: 0,
+            shared: None,
         })
     }
 
@@ -154,8 +157,16 @@ impl SessionState {
         })
     }
 
-    /// Steps every arena with the request's actions.
-    pub fn step(&mut self, actions: Option<&pb::Tensor>) -> Result<pb::StepResponse, ServiceError> {
+    /// Steps every arena with the request's actions: from `actions`, or from the session's
+    /// shared memory when `shared_memory` is set (the outputs then go there too).
+    pub fn step(
+        &mut self,
+        actions: Option<&pb::Tensor>,
+        shared_memory: bool,
+    ) -> Result<pb::StepResponse, ServiceError> {
+        if shared_memory {
+            return self.step_shared(actions.is_some());
+        }
         let (a, u) = self.dims();
         let t = self.batch.template();
         let ad = t.act_dim() as u64;
@@ -194,6 +205,45 @@ impl SessionState {
         self.advance()
     }
 
+    /// A Step through the shared-memory file.
+    fn step_shared(&mut self, has_actions: bool) -> Result<pb::StepResponse, ServiceError> {
+        if has_actions {
+            return Err(ServiceError::invalid(
+                "actions",
+                "must be unset when shared_memory is true (the actions are read from the shared-memory actions region)",
+            ));
+        }
+        let shared = self.shared.as_mut().ok_or_else(|| {
+            ServiceError::FailedPrecondition(
+                "shared_memory is true but this session has no shared memory: call MapSharedMemory first".into(),
+            )
+        })?;
+        // The client has mapped the file by now: its name is no longer needed.
+        shared.unlink();
+        shared.read_actions(&mut self.actions);
+        let episode_ends = self.simulate()?;
+        if let Some(shared) = self.shared.as_mut() {
+            shared.write_outputs(&self.out);
+        }
+        Ok(pb::StepResponse {
+            episode_ends,
+            step_index: self.step_index,
+            shared_memory: true,
+            ..Default::default()
+        })
+    }
+
+    /// Creates (or replaces) the session's shared-memory file and describes it.
+    pub fn map_shared_memory(&mut self) -> Result<pb::MapSharedMemoryResponse, ServiceError> {
+        let (a, u) = self.dims();
+        let t = self.batch.template();
+        let (od, ad) = (t.obs_dim() as u64, t.act_dim() as u64);
+        self.shared = None;
+        let (shared, response) = crate::shm::SharedStep::create(a, u, od, ad)?;
+        self.shared = Some(shared);
+        Ok(response)
+    }
+
     /// Steps every arena with `[A, U, D]` actions already checked for shape (the values are
     /// checked by the simulator: NaN or infinity is INVALID_ARGUMENT).
     pub fn step_values(&mut self, actions: &[f32]) -> Result<pb::StepResponse, ServiceError> {
@@ -208,19 +258,24 @@ impl SessionState {
         self.advance()
     }
 
-    fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
-        let (a, u) = self.dims();
-        let t = self.batch.template();
-        let (od, dt) = (t.obs_dim() as u64, t.cfg.dt);
+    /// Steps the batch with `self.actions` and returns the episodes that ended.
+    fn simulate(&mut self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
+        let dt = self.batch.template().cfg.dt;
         self.batch.step(&self.actions, self.out.outputs())?;
         self.step_index += 1;
-
         let mut episode_ends = Vec::new();
         for (i, arena) in self.batch.arenas().iter().enumerate() {
             for f in arena.finished() {
                 episode_ends.push(convert::episode_end(i, &f, dt)?);
             }
         }
+        Ok(episode_ends)
+    }
+
+    fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
+        let episode_ends = self.simulate()?;
+        let (a, u) = self.dims();
+        let od = self.batch.template().obs_dim() as u64;
         let internal = |e: uav_env_proto::TensorError| ServiceError::Internal(e.to_string());
         let o = &self.out;
         Ok(pb::StepResponse {
@@ -235,6 +290,7 @@ impl SessionState {
             episode_start: Some(
                 pb::Tensor::from_bool(vec![a, u], &o.episode_start).map_err(internal)?,
             ),
+            shared_memory: false,
         })
     }
 }

@@ -151,15 +151,17 @@ class ResetResponse(_message.Message):
     def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., step_index: _Optional[int] = ...) -> None: ...
 
 class StepRequest(_message.Message):
-    __slots__ = ("session_id", "actions")
+    __slots__ = ("session_id", "actions", "shared_memory")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    SHARED_MEMORY_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     actions: _tensor_pb2.Tensor
-    def __init__(self, session_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
+    shared_memory: bool
+    def __init__(self, session_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ...) -> None: ...
 
 class StepResponse(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_ends", "step_index", "episode_start")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_ends", "step_index", "episode_start", "shared_memory")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -169,6 +171,7 @@ class StepResponse(_message.Message):
     EPISODE_ENDS_FIELD_NUMBER: _ClassVar[int]
     STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
     EPISODE_START_FIELD_NUMBER: _ClassVar[int]
+    SHARED_MEMORY_FIELD_NUMBER: _ClassVar[int]
     observations: _tensor_pb2.Tensor
     rewards: _tensor_pb2.Tensor
     terminated: _tensor_pb2.Tensor
@@ -178,7 +181,8 @@ class StepResponse(_message.Message):
     episode_ends: _containers.RepeatedCompositeFieldContainer[EpisodeEnd]
     step_index: int
     episode_start: _tensor_pb2.Tensor
-    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
+    shared_memory: bool
+    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ...) -> None: ...
 
 class EpisodeEnd(_message.Message):
     __slots__ = ("arena", "uav", "terminated", "truncated", "final_observation", "metrics")
@@ -423,3 +427,45 @@ class DetachAgentRequest(_message.Message):
 class DetachAgentResponse(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
+
+class MapSharedMemoryRequest(_message.Message):
+    __slots__ = ("session_id",)
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    def __init__(self, session_id: _Optional[str] = ...) -> None: ...
+
+class MapSharedMemoryResponse(_message.Message):
+    __slots__ = ("path", "size_bytes", "token", "actions", "observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_start")
+    PATH_FIELD_NUMBER: _ClassVar[int]
+    SIZE_BYTES_FIELD_NUMBER: _ClassVar[int]
+    TOKEN_FIELD_NUMBER: _ClassVar[int]
+    ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
+    REWARDS_FIELD_NUMBER: _ClassVar[int]
+    TERMINATED_FIELD_NUMBER: _ClassVar[int]
+    TRUNCATED_FIELD_NUMBER: _ClassVar[int]
+    ACTIVE_FIELD_NUMBER: _ClassVar[int]
+    ARENA_DONE_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_START_FIELD_NUMBER: _ClassVar[int]
+    path: str
+    size_bytes: int
+    token: bytes
+    actions: SharedMemoryRegion
+    observations: SharedMemoryRegion
+    rewards: SharedMemoryRegion
+    terminated: SharedMemoryRegion
+    truncated: SharedMemoryRegion
+    active: SharedMemoryRegion
+    arena_done: SharedMemoryRegion
+    episode_start: SharedMemoryRegion
+    def __init__(self, path: _Optional[str] = ..., size_bytes: _Optional[int] = ..., token: _Optional[bytes] = ..., actions: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., observations: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., rewards: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., terminated: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., truncated: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., active: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., arena_done: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., episode_start: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ...) -> None: ...
+
+class SharedMemoryRegion(_message.Message):
+    __slots__ = ("offset", "dtype", "shape")
+    OFFSET_FIELD_NUMBER: _ClassVar[int]
+    DTYPE_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    offset: int
+    dtype: _tensor_pb2.DType
+    shape: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, offset: _Optional[int] = ..., dtype: _Optional[_Union[_tensor_pb2.DType, str]] = ..., shape: _Optional[_Iterable[int]] = ...) -> None: ...

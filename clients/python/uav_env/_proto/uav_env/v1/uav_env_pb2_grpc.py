@@ -133,6 +133,11 @@ class UavEnvStub:
                 request_serializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentRequest.SerializeToString,
                 response_deserializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentResponse.FromString,
                 _registered_method=True)
+        self.MapSharedMemory = channel.unary_unary(
+                '/uav_env.v1.UavEnv/MapSharedMemory',
+                request_serializer=uav__env_dot_v1_dot_uav__env__pb2.MapSharedMemoryRequest.SerializeToString,
+                response_deserializer=uav__env_dot_v1_dot_uav__env__pb2.MapSharedMemoryResponse.FromString,
+                _registered_method=True)
 
 
 class UavEnvServicer:
@@ -285,6 +290,18 @@ class UavEnvServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def MapSharedMemory(self, request, context):
+        """Same-host shared memory (since protocol_minor 2, capability
+        "shared_memory"): the server creates a file holding the session's dense
+        Step tensors and a client on the same host maps it, so that Step
+        messages carry no tensors (see MapSharedMemoryResponse). A client that
+        cannot open the file, or does not find the token in it, is on another
+        host and keeps using in-message tensors.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_UavEnvServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -352,6 +369,11 @@ def add_UavEnvServicer_to_server(servicer, server):
                     servicer.DetachAgent,
                     request_deserializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentRequest.FromString,
                     response_serializer=uav__env_dot_v1_dot_uav__env__pb2.DetachAgentResponse.SerializeToString,
+            ),
+            'MapSharedMemory': grpc.unary_unary_rpc_method_handler(
+                    servicer.MapSharedMemory,
+                    request_deserializer=uav__env_dot_v1_dot_uav__env__pb2.MapSharedMemoryRequest.FromString,
+                    response_serializer=uav__env_dot_v1_dot_uav__env__pb2.MapSharedMemoryResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -739,6 +761,33 @@ class UavEnv:
             '/uav_env.v1.UavEnv/DetachAgent',
             uav__env_dot_v1_dot_uav__env__pb2.DetachAgentRequest.SerializeToString,
             uav__env_dot_v1_dot_uav__env__pb2.DetachAgentResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def MapSharedMemory(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/uav_env.v1.UavEnv/MapSharedMemory',
+            uav__env_dot_v1_dot_uav__env__pb2.MapSharedMemoryRequest.SerializeToString,
+            uav__env_dot_v1_dot_uav__env__pb2.MapSharedMemoryResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -1,0 +1,133 @@
+"""Same-host shared memory: the bytes of in-message tensors, the fallback where the file is
+not this host's, and the file's life cycle."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+import uav_env
+from uav_env import errors
+from uav_env._proto import spec_pb2, uav_env_pb2
+from uav_env.shm import SharedMemory
+
+from .conftest import SHORT_EPISODES, random_actions
+from .test_vector import assert_same_result, rollout
+
+
+@pytest.mark.parametrize("stream", [False, True])
+@pytest.mark.parametrize("autoreset", ["same_step", "next_step"])
+def test_shared_memory_gives_the_bytes_of_in_message_tensors(address, stream, autoreset):
+    actions = random_actions(30, (3, 4, 2), seed=5)
+    kw = dict(
+        config=SHORT_EPISODES, num_arenas=3, seed=7, done_mode="respawn", autoreset=autoreset
+    )
+    with uav_env.VectorClient(address, shared_memory=False, **kw) as plain:
+        assert plain.shared_memory_servers == []
+        _, expected = rollout(plain, actions)
+    with uav_env.VectorClient(address, stream=stream, **kw) as shared:
+        assert shared.shared_memory_servers == [address]
+        _, got = rollout(shared, actions)
+    assert sum(len(r.episode_ends) for r in got) > 0
+    for x, y in zip(expected, got, strict=True):
+        assert_same_result(x, y)
+    # Results are copies: the next step (which rewrites the file) did not change them.
+    assert got[0].obs.tobytes() == expected[0].obs.tobytes()
+    assert not got[-1].obs.flags.writeable
+
+
+@pytest.fixture(scope="module")
+def second_server(server_binary):
+    with uav_env.LocalServer(server_binary) as s:
+        yield s.address
+
+
+def test_shared_memory_over_two_servers_and_pipelined(address, second_server):
+    actions = random_actions(12, (2, 5, 4, 2), seed=9)
+    kw = dict(config=SHORT_EPISODES, num_arenas=5, done_mode="respawn")
+    alone = []
+    for half in range(2):
+        with uav_env.VectorClient(address, seed=half, shared_memory=False, **kw) as env:
+            alone.append(rollout(env, actions[:, half])[1])
+    servers = [address, second_server]
+    with (
+        uav_env.VectorClient(servers, seed=0, stream=True, **kw) as a,
+        uav_env.VectorClient(servers, seed=1, **kw) as b,
+    ):
+        assert a.shared_memory_servers == servers
+        a.reset(), b.reset()
+        got: list[list] = [[], []]
+        for t in range(len(actions)):
+            a.step_async(actions[t, 0])
+            b.step_async(actions[t, 1])
+            got[0].append(a.step_wait())
+            got[1].append(b.step_wait())
+    for expected, pipelined in zip(alone, got, strict=True):
+        for x, y in zip(expected, pipelined, strict=True):
+            assert_same_result(x, y)
+
+
+def test_errors_through_shared_memory_leave_the_session_usable(address):
+    with uav_env.VectorClient(address, num_arenas=2) as env:
+        env.reset()
+        bad = np.zeros((2, 4, 2), np.float32)
+        bad[1, 2, 0] = np.nan
+        with pytest.raises(errors.InvalidArgument):
+            env.step(bad)
+        with pytest.raises(errors.InvalidArgument, match=r"expected \[A=2, U=4, act_dim=2\]"):
+            env.step(np.zeros((2, 4, 3), np.float32))
+        assert env.step(np.zeros((2, 4, 2), np.float32)).active.all()
+
+
+def _map(connection, num_arenas=2):
+    session = connection.call(
+        "CreateSession",
+        uav_env_pb2.CreateSessionRequest(
+            preset="paper-crossing",
+            num_arenas=num_arenas,
+            autoreset_mode=spec_pb2.AUTORESET_MODE_SAME_STEP,
+            agent_done_mode=spec_pb2.AGENT_DONE_MODE_WAIT,
+        ),
+    ).session_id
+    response = connection.call(
+        "MapSharedMemory", uav_env_pb2.MapSharedMemoryRequest(session_id=session)
+    )
+    return session, response
+
+
+def test_a_file_that_is_not_this_hosts_is_not_used(connection):
+    session, response = _map(connection)
+    try:
+        shm = SharedMemory.open(response)
+        assert shm is not None and shm.views["observations"].shape[0] == 2
+        shm.close()
+        other = uav_env_pb2.MapSharedMemoryResponse()
+        other.CopyFrom(response)
+        other.token = bytes(16)
+        assert SharedMemory.open(other) is None, "another token: another host's file"
+        other.CopyFrom(response)
+        other.path = response.path + "-elsewhere"
+        assert SharedMemory.open(other) is None, "no such file here"
+        other.CopyFrom(response)
+        other.observations.offset = response.size_bytes
+        with pytest.raises(ValueError, match="observations"):
+            SharedMemory.open(other)
+    finally:
+        connection.close_session(session)
+    assert not os.path.exists(response.path), "closing the session removes the file"
+
+
+def test_the_file_loses_its_name_at_the_first_shared_step(connection):
+    session, response = _map(connection, num_arenas=1)
+    try:
+        assert os.stat(response.path).st_mode & 0o777 == 0o600
+        connection.call("Reset", uav_env_pb2.ResetRequest(session_id=session))
+        r = connection.call(
+            "Step", uav_env_pb2.StepRequest(session_id=session, shared_memory=True)
+        )
+        assert r.shared_memory and not r.HasField("observations") and r.step_index == 1
+        assert not os.path.exists(response.path)
+    finally:
+        connection.close_session(session)

@@ -1,0 +1,99 @@
+"""Same-host shared memory for Step tensors (`MapSharedMemory`, protocol_minor 2).
+
+When the client runs on the server's host, a session's dense Step tensors can live in a file
+both processes map: the client writes the actions into it, the Step messages carry no tensors,
+and the outputs are read back from it. `VectorClient` does this by itself where it can (its
+`shared_memory` argument) and keeps in-message tensors where it cannot: a server on another host
+(the file does not open here, or holds another token), another user's server (the file is
+mode 0600), or a server without the "shared_memory" capability.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+
+import numpy as np
+
+from ._proto import tensor_pb2, uav_env_pb2
+
+_DTYPES = {tensor_pb2.DTYPE_FLOAT32: np.dtype("<f4"), tensor_pb2.DTYPE_UINT8: np.dtype("u1")}
+_FIELDS = (
+    "actions",
+    "observations",
+    "rewards",
+    "terminated",
+    "truncated",
+    "active",
+    "arena_done",
+    "episode_start",
+)
+
+
+class SharedMemory:
+    """One session's mapped file, with a numpy view per region (`actions`, `observations`, ...).
+
+    Use `open`, which returns None where the file is not this host's."""
+
+    def __init__(self, mapped: mmap.mmap, views: dict[str, np.ndarray]) -> None:
+        self._mmap = mapped
+        self.views = views
+
+    @classmethod
+    def open(cls, response: uav_env_pb2.MapSharedMemoryResponse) -> SharedMemory | None:
+        """Maps the file `response` describes, or None where it is not this host's."""
+        try:
+            fd = os.open(response.path, os.O_RDWR)
+        except OSError:
+            return None
+        try:
+            if os.fstat(fd).st_size != response.size_bytes or len(response.token) != 16:
+                return None
+            mapped = mmap.mmap(fd, response.size_bytes)
+        except (OSError, ValueError):
+            return None
+        finally:
+            os.close(fd)
+        if mapped[:16] != response.token:
+            mapped.close()
+            return None
+        regions = {}
+        for name in _FIELDS:
+            region = getattr(response, name)
+            dtype = _DTYPES.get(region.dtype)
+            count = int(np.prod(region.shape))
+            if (
+                dtype is None
+                or not response.HasField(name)
+                or region.offset + count * dtype.itemsize > response.size_bytes
+            ):
+                mapped.close()
+                raise ValueError(f"MapSharedMemory: region {name} does not fit the file")
+            regions[name] = (dtype, count, region.offset, tuple(region.shape))
+        views = {
+            name: np.frombuffer(mapped, dtype=dtype, count=count, offset=offset).reshape(shape)
+            for name, (dtype, count, offset, shape) in regions.items()
+        }
+        return cls(mapped, views)
+
+    def write_actions(self, actions: np.ndarray) -> None:
+        """Copies [A, U, D] float32 actions into the actions region."""
+        np.copyto(self.views["actions"], actions, casting="no")
+
+    def read(self, name: str) -> np.ndarray:
+        """A read-only copy of output region `name` (bool for the flags), as a decoded
+        in-message tensor would be: the region itself is overwritten by the next step."""
+        out = self.views[name].copy()
+        if out.dtype == np.uint8:
+            out = out.view(np.bool_)
+        out.setflags(write=False)
+        return out
+
+    def close(self) -> None:
+        """Unmaps the file (views handed out before are copies and stay valid)."""
+        self.views = {}
+        try:
+            self._mmap.close()
+        except BufferError:
+            # A caller still holds a view of the mapping; it is unmapped when that goes.
+            pass

@@ -1,0 +1,229 @@
+//! Same-host shared memory (MapSharedMemory, `StepRequest.shared_memory`): the same bytes as
+//! in-message tensors, the file's life cycle, and every misuse answered with its code.
+
+use tonic::Code;
+use uav_env_client::{AgentDoneMode, AutoresetMode, Client, SessionOptions, StepOutput};
+use uav_env_contract_tests::*;
+use uav_env_proto::v1 as pb;
+
+fn bytes(out: &StepOutput) -> Vec<u8> {
+    let mut b: Vec<u8> = out
+        .observations
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    b.extend(out.rewards.iter().flat_map(|v| v.to_le_bytes()));
+    for flags in [
+        &out.terminated,
+        &out.truncated,
+        &out.active,
+        &out.episode_start,
+        &out.arena_done,
+    ] {
+        b.extend(flags.iter().map(|&f| u8::from(f)));
+    }
+    for end in &out.episode_ends {
+        b.extend(format!("{end:?}").into_bytes());
+    }
+    b.extend(out.step_index.to_le_bytes());
+    b
+}
+
+/// Every output of 80 steps of a fresh session (episodes of 25 steps, so that ends, autoresets
+/// and final observations all occur), over shared memory or not.
+async fn trajectory(client: &Client, autoreset: AutoresetMode, shared: bool) -> Vec<u8> {
+    let session = client
+        .create_session(SessionOptions {
+            preset: "dynamic".into(),
+            config_json: Some(r#"{"max_steps": 25, "lidar": {"noise_std": 0.1}}"#.into()),
+            num_arenas: 3,
+            seed: 11,
+            autoreset,
+            done_mode: AgentDoneMode::Respawn,
+            agent_barrier: None,
+        })
+        .await
+        .expect("create");
+    session.reset(None, &[]).await.expect("reset");
+    let mut stream = if shared {
+        session.stream_shared().await.expect("map")
+    } else {
+        session.stream()
+    };
+    assert_eq!(stream.uses_shared_memory(), shared);
+    let n = session.shape().action_len();
+    let mut all = Vec::new();
+    let mut ends = 0;
+    for k in 0..80 {
+        let actions: Vec<f32> = (0..n)
+            .map(|i| (((i * 5 + k * 11) % 13) as f32 / 6.0) - 1.0)
+            .collect();
+        let out = stream.step(&actions).await.expect("step");
+        ends += out.episode_ends.len();
+        all.extend(bytes(&out));
+    }
+    assert!(ends > 0, "the trajectory must include episode ends");
+    stream.close().await.expect("close stream");
+    session.close().await.expect("close");
+    all
+}
+
+#[tokio::test]
+async fn shared_memory_steps_give_the_bytes_of_in_message_steps() {
+    let h = start(&[]).await;
+    let client = Client::connect(h.server.addr()).await.expect("connect");
+    for mode in [AutoresetMode::SameStep, AutoresetMode::NextStep] {
+        let plain = trajectory(&client, mode, false).await;
+        let shared = trajectory(&client, mode, true).await;
+        assert_eq!(plain, shared, "{mode:?}");
+    }
+}
+
+#[tokio::test]
+async fn the_file_holds_the_token_and_loses_its_name_at_the_first_step_or_close() {
+    let mut h = start(&[]).await;
+    let (id, spec) = session(&mut h.client, create("paper-crossing", 2, 3)).await;
+    let map = |id: &str| pb::MapSharedMemoryRequest {
+        session_id: id.into(),
+    };
+    let m = h
+        .client
+        .map_shared_memory(map(&id))
+        .await
+        .expect("map")
+        .into_inner();
+    let file = std::fs::read(&m.path).expect("the file is there before the first step");
+    assert_eq!(file.len() as u64, m.size_bytes);
+    assert_eq!(&file[..16], m.token.as_slice());
+    assert_eq!(m.token.len(), 16);
+    let obs = m.observations.expect("observations region");
+    assert_eq!(
+        obs.shape,
+        [2, u64::from(spec.uavs_per_arena), u64::from(spec.obs_dim)]
+    );
+    assert_eq!(obs.offset % 64, 0);
+
+    h.client.reset(reset_all(&id)).await.expect("reset");
+    let r = h
+        .client
+        .step(pb::StepRequest {
+            session_id: id.clone(),
+            actions: None,
+            shared_memory: true,
+        })
+        .await
+        .expect("shared step (the zeroed actions region is a valid hover)")
+        .into_inner();
+    assert!(r.shared_memory);
+    assert!(r.observations.is_none() && r.rewards.is_none() && r.active.is_none());
+    assert_eq!(r.step_index, 1);
+    assert!(
+        !std::path::Path::new(&m.path).exists(),
+        "unlinked at the first shared step"
+    );
+
+    // Mapped but never stepped: closing removes the file.
+    let (id2, _) = session(&mut h.client, create("paper-crossing", 1, 3)).await;
+    let m2 = h
+        .client
+        .map_shared_memory(map(&id2))
+        .await
+        .expect("map")
+        .into_inner();
+    assert!(std::path::Path::new(&m2.path).exists());
+    h.client
+        .close_session(pb::CloseSessionRequest {
+            session_id: id2.clone(),
+        })
+        .await
+        .expect("close");
+    assert!(!std::path::Path::new(&m2.path).exists(), "removed at close");
+
+    let unknown = h.client.map_shared_memory(map(&"0".repeat(32))).await;
+    assert_eq!(unknown.err().map(|s| s.code()), Some(Code::NotFound));
+}
+
+#[tokio::test]
+async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() {
+    let mut h = start(&[]).await;
+    let (id, spec) = session(&mut h.client, create("paper-crossing", 2, 3)).await;
+    h.client.reset(reset_all(&id)).await.expect("reset");
+    let shared_step = |actions: Option<pb::Tensor>| pb::StepRequest {
+        session_id: id.clone(),
+        actions,
+        shared_memory: true,
+    };
+
+    let before_map = h
+        .client
+        .step(shared_step(None))
+        .await
+        .expect_err("no map yet");
+    assert_eq!(before_map.code(), Code::FailedPrecondition);
+    assert!(
+        before_map.message().contains("MapSharedMemory"),
+        "{}",
+        before_map.message()
+    );
+
+    let m = h
+        .client
+        .map_shared_memory(pb::MapSharedMemoryRequest {
+            session_id: id.clone(),
+        })
+        .await
+        .expect("map")
+        .into_inner();
+    let n = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
+    let both = h
+        .client
+        .step(shared_step(Some(f32_tensor(
+            &[2, u64::from(spec.uavs_per_arena), u64::from(spec.act_dim)],
+            &vec![0.0; n],
+        ))))
+        .await
+        .expect_err("actions in both places");
+    assert_eq!(both.code(), Code::InvalidArgument);
+    assert!(both.message().starts_with("actions"), "{}", both.message());
+
+    // A NaN written into the actions region is rejected like one in a message.
+    let actions = m.actions.expect("actions region");
+    {
+        use std::io::{Seek, SeekFrom, Write};
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&m.path)
+            .expect("open the file");
+        f.seek(SeekFrom::Start(actions.offset)).expect("seek");
+        f.write_all(&f32::NAN.to_le_bytes()).expect("write");
+    }
+    let nan = h
+        .client
+        .step(shared_step(None))
+        .await
+        .expect_err("NaN action");
+    assert_eq!(nan.code(), Code::InvalidArgument);
+
+    // The session still steps, over messages and over shared memory.
+    h.client
+        .step(step_req(&id, &spec, &vec![0.0; n]))
+        .await
+        .expect("in-message step after the errors");
+    let remapped = h
+        .client
+        .map_shared_memory(pb::MapSharedMemoryRequest {
+            session_id: id.clone(),
+        })
+        .await
+        .expect("a second map replaces the first")
+        .into_inner();
+    assert_ne!(remapped.path, m.path);
+    assert!(std::path::Path::new(&remapped.path).exists());
+    let ok = h
+        .client
+        .step(shared_step(None))
+        .await
+        .expect("shared step on the new (zeroed) file")
+        .into_inner();
+    assert!(ok.shared_memory);
+}
