@@ -21,9 +21,7 @@ from .test_vector import assert_same_result, rollout
 @pytest.mark.parametrize("autoreset", ["same_step", "next_step"])
 def test_shared_memory_gives_the_bytes_of_in_message_tensors(address, stream, autoreset):
     actions = random_actions(30, (3, 4, 2), seed=5)
-    kw = dict(
-        config=SHORT_EPISODES, num_arenas=3, seed=7, done_mode="respawn", autoreset=autoreset
-    )
+    kw = dict(config=SHORT_EPISODES, num_arenas=3, seed=7, done_mode="respawn", autoreset=autoreset)
     with uav_env.VectorClient(address, shared_memory=False, **kw) as plain:
         assert plain.shared_memory_servers == []
         _, expected = rollout(plain, actions)
@@ -124,9 +122,7 @@ def test_the_file_loses_its_name_at_the_first_shared_step(connection):
     try:
         assert os.stat(response.path).st_mode & 0o777 == 0o600
         connection.call("Reset", uav_env_pb2.ResetRequest(session_id=session))
-        r = connection.call(
-            "Step", uav_env_pb2.StepRequest(session_id=session, shared_memory=True)
-        )
+        r = connection.call("Step", uav_env_pb2.StepRequest(session_id=session, shared_memory=True))
         assert r.shared_memory and not r.HasField("observations") and r.step_index == 1
         assert not os.path.exists(response.path)
     finally:

@@ -43,7 +43,6 @@ import grpc
 import numpy as np
 
 from . import tensors
-from .shm import SharedMemory
 from ._proto import spec_pb2, tensor_pb2, uav_env_pb2
 from .connection import (
     DEFAULT_TIMEOUT,
@@ -62,6 +61,7 @@ from .errors import (
     ServerUnavailable,
     UavEnvError,
 )
+from .shm import SharedMemory
 from .spaces import ObservationLayout, action_space, observation_space
 
 AUTORESET_MODES = {
@@ -173,21 +173,26 @@ def split_arenas(num_arenas: int, num_servers: int) -> list[int]:
     return [base + (1 if k < extra else 0) for k in range(num_servers)]
 
 
+#: (name, has presence) of every EpisodeMetrics field, read once rather than per episode end.
+_METRIC_FIELDS = tuple(
+    (f.name, f.has_presence) for f in uav_env_pb2.EpisodeMetrics.DESCRIPTOR.fields
+)
+#: CollisionKind numbers as lower-case names ("uav", "obstacle", "wall"); unspecified as None.
+_COLLISION_KINDS = {
+    v.number: None if v.number == 0 else v.name.removeprefix("COLLISION_KIND_").lower()
+    for v in uav_env_pb2.CollisionKind.DESCRIPTOR.values
+}
+
+
 def metrics_to_dict(metrics: uav_env_pb2.EpisodeMetrics) -> dict[str, Any]:
     """EpisodeMetrics as a plain dict (unset optional fields as None, enums as lower-case names)."""
-    out: dict[str, Any] = {}
-    for f in metrics.DESCRIPTOR.fields:
-        if f.has_presence and not metrics.HasField(f.name):
-            out[f.name] = None
-        elif f.name == "collision_kind":
-            kind = metrics.collision_kind
-            out[f.name] = (
-                None
-                if kind == uav_env_pb2.COLLISION_KIND_UNSPECIFIED
-                else uav_env_pb2.CollisionKind.Name(kind).removeprefix("COLLISION_KIND_").lower()
-            )
-        else:
-            out[f.name] = getattr(metrics, f.name)
+    out = {
+        name: getattr(metrics, name) if not presence or metrics.HasField(name) else None
+        for name, presence in _METRIC_FIELDS
+    }
+    kind = out.get("collision_kind")
+    if kind is not None:
+        out["collision_kind"] = _COLLISION_KINDS.get(kind, str(kind))
     return out
 
 

@@ -344,17 +344,15 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
                 )
                 .map_err(|e| format!("tensor: {e}"))?;
                 mapped.and_then(|()| {
-                    state
-                        .step(with_actions.then_some(&t), true)
-                        .and_then(|r| {
-                            if r.shared_memory && r.observations.is_none() {
-                                Ok(())
-                            } else {
-                                Err(ServiceError::Internal(
-                                    "a shared-memory step answered with tensors".into(),
-                                ))
-                            }
-                        })
+                    state.step(with_actions.then_some(&t), true).and_then(|r| {
+                        if r.shared_memory && r.observations.is_none() {
+                            Ok(())
+                        } else {
+                            Err(ServiceError::Internal(
+                                "a shared-memory step answered with tensors".into(),
+                            ))
+                        }
+                    })
                 })
             }
             Op::State {
