@@ -127,3 +127,29 @@ def test_the_file_loses_its_name_at_the_first_shared_step(connection):
         assert not os.path.exists(response.path)
     finally:
         connection.close_session(session)
+
+
+def test_only_loopback_addresses_try_shared_memory():
+    from uav_env.vector import _is_loopback
+
+    for local in ("localhost:50051", "127.0.0.1:1", "127.3.4.5:9", "[::1]:50051", "LOCALHOST:2"):
+        assert _is_loopback(local), local
+    for remote in ("10.0.0.7:50051", "uav-env:50051", "[2001:db8::1]:1", "example.org:443"):
+        assert not _is_loopback(remote), remote
+
+
+def test_a_server_that_cannot_map_leaves_in_message_tensors(address, monkeypatch):
+    from uav_env.connection import Connection
+
+    call = Connection.call
+
+    def refusing(self, method, request, **kw):
+        if method == "MapSharedMemory":
+            raise errors.ResourceExhausted(message="shared memory: no space for /dev/shm/x")
+        return call(self, method, request, **kw)
+
+    monkeypatch.setattr(Connection, "call", refusing)
+    with uav_env.VectorClient(address, num_arenas=2) as env:
+        assert env.shared_memory_servers == []
+        env.reset()
+        assert env.step(np.zeros((2, 4, 2), np.float32)).active.all()

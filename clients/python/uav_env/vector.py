@@ -29,6 +29,7 @@ before writing into them.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import os
@@ -236,10 +237,12 @@ class VectorClient:
     autoreset: "same_step", "next_step" or "disabled" (see AutoresetMode in spec.proto).
     done_mode: "wait" (a done UAV leaves the world until its arena resets) or "respawn".
     stream: step over one StepStream per server instead of unary Step calls.
-    shared_memory: step the sessions of servers on this host through a file both map
-        (MapSharedMemory): the Step messages then carry no tensors. Servers elsewhere, or
-        without the capability, keep in-message tensors; `shared_memory_servers` lists the
-        servers that use it. False: always in-message tensors.
+    shared_memory: step the sessions of servers reached over loopback (localhost, 127.0.0.1,
+        ::1) through a file both map (MapSharedMemory): the Step messages then carry no
+        tensors. Other servers, servers without the capability, and a loopback address that
+        leads elsewhere (a container's published port: the file does not open here) keep
+        in-message tensors; `shared_memory_servers` lists the servers that use it. False:
+        always in-message tensors.
     timeout: deadline in seconds of every call.
     failover: survive the loss of a server by recreating its arenas on the others (see the
         module docstring); False raises the error (`ServerUnavailable` for a killed server).
@@ -344,16 +347,23 @@ class VectorClient:
         return parts
 
     def _map_shared_memory(self, part: _Part) -> SharedMemory | None:
-        """The part's session's shared memory, if its server offers it and shares this host."""
-        if "shared_memory" not in part.connection.server_info().capabilities:
+        """The part's session's shared memory, if its server is reached over loopback, offers
+        it, and turns out to share this host; else None (in-message tensors)."""
+        connection = part.connection
+        if not _is_loopback(connection.address) or (
+            "shared_memory" not in connection.server_info().capabilities
+        ):
             return None
-        response = part.connection.call(
-            "MapSharedMemory", uav_env_pb2.MapSharedMemoryRequest(session_id=part.session_id)
-        )
         try:
+            response = connection.call(
+                "MapSharedMemory", uav_env_pb2.MapSharedMemoryRequest(session_id=part.session_id)
+            )
             return SharedMemory.open(response)
-        except ValueError as e:
-            raise UavEnvError(grpc.StatusCode.INTERNAL, str(e)) from None
+        except (UavEnvError, ValueError) as e:
+            # The server could not make the file (e.g. a full /dev/shm), or described it oddly:
+            # the session still works over in-message tensors.
+            log.warning("uav-env: no shared memory with %s (%s)", connection.address, e)
+            return None
 
     def _open_connections(
         self, address: Any, timeout: float, credentials: Credentials
@@ -864,6 +874,17 @@ class VectorClient:
             f"VectorClient(A={self._num_arenas}, U={self.uavs_per_arena}, "
             f"O={self.obs_dim}, D={self.act_dim}, servers=[{servers}])"
         )
+
+
+def _is_loopback(address: str) -> bool:
+    """Whether `address` ("host:port") names this machine through a loopback address."""
+    host = address.rsplit(":", 1)[0].strip("[]").lower()
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 _FLAGS = ("terminated", "truncated", "active", "episode_start", "arena_done")

@@ -225,9 +225,9 @@ impl Session {
     /// process runs on the server's host (`MapSharedMemory`): actions and
     /// outputs are copied through a file both processes map, and the
     /// messages carry no tensors. Where the server is elsewhere (the file
-    /// cannot be opened or holds another token), or lacks the
-    /// `shared_memory` capability, this is a plain [`Session::stream`]; see
-    /// [`StepStream::uses_shared_memory`].
+    /// cannot be opened or holds another token), lacks the `shared_memory`
+    /// capability, or cannot create the file, this is a plain
+    /// [`Session::stream`]; see [`StepStream::uses_shared_memory`].
     ///
     /// The stream owns the session's shared memory: use one such stream per
     /// session, and no other Step on the session while it is in use.
@@ -248,8 +248,11 @@ impl Session {
             .await;
         let shared = match mapped {
             Ok(response) => SharedMemory::open(self.shape, &response)?,
+            // No such RPC, or the server could not make the file (a full /dev/shm): the
+            // session still steps over in-message tensors.
             Err(crate::ClientError::Status {
-                code: tonic::Code::Unimplemented,
+                code:
+                    tonic::Code::Unimplemented | tonic::Code::ResourceExhausted | tonic::Code::Internal,
                 ..
             }) => None,
             Err(e) => return Err(e),
