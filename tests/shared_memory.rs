@@ -85,6 +85,7 @@ async fn the_file_holds_the_token_and_loses_its_name_at_the_first_step_or_close(
     let (id, spec) = session(&mut h.client, create("paper-crossing", 2, 3)).await;
     let map = |id: &str| pb::MapSharedMemoryRequest {
         session_id: id.into(),
+        doorbell: false,
     };
     let m = h
         .client
@@ -170,6 +171,7 @@ async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() 
         .client
         .map_shared_memory(pb::MapSharedMemoryRequest {
             session_id: id.clone(),
+            doorbell: false,
         })
         .await
         .expect("map")
@@ -213,6 +215,7 @@ async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() 
         .client
         .map_shared_memory(pb::MapSharedMemoryRequest {
             session_id: id.clone(),
+            doorbell: false,
         })
         .await
         .expect("a second map replaces the first")
@@ -226,4 +229,78 @@ async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() 
         .expect("shared step on the new (zeroed) file")
         .into_inner();
     assert!(ok.shared_memory);
+}
+
+/// One doorbell Step: a byte in, a length-prefixed DoorbellReply out.
+fn ring(socket: &mut std::os::unix::net::UnixStream) -> pb::doorbell_reply::Reply {
+    use prost::Message;
+    use std::io::{Read, Write};
+    socket.write_all(&[1]).expect("ring");
+    let mut len = [0u8; 4];
+    socket.read_exact(&mut len).expect("reply length");
+    let mut body = vec![0u8; u32::from_le_bytes(len) as usize];
+    socket.read_exact(&mut body).expect("reply");
+    pb::DoorbellReply::decode(body.as_slice())
+        .expect("a DoorbellReply")
+        .reply
+        .expect("a reply")
+}
+
+#[tokio::test]
+async fn the_doorbell_steps_through_shared_memory_without_grpc_calls() {
+    let mut h = start(&[]).await;
+    let (id, spec) = session(&mut h.client, create("paper-crossing", 2, 3)).await;
+    let m = h
+        .client
+        .map_shared_memory(pb::MapSharedMemoryRequest {
+            session_id: id.clone(),
+            doorbell: true,
+        })
+        .await
+        .expect("map")
+        .into_inner();
+    let path = std::path::PathBuf::from(&m.doorbell_path);
+    assert!(path.exists(), "the socket waits for its client");
+    let mut socket = std::os::unix::net::UnixStream::connect(&path).expect("connect");
+    socket
+        .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .expect("timeout");
+    // The Step's own error comes back on the socket, with its gRPC code.
+    match ring(&mut socket) {
+        pb::doorbell_reply::Reply::Error(e) => {
+            assert_eq!(e.code, Code::FailedPrecondition as i32, "{}", e.message);
+        }
+        other => panic!("a Step before Reset succeeded: {other:?}"),
+    }
+    assert!(!path.exists(), "the name goes once the client is connected");
+    h.client.reset(reset_all(&id)).await.expect("reset");
+    for k in 1..=3 {
+        match ring(&mut socket) {
+            pb::doorbell_reply::Reply::Response(r) => {
+                assert!(r.shared_memory && r.observations.is_none());
+                assert_eq!(r.step_index, k);
+            }
+            other => panic!("step {k}: {other:?}"),
+        }
+    }
+    // gRPC Steps and doorbell Steps count on one session.
+    let n = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
+    let r = h
+        .client
+        .step(step_req(&id, &spec, &vec![0.0; n]))
+        .await
+        .expect("gRPC step")
+        .into_inner();
+    assert_eq!(r.step_index, 4);
+    // A closed session answers NOT_FOUND on the doorbell.
+    h.client
+        .close_session(pb::CloseSessionRequest {
+            session_id: id.clone(),
+        })
+        .await
+        .expect("close");
+    match ring(&mut socket) {
+        pb::doorbell_reply::Reply::Error(e) => assert_eq!(e.code, Code::NotFound as i32),
+        other => panic!("a closed session stepped: {other:?}"),
+    }
 }

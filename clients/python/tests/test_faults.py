@@ -18,6 +18,8 @@ from .conftest import random_actions
 
 #: Generous bound on how long after its deadline a failing call may take to raise (CI noise).
 SLACK_S = 5.0
+#: (stream, doorbell): unary Step, StepStream, and the shared-memory doorbell.
+PATHS = [(False, False), (True, False), (False, True)]
 
 
 def _kill(server: uav_env.LocalServer) -> None:
@@ -29,11 +31,15 @@ def _kill(server: uav_env.LocalServer) -> None:
     assert not server.running
 
 
-@pytest.mark.parametrize("stream", [False, True], ids=["unary", "stream"])
-def test_a_killed_server_raises_server_unavailable_within_the_deadline(server_binary, stream):
+@pytest.mark.parametrize(("stream", "doorbell"), PATHS, ids=["unary", "stream", "doorbell"])
+def test_a_killed_server_raises_server_unavailable_within_the_deadline(
+    server_binary, stream, doorbell
+):
     timeout = 3.0
     with uav_env.LocalServer(server_binary) as s:
-        env = VectorClient(s.address, num_arenas=4, seed=1, stream=stream, timeout=timeout)
+        env = VectorClient(
+            s.address, num_arenas=4, seed=1, stream=stream, doorbell=doorbell, timeout=timeout
+        )
         env.reset()
         actions = random_actions(3, (4, env.uavs_per_arena, env.act_dim))
         env.step(actions[0])
@@ -50,8 +56,10 @@ def test_a_killed_server_raises_server_unavailable_within_the_deadline(server_bi
         assert time.monotonic() - started < timeout + SLACK_S
 
 
-@pytest.mark.parametrize("stream", [False, True], ids=["unary", "stream"])
-def test_failover_recreates_the_lost_arenas_on_the_remaining_servers(server_binary, stream):
+@pytest.mark.parametrize(("stream", "doorbell"), PATHS, ids=["unary", "stream", "doorbell"])
+def test_failover_recreates_the_lost_arenas_on_the_remaining_servers(
+    server_binary, stream, doorbell
+):
     seed, arenas = 40, 6
     with (
         uav_env.LocalServer(server_binary) as a,
@@ -65,6 +73,7 @@ def test_failover_recreates_the_lost_arenas_on_the_remaining_servers(server_bina
             autoreset="same_step",
             done_mode="respawn",
             stream=stream,
+            doorbell=doorbell,
             failover=True,
             timeout=5.0,
         )

@@ -16,17 +16,21 @@ from uav_env.shm import SharedMemory
 from .conftest import SHORT_EPISODES, random_actions
 from .test_vector import assert_same_result, rollout
 
+# (stream, doorbell): unary and StepStream calls through shared memory, and the doorbell.
+PATHS = [(False, False), (True, False), (False, True)]
 
-@pytest.mark.parametrize("stream", [False, True])
+
+@pytest.mark.parametrize(("stream", "doorbell"), PATHS)
 @pytest.mark.parametrize("autoreset", ["same_step", "next_step"])
-def test_shared_memory_gives_the_bytes_of_in_message_tensors(address, stream, autoreset):
+def test_shared_memory_gives_the_bytes_of_in_message_tensors(address, stream, doorbell, autoreset):
     actions = random_actions(30, (3, 4, 2), seed=5)
     kw = dict(config=SHORT_EPISODES, num_arenas=3, seed=7, done_mode="respawn", autoreset=autoreset)
     with uav_env.VectorClient(address, shared_memory=False, **kw) as plain:
         assert plain.shared_memory_servers == []
         _, expected = rollout(plain, actions)
-    with uav_env.VectorClient(address, stream=stream, **kw) as shared:
+    with uav_env.VectorClient(address, stream=stream, doorbell=doorbell, **kw) as shared:
         assert shared.shared_memory_servers == [address]
+        assert all((p.doorbell is not None) == doorbell for p in shared._parts)
         _, got = rollout(shared, actions)
     assert sum(len(r.episode_ends) for r in got) > 0
     for x, y in zip(expected, got, strict=True):
@@ -42,7 +46,8 @@ def second_server(server_binary):
         yield s.address
 
 
-def test_shared_memory_over_two_servers_and_pipelined(address, second_server):
+@pytest.mark.parametrize("doorbell", [False, True])
+def test_shared_memory_over_two_servers_and_pipelined(address, second_server, doorbell):
     actions = random_actions(12, (2, 5, 4, 2), seed=9)
     kw = dict(config=SHORT_EPISODES, num_arenas=5, done_mode="respawn")
     alone = []
@@ -51,8 +56,8 @@ def test_shared_memory_over_two_servers_and_pipelined(address, second_server):
             alone.append(rollout(env, actions[:, half])[1])
     servers = [address, second_server]
     with (
-        uav_env.VectorClient(servers, seed=0, stream=True, **kw) as a,
-        uav_env.VectorClient(servers, seed=1, **kw) as b,
+        uav_env.VectorClient(servers, seed=0, stream=True, doorbell=doorbell, **kw) as a,
+        uav_env.VectorClient(servers, seed=1, doorbell=doorbell, **kw) as b,
     ):
         assert a.shared_memory_servers == servers
         a.reset(), b.reset()
@@ -67,8 +72,9 @@ def test_shared_memory_over_two_servers_and_pipelined(address, second_server):
             assert_same_result(x, y)
 
 
-def test_errors_through_shared_memory_leave_the_session_usable(address):
-    with uav_env.VectorClient(address, num_arenas=2) as env:
+@pytest.mark.parametrize("doorbell", [False, True])
+def test_errors_through_shared_memory_leave_the_session_usable(address, doorbell):
+    with uav_env.VectorClient(address, num_arenas=2, doorbell=doorbell) as env:
         env.reset()
         bad = np.zeros((2, 4, 2), np.float32)
         bad[1, 2, 0] = np.nan
@@ -153,3 +159,31 @@ def test_a_server_that_cannot_map_leaves_in_message_tensors(address, monkeypatch
         assert env.shared_memory_servers == []
         env.reset()
         assert env.step(np.zeros((2, 4, 2), np.float32)).active.all()
+
+
+def test_the_doorbell_steps_answers_errors_and_loses_its_name_once_connected(connection):
+    from uav_env.shm import Doorbell
+
+    session, _ = _map(connection, num_arenas=1)
+    try:
+        response = connection.call(
+            "MapSharedMemory",
+            uav_env_pb2.MapSharedMemoryRequest(session_id=session, doorbell=True),
+        )
+        assert os.stat(response.doorbell_path).st_mode & 0o777 == 0o600
+        shm = SharedMemory.open(response)
+        bell = Doorbell(response.doorbell_path, timeout=10)
+        assert not os.path.exists(response.doorbell_path), "removed once connected"
+        bell.send()  # before Reset: the Step's own error comes back on the socket
+        with pytest.raises(errors.FailedPrecondition, match="Reset"):
+            bell.receive()
+        connection.call("Reset", uav_env_pb2.ResetRequest(session_id=session))
+        for k in (1, 2):
+            bell.send()
+            r = bell.receive()
+            assert r.shared_memory and r.step_index == k
+        assert shm.read("active").all()
+        bell.close()
+        shm.close()
+    finally:
+        connection.close_session(session)

@@ -86,3 +86,13 @@ def from_rpc_error(error: grpc.RpcError) -> UavEnvError:
     if code is None:
         code = grpc.StatusCode.UNKNOWN
     return _BY_CODE.get(code, UavEnvError)(code, details or "")
+
+
+_CODES = {c.value[0]: c for c in grpc.StatusCode}
+
+
+def from_status(code: int, message: str) -> UavEnvError:
+    """The `UavEnvError` of a status received outside gRPC (a doorbell Step's error), by its
+    numeric code."""
+    status = _CODES.get(code, grpc.StatusCode.UNKNOWN)
+    return _BY_CODE.get(status, UavEnvError)(status, message)

@@ -2,7 +2,9 @@
 
 When the client runs on the server's host, a session's dense Step tensors can live in a file
 both processes map: the client writes the actions into it, the Step messages carry no tensors,
-and the outputs are read back from it. `VectorClient` does this by itself where it can (its
+and the outputs are read back from it. With a `Doorbell` the Step messages themselves leave
+gRPC: a byte on a Unix socket steps the session, and the reply (episode ends, step index, or an
+error) comes back on it. `VectorClient` does this by itself where it can (its
 `shared_memory` argument) and keeps in-message tensors where it cannot: a server on another host
 (the file does not open here, or holds another token), another user's server (the file is
 mode 0600), or a server without the "shared_memory" capability.
@@ -12,10 +14,12 @@ from __future__ import annotations
 
 import mmap
 import os
+import socket
 
 import numpy as np
 
 from ._proto import tensor_pb2, uav_env_pb2
+from .errors import DeadlineExceeded, ServerUnavailable, UavEnvError, from_status
 
 _DTYPES = {tensor_pb2.DTYPE_FLOAT32: np.dtype("<f4"), tensor_pb2.DTYPE_UINT8: np.dtype("u1")}
 _FIELDS = (
@@ -97,3 +101,57 @@ class SharedMemory:
         except BufferError:
             # A caller still holds a view of the mapping; it is unmapped when that goes.
             pass
+
+
+class Doorbell:
+    """A session's doorbell socket (`MapSharedMemoryResponse.doorbell_path`): `send` rings it
+    (one Step through shared memory), `receive` returns that Step's StepResponse or raises its
+    error. After a timeout or a broken socket it is `broken` and must not be used again."""
+
+    def __init__(self, path: str, timeout: float) -> None:
+        self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._socket.settimeout(timeout)
+        self.timeout = timeout
+        self.broken = False
+        try:
+            self._socket.connect(path)
+        except OSError:
+            self._socket.close()
+            raise
+
+    def send(self) -> None:
+        try:
+            self._socket.sendall(b"\x01")
+        except OSError as e:
+            raise self._fail(ServerUnavailable(message=f"doorbell: {e}")) from None
+
+    def receive(self) -> uav_env_pb2.StepResponse:
+        try:
+            size = int.from_bytes(self._read(4), "little")
+            reply = uav_env_pb2.DoorbellReply.FromString(self._read(size))
+        except TimeoutError:
+            raise self._fail(
+                DeadlineExceeded(message=f"doorbell: no reply within {self.timeout} s")
+            ) from None
+        except OSError as e:
+            raise self._fail(ServerUnavailable(message=f"doorbell: {e}")) from None
+        if reply.HasField("error"):
+            raise from_status(reply.error.code, reply.error.message)
+        return reply.response
+
+    def _read(self, n: int) -> bytes:
+        data = bytearray()
+        while len(data) < n:
+            chunk = self._socket.recv(n - len(data))
+            if not chunk:
+                raise ConnectionResetError("the server closed the doorbell")
+            data += chunk
+        return bytes(data)
+
+    def _fail(self, error: UavEnvError) -> UavEnvError:
+        self.close()
+        return error
+
+    def close(self) -> None:
+        self.broken = True
+        self._socket.close()

@@ -62,7 +62,7 @@ from .errors import (
     ServerUnavailable,
     UavEnvError,
 )
-from .shm import SharedMemory
+from .shm import Doorbell, SharedMemory
 from .spaces import ObservationLayout, action_space, observation_space
 
 AUTORESET_MODES = {
@@ -221,6 +221,8 @@ class _Part:
     stream: StepStream | None = None
     #: The session's mapped shared-memory file, when the server shares this host.
     shm: SharedMemory | None = None
+    #: The session's doorbell socket, which steps it without a gRPC call.
+    doorbell: Doorbell | None = None
     obs: np.ndarray | None = None
     active: np.ndarray | None = None
 
@@ -243,6 +245,9 @@ class VectorClient:
         leads elsewhere (a container's published port: the file does not open here) keep
         in-message tensors; `shared_memory_servers` lists the servers that use it. False:
         always in-message tensors.
+    doorbell: with shared memory, step those sessions by a byte on a Unix socket next to the
+        file instead of a gRPC call (when every server of the batch has one): ~40 µs per
+        1-arena step instead of grpcio's ~150-500 µs. False: gRPC calls (unary or `stream`).
     timeout: deadline in seconds of every call.
     failover: survive the loss of a server by recreating its arenas on the others (see the
         module docstring); False raises the error (`ServerUnavailable` for a killed server).
@@ -262,6 +267,7 @@ class VectorClient:
         done_mode: str = "wait",
         stream: bool = False,
         shared_memory: bool = True,
+        doorbell: bool = True,
         timeout: float = DEFAULT_TIMEOUT,
         failover: bool = False,
         tls_ca: Pem | None = None,
@@ -284,6 +290,7 @@ class VectorClient:
         self.done_mode = done_mode.lower()
         self.stream = stream
         self.shared_memory = shared_memory
+        self.doorbell = doorbell
         self.seed = seed
         self.failover = failover
         #: Every failover so far, oldest first.
@@ -294,8 +301,8 @@ class VectorClient:
         self._closed = False
         self._pool: ThreadPoolExecutor | None = None
         self._pool_size = 0
-        #: The parts and in-flight calls of a step_async() not yet collected.
-        self._pending: tuple[list[_Part], list[Any]] | None = None
+        #: The parts, in-flight calls and their kind of a step_async() not yet collected.
+        self._pending: tuple[list[_Part], list[Any], str] | None = None
         try:
             connections = self._open_connections(
                 address, timeout, _credentials(credentials, tls_ca, token)
@@ -342,28 +349,35 @@ class VectorClient:
             part = _Part(connection, response.session_id, offset, n, response.spec)
             parts.append(part)
             if self.shared_memory:
-                part.shm = self._map_shared_memory(part)
+                self._map_shared_memory(part)
             offset += n
         return parts
 
-    def _map_shared_memory(self, part: _Part) -> SharedMemory | None:
-        """The part's session's shared memory, if its server is reached over loopback, offers
-        it, and turns out to share this host; else None (in-message tensors)."""
+    def _map_shared_memory(self, part: _Part) -> None:
+        """Maps the part's session's shared memory and connects its doorbell, if its server is
+        reached over loopback, offers them, and turns out to share this host; else leaves the
+        part on in-message tensors."""
         connection = part.connection
         if not _is_loopback(connection.address) or (
             "shared_memory" not in connection.server_info().capabilities
         ):
-            return None
+            return
+        request = uav_env_pb2.MapSharedMemoryRequest(
+            session_id=part.session_id, doorbell=self.doorbell
+        )
         try:
-            response = connection.call(
-                "MapSharedMemory", uav_env_pb2.MapSharedMemoryRequest(session_id=part.session_id)
-            )
-            return SharedMemory.open(response)
+            response = connection.call("MapSharedMemory", request)
+            part.shm = SharedMemory.open(response)
         except (UavEnvError, ValueError) as e:
             # The server could not make the file (e.g. a full /dev/shm), or described it oddly:
             # the session still works over in-message tensors.
             log.warning("uav-env: no shared memory with %s (%s)", connection.address, e)
-            return None
+            return
+        if part.shm is not None and response.doorbell_path:
+            try:
+                part.doorbell = Doorbell(response.doorbell_path, connection.timeout)
+            except OSError as e:
+                log.warning("uav-env: no doorbell with %s (%s)", connection.address, e)
 
     def _open_connections(
         self, address: Any, timeout: float, credentials: Credentials
@@ -541,7 +555,9 @@ class VectorClient:
         finite) to every arena and advances the batch by one step."""
         requests = self._step_requests(actions)
         parts = list(self._parts)
-        if self.stream:
+        if _doorbells(parts):
+            outcomes = _doorbell_receive(parts, _doorbell_send(parts))
+        elif self.stream:
             outcomes = self._stream_outcomes(requests)
         else:
             outcomes = self._outcomes("Step", list(zip(parts, requests, strict=True)))
@@ -556,15 +572,20 @@ class VectorClient:
         self._check_not_pending("step_async")
         requests = self._step_requests(actions)
         parts = list(self._parts)
-        if self.stream:
-            handles: list[Any] = self._stream_send(requests)
+        if _doorbells(parts):
+            kind, handles = "doorbell", _doorbell_send(parts)
+        elif self.stream:
+            kind, handles = "stream", self._stream_send(requests)
         else:
             pool = self._calls_pool(len(parts))
-            handles = [
-                pool.submit(p.connection.call, "Step", r)
-                for p, r in zip(parts, requests, strict=True)
-            ]
-        self._pending = (parts, handles)
+            kind, handles = (
+                "unary",
+                [
+                    pool.submit(p.connection.call, "Step", r)
+                    for p, r in zip(parts, requests, strict=True)
+                ],
+            )
+        self._pending = (parts, handles, kind)
 
     def step_wait(self) -> StepResult:
         """The result of the step `step_async` sent (errors as `step` raises them)."""
@@ -572,9 +593,11 @@ class VectorClient:
             raise UavEnvError(
                 grpc.StatusCode.FAILED_PRECONDITION, "step_wait: no step_async() is pending"
             )
-        parts, handles = self._pending
+        parts, handles, kind = self._pending
         self._pending = None
-        if self.stream:
+        if kind == "doorbell":
+            outcomes = _doorbell_receive(parts, handles)
+        elif kind == "stream":
             outcomes = self._stream_receive(parts, handles)
         else:
             outcomes = [_result(f) for f in handles]
@@ -699,6 +722,8 @@ class VectorClient:
         self._parts[index : index + 1] = new_parts
         if lost.stream is not None:
             lost.stream.close()
+        if lost.doorbell is not None:
+            lost.doorbell.close()
         if lost.shm is not None:
             lost.shm.close()
         record = Failover(
@@ -849,6 +874,8 @@ class VectorClient:
         for part in self._parts:
             if part.stream is not None:
                 part.stream.close()
+            if part.doorbell is not None:
+                part.doorbell.close()
             if part.shm is not None:
                 part.shm.close()
             try:
@@ -874,6 +901,38 @@ class VectorClient:
             f"VectorClient(A={self._num_arenas}, U={self.uavs_per_arena}, "
             f"O={self.obs_dim}, D={self.act_dim}, servers=[{servers}])"
         )
+
+
+def _doorbells(parts: list[_Part]) -> bool:
+    """Whether every part steps over a working doorbell (else the step goes over gRPC, with
+    shared memory where a part has it)."""
+    return all(p.doorbell is not None and not p.doorbell.broken for p in parts)
+
+
+def _doorbell_send(parts: list[_Part]) -> list[Any]:
+    """Rings each part's doorbell; per part None (rung) or the error ringing raised."""
+    sent: list[Any] = []
+    for part in parts:
+        assert part.doorbell is not None
+        try:
+            part.doorbell.send()
+            sent.append(None)
+        except UavEnvError as e:
+            sent.append(e)
+    return sent
+
+
+def _doorbell_receive(parts: list[_Part], sent: list[Any]) -> list[Any]:
+    """Each rung part's StepResponse, or the error ringing or the Step raised."""
+    outcomes = list(sent)
+    for i, part in enumerate(parts):
+        if outcomes[i] is None:
+            assert part.doorbell is not None
+            try:
+                outcomes[i] = part.doorbell.receive()
+            except UavEnvError as e:
+                outcomes[i] = e
+    return outcomes
 
 
 def _is_loopback(address: str) -> bool:

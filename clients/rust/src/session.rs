@@ -239,6 +239,7 @@ impl Session {
     pub async fn stream_shared(&self) -> Result<StepStream> {
         let request = MapSharedMemoryRequest {
             session_id: self.id.to_string(),
+            doorbell: false,
         };
         let mapped = self
             .client

@@ -248,6 +248,7 @@ mod tests {
             active: region(384, b, vec![1, 2]),
             arena_done: region(448, b, vec![1]),
             episode_start: region(480, b, vec![1, 2]),
+            doorbell_path: String::new(),
         };
         (path, response)
     }

@@ -23,6 +23,7 @@ pub mod agents;
 pub mod auth;
 pub mod config;
 pub mod convert;
+pub mod doorbell;
 pub mod error;
 pub mod memory;
 pub mod metrics;

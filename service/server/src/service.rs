@@ -96,7 +96,8 @@ impl UavEnvService {
             .map_err(|_| ServiceError::Internal("the step pool dropped a call".into()))?
     }
 
-    async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
+    /// One Step, as the Step RPC, StepStream and the doorbell all run it.
+    pub(crate) async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
         let started = std::time::Instant::now();
         let entry = self.registry.get(&req.session_id)?;
         refuse_if_attached(&entry)?;
@@ -480,8 +481,17 @@ impl UavEnv for UavEnvService {
         &self,
         req: Request<pb::MapSharedMemoryRequest>,
     ) -> std::result::Result<Response<pb::MapSharedMemoryResponse>, Status> {
-        let entry = self.registry.get(&req.get_ref().session_id)?;
-        let r = self.on_entry(&entry, |s| s.map_shared_memory()).await?;
+        let req = req.into_inner();
+        let entry = self.registry.get(&req.session_id)?;
+        let mut r = self.on_entry(&entry, |s| s.map_shared_memory()).await?;
+        if req.doorbell {
+            r.doorbell_path = crate::doorbell::open(
+                self.clone(),
+                req.session_id,
+                &r.path,
+                self.shutdown.clone(),
+            )?;
+        }
         Ok(Response::new(r))
     }
 }

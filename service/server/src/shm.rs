@@ -186,6 +186,7 @@ impl SharedStep {
             active: region(layout.active, u8, vec![a, u]),
             arena_done: region(layout.arena_done, u8, vec![a]),
             episode_start: region(layout.episode_start, u8, vec![a, u]),
+            doorbell_path: String::new(),
         };
         let shared = Self {
             map,

@@ -429,13 +429,15 @@ class DetachAgentResponse(_message.Message):
     def __init__(self) -> None: ...
 
 class MapSharedMemoryRequest(_message.Message):
-    __slots__ = ("session_id",)
+    __slots__ = ("session_id", "doorbell")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    DOORBELL_FIELD_NUMBER: _ClassVar[int]
     session_id: str
-    def __init__(self, session_id: _Optional[str] = ...) -> None: ...
+    doorbell: bool
+    def __init__(self, session_id: _Optional[str] = ..., doorbell: _Optional[bool] = ...) -> None: ...
 
 class MapSharedMemoryResponse(_message.Message):
-    __slots__ = ("path", "size_bytes", "token", "actions", "observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_start")
+    __slots__ = ("path", "size_bytes", "token", "actions", "observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_start", "doorbell_path")
     PATH_FIELD_NUMBER: _ClassVar[int]
     SIZE_BYTES_FIELD_NUMBER: _ClassVar[int]
     TOKEN_FIELD_NUMBER: _ClassVar[int]
@@ -447,6 +449,7 @@ class MapSharedMemoryResponse(_message.Message):
     ACTIVE_FIELD_NUMBER: _ClassVar[int]
     ARENA_DONE_FIELD_NUMBER: _ClassVar[int]
     EPISODE_START_FIELD_NUMBER: _ClassVar[int]
+    DOORBELL_PATH_FIELD_NUMBER: _ClassVar[int]
     path: str
     size_bytes: int
     token: bytes
@@ -458,7 +461,24 @@ class MapSharedMemoryResponse(_message.Message):
     active: SharedMemoryRegion
     arena_done: SharedMemoryRegion
     episode_start: SharedMemoryRegion
-    def __init__(self, path: _Optional[str] = ..., size_bytes: _Optional[int] = ..., token: _Optional[bytes] = ..., actions: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., observations: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., rewards: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., terminated: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., truncated: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., active: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., arena_done: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., episode_start: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ...) -> None: ...
+    doorbell_path: str
+    def __init__(self, path: _Optional[str] = ..., size_bytes: _Optional[int] = ..., token: _Optional[bytes] = ..., actions: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., observations: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., rewards: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., terminated: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., truncated: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., active: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., arena_done: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., episode_start: _Optional[_Union[SharedMemoryRegion, _Mapping]] = ..., doorbell_path: _Optional[str] = ...) -> None: ...
+
+class DoorbellReply(_message.Message):
+    __slots__ = ("response", "error")
+    RESPONSE_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    response: StepResponse
+    error: DoorbellError
+    def __init__(self, response: _Optional[_Union[StepResponse, _Mapping]] = ..., error: _Optional[_Union[DoorbellError, _Mapping]] = ...) -> None: ...
+
+class DoorbellError(_message.Message):
+    __slots__ = ("code", "message")
+    CODE_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    code: int
+    message: str
+    def __init__(self, code: _Optional[int] = ..., message: _Optional[str] = ...) -> None: ...
 
 class SharedMemoryRegion(_message.Message):
     __slots__ = ("offset", "dtype", "shape")
