@@ -29,9 +29,20 @@ fn bytes(out: &StepOutput) -> Vec<u8> {
     b
 }
 
+/// How a trajectory is stepped.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Path {
+    /// StepStream with in-message tensors.
+    Messages,
+    /// StepStream messages without tensors, the tensors in shared memory.
+    Shared,
+    /// The shared memory's doorbell.
+    Doorbell,
+}
+
 /// Every output of 80 steps of a fresh session (episodes of 25 steps, so that ends, autoresets
-/// and final observations all occur), over shared memory or not.
-async fn trajectory(client: &Client, autoreset: AutoresetMode, shared: bool) -> Vec<u8> {
+/// and final observations all occur), stepped along `path`.
+async fn trajectory(client: &Client, autoreset: AutoresetMode, path: Path) -> Vec<u8> {
     let session = client
         .create_session(SessionOptions {
             preset: "dynamic".into(),
@@ -45,12 +56,13 @@ async fn trajectory(client: &Client, autoreset: AutoresetMode, shared: bool) -> 
         .await
         .expect("create");
     session.reset(None, &[]).await.expect("reset");
-    let mut stream = if shared {
-        session.stream_shared().await.expect("map")
-    } else {
-        session.stream()
+    let mut stream = match path {
+        Path::Messages => session.stream(),
+        Path::Shared => session.stream_shared_with(false).await.expect("map"),
+        Path::Doorbell => session.stream_shared().await.expect("map"),
     };
-    assert_eq!(stream.uses_shared_memory(), shared);
+    assert_eq!(stream.uses_shared_memory(), path != Path::Messages);
+    assert_eq!(stream.uses_doorbell(), path == Path::Doorbell);
     let n = session.shape().action_len();
     let mut all = Vec::new();
     let mut ends = 0;
@@ -73,9 +85,11 @@ async fn shared_memory_steps_give_the_bytes_of_in_message_steps() {
     let h = start(&[]).await;
     let client = Client::connect(h.server.addr()).await.expect("connect");
     for mode in [AutoresetMode::SameStep, AutoresetMode::NextStep] {
-        let plain = trajectory(&client, mode, false).await;
-        let shared = trajectory(&client, mode, true).await;
-        assert_eq!(plain, shared, "{mode:?}");
+        let plain = trajectory(&client, mode, Path::Messages).await;
+        for path in [Path::Shared, Path::Doorbell] {
+            let shared = trajectory(&client, mode, path).await;
+            assert_eq!(plain, shared, "{mode:?} {path:?}");
+        }
     }
 }
 

@@ -14,9 +14,11 @@
 //!    arenas, each stepped over its own `StepStream`, all in flight at once
 //!    (EnvPool's asynchronous mode): while the server steps one lane, the
 //!    others' responses are on the wire and their next actions computed;
-//! 4. (1)-(3) over streams again with [`Session::stream_shared`]: the
+//! 4. (1)-(3) over streams again with [`Session::stream_shared_with`]: the
 //!    tensors go through a file shared with the server (same host only) and
-//!    the messages carry none ("shm" rows);
+//!    the messages carry none ("shm" rows), and with the file's doorbell,
+//!    a byte on a Unix socket per step instead of a gRPC message
+//!    ("doorbell" rows);
 //! 5. the in-process `uav-sim` ceiling for the same batch (`ArenaBatch`,
 //!    same seed and modes, no network, no encoding), and the same plus the
 //!    protobuf codec work of a Step (server tensors, encode, decode, client
@@ -101,17 +103,20 @@ enum Stepper {
 }
 
 impl Stepper {
-    /// A `StepStream` on `session`, through shared memory if `shared`.
-    async fn stream(session: &Session, shared: bool) -> anyhow::Result<Self> {
-        let stream = if shared {
-            let s = session.stream_shared().await?;
-            anyhow::ensure!(
-                s.uses_shared_memory(),
-                "the server does not share this host"
-            );
-            s
-        } else {
-            session.stream()
+    /// A `StepStream` on `session`: `PATHS[path]` (in-message tensors, shared memory, the
+    /// shared memory's doorbell).
+    async fn stream(session: &Session, path: usize) -> anyhow::Result<Self> {
+        let stream = match path {
+            0 => session.stream(),
+            _ => {
+                let s = session.stream_shared_with(path == 2).await?;
+                anyhow::ensure!(
+                    s.uses_shared_memory(),
+                    "the server does not share this host"
+                );
+                anyhow::ensure!(s.uses_doorbell() == (path == 2), "no doorbell");
+                s
+            }
         };
         Ok(Self::Stream(stream))
     }
@@ -381,15 +386,18 @@ async fn go_all(
     .await
 }
 
+/// The stream paths measured, by index: in-message tensors, shared memory, its doorbell.
+const PATHS: [&str; 3] = ["stream", "shm stream", "doorbell"];
+
 /// Best-of-rounds results.
 #[derive(Debug, Default)]
 struct Results {
     unary: Option<Latency>,
-    /// Over in-message tensors, then over shared memory.
-    stream: [Option<Latency>; 2],
+    /// Per path of [`PATHS`].
+    stream: [Option<Latency>; 3],
     batch_unary: Option<Throughput>,
-    batch_stream: [Option<Throughput>; 2],
-    lanes: [Option<Throughput>; 2],
+    batch_stream: [Option<Throughput>; 3],
+    lanes: [Option<Throughput>; 3],
     in_process: Option<f64>,
     in_process_codec: Option<f64>,
     in_process_cpu: Option<f64>,
@@ -412,8 +420,8 @@ async fn round(
         .go(&mut unary, args.warmup, args.latency_steps)
         .await?;
     results.unary = Some(Latency::of(lat).best(results.unary));
-    for (k, shared) in [false, true].into_iter().enumerate() {
-        let mut stream = Stepper::stream(&single.session, shared).await?;
+    for k in 0..PATHS.len() {
+        let mut stream = Stepper::stream(&single.session, k).await?;
         let (lat, _) = single
             .go(&mut stream, args.warmup, args.latency_steps)
             .await?;
@@ -431,8 +439,8 @@ async fn round(
         .await?;
     let t = Throughput::of(agents, args.batch_steps, wall, lat, cpu.per_step(all_steps));
     results.batch_unary = Some(t.best(results.batch_unary));
-    for (k, shared) in [false, true].into_iter().enumerate() {
-        let mut stream = Stepper::stream(&batched.session, shared).await?;
+    for k in 0..PATHS.len() {
+        let mut stream = Stepper::stream(&batched.session, k).await?;
         let cpu = CpuSample::now(server_pid);
         let (lat, wall) = batched
             .go(&mut stream, args.warmup, args.batch_steps)
@@ -443,13 +451,13 @@ async fn round(
     }
 
     // (c) the same batch in lanes, all in flight at once.
-    for (k, shared) in [false, true].into_iter().enumerate() {
+    for k in 0..PATHS.len() {
         if lanes.is_empty() {
             break;
         }
         let mut streams = Vec::with_capacity(lanes.len());
         for lane in lanes.iter() {
-            streams.push(Stepper::stream(&lane.session, shared).await?);
+            streams.push(Stepper::stream(&lane.session, k).await?);
         }
         go_all(lanes, &mut streams, args.warmup, 0).await?;
         let cpu = CpuSample::now(server_pid);
@@ -541,9 +549,9 @@ async fn main() -> anyhow::Result<()> {
     }
     let (
         Some(unary),
-        [Some(stream), Some(shm_stream)],
+        [Some(stream), Some(shm_stream), Some(doorbell)],
         Some(b_unary),
-        [Some(b_stream), Some(b_shm)],
+        [Some(b_stream), Some(b_shm), Some(b_doorbell)],
         Some(local),
         Some(codec),
     ) = (
@@ -580,6 +588,7 @@ async fn main() -> anyhow::Result<()> {
         ("unary", unary),
         ("stream", stream),
         ("shm stream", shm_stream),
+        ("doorbell", doorbell),
     ] {
         println!(
             "  {name:<10} {:>10.1} {:>10.1} {:>10.1}",
@@ -598,15 +607,13 @@ async fn main() -> anyhow::Result<()> {
         "mode", "agent-steps/s", "p50 step ms", "vs in-process", "client CPU µs", "server CPU µs"
     );
     let us = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.0}"));
-    let lanes_name = format!("stream ×{}", args.lanes);
-    let shm_lanes_name = format!("shm ×{}", args.lanes);
-    let mut rows = vec![("unary", b_unary), ("stream", b_stream)];
-    if let Some(t) = results.lanes[0] {
-        rows.push((lanes_name.as_str(), t));
-    }
-    rows.push(("shm stream", b_shm));
-    if let Some(t) = results.lanes[1] {
-        rows.push((shm_lanes_name.as_str(), t));
+    let lane_names = ["stream", "shm", "doorbell"].map(|p| format!("{p} ×{}", args.lanes));
+    let mut rows = vec![("unary", b_unary)];
+    for (k, batch) in [b_stream, b_shm, b_doorbell].into_iter().enumerate() {
+        rows.push((PATHS[k], batch));
+        if let Some(t) = results.lanes[k] {
+            rows.push((lane_names[k].as_str(), t));
+        }
     }
     let ceiling = |rate: f64, cpu: Option<f64>| Throughput {
         agent_steps_per_s: rate,

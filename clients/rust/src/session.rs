@@ -15,7 +15,7 @@ use crate::error::Result;
 use crate::output::{
     BatchShape, ResetOutput, StepOutput, actions_tensor, decode_reset, decode_step,
 };
-use crate::shm::SharedMemory;
+use crate::shm::{Doorbell, SharedMemory};
 use crate::stream::StepStream;
 
 /// A session: its id, its [`EnvSpec`] and the connection it is driven on.
@@ -224,7 +224,9 @@ impl Session {
     /// A [`Session::stream`] whose steps go through shared memory when this
     /// process runs on the server's host (`MapSharedMemory`): actions and
     /// outputs are copied through a file both processes map, and the
-    /// messages carry no tensors. Where the server is elsewhere (the file
+    /// messages carry no tensors; the steps go over the file's doorbell (a
+    /// Unix socket: a byte per step, no gRPC call) where the server offers
+    /// one ([`StepStream::uses_doorbell`]). Where the server is elsewhere (the file
     /// cannot be opened or holds another token), lacks the `shared_memory`
     /// capability, or cannot create the file, this is a plain
     /// [`Session::stream`]; see [`StepStream::uses_shared_memory`].
@@ -237,9 +239,18 @@ impl Session {
     /// [`ClientError::Timeout`], [`ClientError::Protocol`] for regions that do
     /// not match the session's shape.
     pub async fn stream_shared(&self) -> Result<StepStream> {
+        self.stream_shared_with(true).await
+    }
+
+    /// [`Session::stream_shared`], over the doorbell only if `doorbell` (else
+    /// the steps are `StepStream` messages without tensors).
+    ///
+    /// # Errors
+    /// As [`Session::stream_shared`].
+    pub async fn stream_shared_with(&self, doorbell: bool) -> Result<StepStream> {
         let request = MapSharedMemoryRequest {
             session_id: self.id.to_string(),
-            doorbell: false,
+            doorbell,
         };
         let mapped = self
             .client
@@ -247,17 +258,25 @@ impl Session {
                 c.map_shared_memory(r).await
             })
             .await;
-        let shared = match mapped {
-            Ok(response) => SharedMemory::open(self.shape, &response)?,
+        let (shared, doorbell) = match mapped {
+            Ok(response) => {
+                let shared = SharedMemory::open(self.shape, &response)?;
+                let doorbell = if shared.is_some() && !response.doorbell_path.is_empty() {
+                    Doorbell::connect(&response.doorbell_path).await
+                } else {
+                    None
+                };
+                (shared, doorbell)
+            }
             // No such RPC, or the server could not make the file (a full /dev/shm): the
             // session still steps over in-message tensors.
             Err(crate::ClientError::Status {
                 code:
                     tonic::Code::Unimplemented | tonic::Code::ResourceExhausted | tonic::Code::Internal,
                 ..
-            }) => None,
+            }) => (None, None),
             Err(e) => return Err(e),
         };
-        Ok(self.stream().with_shared_memory(shared))
+        Ok(self.stream().with_shared_memory(shared, doorbell))
     }
 }

@@ -2,13 +2,20 @@
 //!
 //! When the client runs on the server's host, the session's Step tensors can live in a file
 //! both processes map: the client writes the actions there, the Step messages carry no tensors
-//! at all, and the client reads the outputs back from the file. It is opt-in per
-//! [`StepStream`](crate::StepStream) ([`Session::stream_shared`](crate::Session::stream_shared)),
-//! and falls back to in-message tensors by itself when the server is elsewhere.
+//! at all, and the client reads the outputs back from the file. With a [`Doorbell`] the Step
+//! messages leave gRPC too: a byte on a Unix socket steps the session and the reply comes back
+//! on it. It is opt-in per [`StepStream`](crate::StepStream)
+//! ([`Session::stream_shared`](crate::Session::stream_shared)), and falls back to in-message
+//! tensors by itself when the server is elsewhere.
 
 use std::fs::OpenOptions;
 
-use uav_env_proto::v1::{DType, MapSharedMemoryResponse, SharedMemoryRegion, StepResponse};
+use prost::Message;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::UnixStream;
+use uav_env_proto::v1::{
+    DType, DoorbellReply, MapSharedMemoryResponse, SharedMemoryRegion, StepResponse, doorbell_reply,
+};
 
 use crate::error::{ClientError, Result};
 use crate::output::{BatchShape, StepOutput};
@@ -196,6 +203,49 @@ impl SharedMemory {
             episode_ends: response.episode_ends,
             step_index: response.step_index,
         })
+    }
+}
+
+/// A session's doorbell socket (`MapSharedMemoryResponse.doorbell_path`).
+#[derive(Debug)]
+pub(crate) struct Doorbell {
+    socket: UnixStream,
+}
+
+impl Doorbell {
+    /// Connects to the doorbell at `path`; `None` where it cannot (another host).
+    pub(crate) async fn connect(path: &str) -> Option<Self> {
+        UnixStream::connect(path)
+            .await
+            .ok()
+            .map(|socket| Self { socket })
+    }
+
+    /// One Step through shared memory: a byte out, the length-prefixed reply in.
+    ///
+    /// # Errors
+    /// The Step's own error as [`ClientError::Status`]; `UNAVAILABLE` when the socket breaks
+    /// (the server is gone); [`ClientError::Protocol`] for a reply that does not decode.
+    pub(crate) async fn step(&mut self) -> Result<StepResponse> {
+        let gone = |e: std::io::Error| ClientError::Status {
+            code: tonic::Code::Unavailable,
+            message: format!("doorbell: {e}"),
+        };
+        self.socket.write_all(&[1]).await.map_err(gone)?;
+        let mut len = [0u8; 4];
+        self.socket.read_exact(&mut len).await.map_err(gone)?;
+        let mut body = vec![0u8; u32::from_le_bytes(len) as usize];
+        self.socket.read_exact(&mut body).await.map_err(gone)?;
+        let reply = DoorbellReply::decode(body.as_slice())
+            .map_err(|e| ClientError::Protocol(format!("doorbell reply: {e}")))?;
+        match reply.reply {
+            Some(doorbell_reply::Reply::Response(response)) => Ok(response),
+            Some(doorbell_reply::Reply::Error(e)) => Err(ClientError::Status {
+                code: tonic::Code::from(e.code),
+                message: e.message,
+            }),
+            None => Err(ClientError::Protocol("an empty doorbell reply".to_owned())),
+        }
     }
 }
 

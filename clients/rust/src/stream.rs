@@ -13,7 +13,7 @@ use crate::client::RawClient;
 
 use crate::error::{ClientError, Result};
 use crate::output::{BatchShape, StepOutput, actions_tensor, decode_step};
-use crate::shm::SharedMemory;
+use crate::shm::{Doorbell, SharedMemory};
 
 /// The not yet awaited `StepStream` call (it resolves once the server has
 /// answered with response headers).
@@ -54,6 +54,8 @@ pub struct StepStream {
     state: State,
     /// The session's shared-memory file, when the stream steps through it.
     shared: Option<SharedMemory>,
+    /// The file's doorbell, when steps go over it instead of the gRPC stream.
+    doorbell: Option<Doorbell>,
 }
 
 impl std::fmt::Debug for StepStream {
@@ -90,12 +92,23 @@ impl StepStream {
             requests: Some(tx),
             state: State::Pending(call),
             shared: None,
+            doorbell: None,
         }
     }
 
-    /// The same stream, stepping through `shared` (the session's mapped file).
-    pub(crate) fn with_shared_memory(self, shared: Option<SharedMemory>) -> Self {
-        Self { shared, ..self }
+    /// The same stream, stepping through `shared` (the session's mapped file), over `doorbell`
+    /// when there is one.
+    pub(crate) fn with_shared_memory(
+        self,
+        shared: Option<SharedMemory>,
+        doorbell: Option<Doorbell>,
+    ) -> Self {
+        let doorbell = if shared.is_some() { doorbell } else { None };
+        Self {
+            shared,
+            doorbell,
+            ..self
+        }
     }
 
     /// Whether steps go through the session's shared memory (see
@@ -103,6 +116,13 @@ impl StepStream {
     #[must_use]
     pub fn uses_shared_memory(&self) -> bool {
         self.shared.is_some()
+    }
+
+    /// Whether steps go over the shared memory's doorbell socket rather than
+    /// the gRPC stream.
+    #[must_use]
+    pub fn uses_doorbell(&self) -> bool {
+        self.doorbell.is_some()
     }
 
     /// The session this stream steps.
@@ -139,7 +159,11 @@ impl StepStream {
                 actions: None,
                 shared_memory: true,
             };
-            let response = self.send(request).await?;
+            let response = if self.doorbell.is_some() {
+                self.ring().await?
+            } else {
+                self.send(request).await?
+            };
             return match &self.shared {
                 Some(shared) if response.shared_memory => shared.read_step(response),
                 _ => Err(ClientError::Protocol(
@@ -162,6 +186,41 @@ impl StepStream {
         };
         let response = self.send(request).await?;
         decode_step(self.shape, response)
+    }
+
+    /// One doorbell Step within the per-call timeout. A broken socket or a
+    /// timeout ends the stream, as it would a gRPC stream.
+    async fn ring(&mut self) -> Result<StepResponse> {
+        if let State::Closed(reason) = &self.state {
+            return Err(ClientError::StreamClosed(reason.clone()));
+        }
+        let Some(doorbell) = self.doorbell.as_mut() else {
+            return Err(ClientError::StreamClosed("no doorbell".to_owned()));
+        };
+        let result = match self.timeout {
+            Some(after) => match tokio::time::timeout(after, doorbell.step()).await {
+                Ok(result) => result,
+                Err(_) => {
+                    self.doorbell = None;
+                    self.close_with(format!("a step timed out after {after:?}"));
+                    return Err(ClientError::Timeout {
+                        operation: "doorbell Step",
+                        after,
+                    });
+                }
+            },
+            None => doorbell.step().await,
+        };
+        if let Err(ClientError::Status {
+            code: tonic::Code::Unavailable,
+            message,
+        }) = &result
+        {
+            let reason = message.clone();
+            self.doorbell = None;
+            self.close_with(reason);
+        }
+        result
     }
 
     /// Exchanges one request for its response within the per-call timeout.
