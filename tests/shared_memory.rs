@@ -306,6 +306,21 @@ async fn the_doorbell_steps_through_shared_memory_without_grpc_calls() {
         .expect("gRPC step")
         .into_inner();
     assert_eq!(r.step_index, 4);
+    // A later map replaces the file: the old doorbell refuses to step the new one.
+    h.client
+        .map_shared_memory(pb::MapSharedMemoryRequest {
+            session_id: id.clone(),
+            doorbell: false,
+        })
+        .await
+        .expect("remap");
+    match ring(&mut socket) {
+        pb::doorbell_reply::Reply::Error(e) => {
+            assert_eq!(e.code, Code::FailedPrecondition as i32);
+            assert!(e.message.contains("replaced"), "{}", e.message);
+        }
+        other => panic!("a replaced doorbell stepped: {other:?}"),
+    }
     // A closed session answers NOT_FOUND on the doorbell.
     h.client
         .close_session(pb::CloseSessionRequest {

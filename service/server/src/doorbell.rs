@@ -13,7 +13,7 @@ use std::time::Duration;
 use prost::Message;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::UnixListener;
-use tokio::sync::watch;
+use tokio::sync::{oneshot, watch};
 use tonic::Status;
 use uav_env_proto::v1 as pb;
 
@@ -23,15 +23,21 @@ use crate::service::UavEnvService;
 /// How long a doorbell waits for its client to connect.
 pub const ACCEPT_TIMEOUT: Duration = Duration::from_secs(60);
 
-/// Binds the doorbell socket of session `id` next to the shared file at `file` and serves it on
-/// a task of its own; returns the socket's path.
+/// Binds the doorbell socket of session `id` next to the shared file `file` describes and
+/// serves it on a task of its own; returns the socket's path.
+///
+/// The task waits [`ACCEPT_TIMEOUT`] for its client, or less if `replaced` resolves first (the
+/// file was replaced or the session closed), so that unconnected doorbells do not pile up.
+/// Once connected it serves until the client closes the socket or the server stops: a Step
+/// of a closed session answers NOT_FOUND, one whose file was replaced FAILED_PRECONDITION.
 pub fn open(
     service: UavEnvService,
     id: String,
-    file: &str,
+    file: &pb::MapSharedMemoryResponse,
     shutdown: watch::Receiver<bool>,
+    replaced: oneshot::Receiver<()>,
 ) -> Result<String, ServiceError> {
-    let path = PathBuf::from(format!("{file}.sock"));
+    let path = PathBuf::from(format!("{}.sock", file.path));
     let listener = UnixListener::bind(&path).map_err(|e| {
         ServiceError::Internal(format!("doorbell: binding {}: {e}", path.display()))
     })?;
@@ -47,20 +53,26 @@ pub fn open(
         }
     }
     let shown = path.display().to_string();
-    tokio::spawn(serve(service, id, listener, path, shutdown));
+    let token = file.token.clone();
+    tokio::spawn(serve(
+        service, id, token, listener, path, shutdown, replaced,
+    ));
     Ok(shown)
 }
 
 async fn serve(
     service: UavEnvService,
     id: String,
+    token: Vec<u8>,
     listener: UnixListener,
     path: PathBuf,
     mut shutdown: watch::Receiver<bool>,
+    mut replaced: oneshot::Receiver<()>,
 ) {
     let accepted = tokio::select! {
         r = tokio::time::timeout(ACCEPT_TIMEOUT, listener.accept()) => r,
         () = crate::stopped(&mut shutdown) => Ok(Err(std::io::ErrorKind::Interrupted.into())),
+        _ = &mut replaced => Ok(Err(std::io::ErrorKind::Interrupted.into())),
     };
     let _ = std::fs::remove_file(&path);
     drop(listener);
@@ -76,12 +88,7 @@ async fn serve(
         if !matches!(read, Ok(1)) {
             return; // the client closed the socket (or it broke)
         }
-        let request = pb::StepRequest {
-            session_id: id.clone(),
-            actions: None,
-            shared_memory: true,
-        };
-        let reply = match service.step(request).await {
+        let reply = match service.doorbell_step(&id, token.clone()).await {
             Ok(response) => pb::doorbell_reply::Reply::Response(response),
             Err(e) => {
                 let status = Status::from(e);

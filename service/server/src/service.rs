@@ -96,16 +96,40 @@ impl UavEnvService {
             .map_err(|_| ServiceError::Internal("the step pool dropped a call".into()))?
     }
 
-    /// One Step, as the Step RPC, StepStream and the doorbell all run it.
-    pub(crate) async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
+    /// One Step, as the Step RPC and StepStream run it.
+    async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
+        self.step_with(&req.session_id, move |s| {
+            s.step(req.actions.as_ref(), req.shared_memory)
+        })
+        .await
+    }
+
+    /// One Step through the shared-memory file whose token is `token` (a doorbell's), refused
+    /// if the session's file has been replaced since.
+    pub(crate) async fn doorbell_step(&self, id: &str, token: Vec<u8>) -> Result<pb::StepResponse> {
+        self.step_with(id, move |s| {
+            if s.shared_token() != Some(token.as_slice()) {
+                return Err(ServiceError::FailedPrecondition(
+                    "this doorbell's shared memory was replaced by a later MapSharedMemory: \
+                     use the new file and its doorbell"
+                        .into(),
+                ));
+            }
+            s.step(None, true)
+        })
+        .await
+    }
+
+    /// Runs the step `f` on session `id` and counts it.
+    async fn step_with(
+        &self,
+        id: &str,
+        f: impl FnOnce(&mut SessionState) -> Result<pb::StepResponse> + Send + 'static,
+    ) -> Result<pb::StepResponse> {
         let started = std::time::Instant::now();
-        let entry = self.registry.get(&req.session_id)?;
+        let entry = self.registry.get(id)?;
         refuse_if_attached(&entry)?;
-        let r = self
-            .on_entry(&entry, move |s| {
-                s.step(req.actions.as_ref(), req.shared_memory)
-            })
-            .await?;
+        let r = self.on_entry(&entry, f).await?;
         self.count_step(&entry, started);
         Ok(r)
     }
@@ -483,13 +507,14 @@ impl UavEnv for UavEnvService {
     ) -> std::result::Result<Response<pb::MapSharedMemoryResponse>, Status> {
         let req = req.into_inner();
         let entry = self.registry.get(&req.session_id)?;
-        let mut r = self.on_entry(&entry, |s| s.map_shared_memory()).await?;
+        let (mut r, replaced) = self.on_entry(&entry, |s| s.map_shared_memory()).await?;
         if req.doorbell {
             r.doorbell_path = crate::doorbell::open(
                 self.clone(),
                 req.session_id,
-                &r.path,
+                &r,
                 self.shutdown.clone(),
+                replaced,
             )?;
         }
         Ok(Response::new(r))

@@ -76,6 +76,9 @@ pub struct SessionState {
     step_index: u64,
     /// The same-host shared-memory file, once the client asked for one.
     shared: Option<crate::shm::SharedStep>,
+    /// Dropping it ends the doorbell task of the current file (when the file is replaced or the
+    /// session goes).
+    doorbell_stop: Option<tokio::sync::oneshot::Sender<()>>,
 }
 
 fn tensor_err(field: &str) -> impl Fn(uav_env_proto::TensorError) -> ServiceError + '_ {
@@ -95,6 +98,7 @@ impl SessionState {
             actions,
             step_index: 0,
             shared: None,
+            doorbell_stop: None,
         })
     }
 
@@ -233,15 +237,33 @@ impl SessionState {
         })
     }
 
-    /// Creates (or replaces) the session's shared-memory file and describes it.
-    pub fn map_shared_memory(&mut self) -> Result<pb::MapSharedMemoryResponse, ServiceError> {
+    /// The token of the session's shared-memory file, if it has one.
+    pub fn shared_token(&self) -> Option<&[u8]> {
+        self.shared.as_ref().map(crate::shm::SharedStep::token)
+    }
+
+    /// Creates (or replaces) the session's shared-memory file and describes it, with the
+    /// signal that ends a doorbell of this file: it resolves when the file is replaced or the
+    /// session goes (so a session has one doorbell at most).
+    pub fn map_shared_memory(
+        &mut self,
+    ) -> Result<
+        (
+            pb::MapSharedMemoryResponse,
+            tokio::sync::oneshot::Receiver<()>,
+        ),
+        ServiceError,
+    > {
         let (a, u) = self.dims();
         let t = self.batch.template();
         let (od, ad) = (t.obs_dim() as u64, t.act_dim() as u64);
         self.shared = None;
+        self.doorbell_stop = None;
         let (shared, response) = crate::shm::SharedStep::create(a, u, od, ad)?;
         self.shared = Some(shared);
-        Ok(response)
+        let (stop, stopped) = tokio::sync::oneshot::channel();
+        self.doorbell_stop = Some(stop);
+        Ok((response, stopped))
     }
 
     /// Steps every arena with `[A, U, D]` actions already checked for shape (the values are

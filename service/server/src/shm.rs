@@ -77,6 +77,7 @@ pub struct SharedStep {
     path: PathBuf,
     linked: bool,
     layout: Layout,
+    token: [u8; TOKEN_BYTES],
 }
 
 /// Where the files go: tmpfs (`/dev/shm`) where the system has it, else the temp directory.
@@ -193,8 +194,14 @@ impl SharedStep {
             path,
             linked: true,
             layout,
+            token,
         };
         Ok((shared, response))
+    }
+
+    /// The file's token (its first bytes, and what identifies it to its doorbell).
+    pub fn token(&self) -> &[u8] {
+        &self.token
     }
 
     /// Removes the file's name: the mapping stays, and no leftover remains if the server dies.
