@@ -10,7 +10,8 @@ them; skipped for A = 1), and both again with the batch split into two half batc
 sessions on one server) stepped EnvPool-style with `step_async` / `step_wait`: one half's
 step is in flight while the other's result is read and its next step sent ("2 lanes").
 Every configuration runs over in-message tensors and again over same-host shared memory
-("+shm": the tensors go through a file the client and server map, see uav_env.shm).
+("+shm": the tensors go through a file the client and server map, see uav_env.shm), and
+over that file's doorbell ("doorbell": a byte on a Unix socket per step, no gRPC call).
 Each configuration runs
 `--warmup` untimed steps, then `--steps` timed ones; "agent-steps/s" is A·U·steps / elapsed and
 "p50"/"p99" are per-step latencies. The servers are `uav-env-server` processes found as
@@ -92,8 +93,14 @@ def result_row(
     }
 
 
-def transport_name(stream: bool, shm: bool) -> str:
-    return ("stream" if stream else "unary") + ("+shm" if shm else "")
+#: Paths as (shared memory, doorbell).
+PATHS = {"messages": (False, False), "shm": (True, False), "doorbell": (True, True)}
+
+
+def transport_name(stream: bool, path: str) -> str:
+    if path == "doorbell":
+        return "doorbell"
+    return ("stream" if stream else "unary") + ("+shm" if path == "shm" else "")
 
 
 def bench(
@@ -104,8 +111,9 @@ def bench(
     warmup: int,
     seed: int,
     pids=(),
-    shm: bool = False,
+    path: str = "messages",
 ) -> dict:
+    shm, doorbell = PATHS[path]
     with VectorClient(
         addresses,
         preset="paper-crossing",
@@ -115,6 +123,7 @@ def bench(
         done_mode="respawn",
         stream=stream,
         shared_memory=shm,
+        doorbell=doorbell,
     ) as env:
         assert len(env.shared_memory_servers) == (len(addresses) if shm else 0)
         u, d = env.uavs_per_arena, env.act_dim
@@ -133,7 +142,7 @@ def bench(
             latencies[i] = time.perf_counter() - t0
         elapsed = time.perf_counter() - start
         used = cpu.per_step(steps)
-    transport = transport_name(stream, shm)
+    transport = transport_name(stream, path)
     return result_row(arenas, u, transport, len(addresses), latencies, elapsed, used)
 
 
@@ -146,7 +155,7 @@ def bench_lanes(
     seed: int,
     lanes: int = 2,
     pid: int | None = None,
-    shm: bool = False,
+    path: str = "messages",
 ) -> dict:
     """`lanes` VectorClients of arenas / lanes each, their steps kept in flight in turn."""
     assert arenas % lanes == 0
@@ -160,7 +169,8 @@ def bench_lanes(
             autoreset="same_step",
             done_mode="respawn",
             stream=stream,
-            shared_memory=shm,
+            shared_memory=PATHS[path][0],
+            doorbell=PATHS[path][1],
         )
         for k in range(lanes)
     ]
@@ -192,7 +202,7 @@ def bench_lanes(
     finally:
         for c in clients:
             c.close()
-    transport = f"{transport_name(stream, shm)}, {lanes} lanes"
+    transport = f"{transport_name(stream, path)}, {lanes} lanes"
     return result_row(arenas, u, transport, 1, latencies, elapsed, used)
 
 
@@ -229,10 +239,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-two-servers", action="store_true")
     parser.add_argument("--lanes", type=int, default=2, help="half batches in flight (1: off)")
     parser.add_argument(
-        "--shm",
-        choices=("both", "off", "only"),
-        default="both",
-        help="in-message tensors (off), same-host shared memory (only), or each in turn",
+        "--paths",
+        nargs="+",
+        choices=tuple(PATHS),
+        default=list(PATHS),
+        help="in-message tensors, same-host shared memory, and its doorbell (default: all)",
     )
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
@@ -245,7 +256,6 @@ def main(argv: list[str] | None = None) -> int:
         file=sys.stderr,
     )
     rows = []
-    shm_modes = {"both": (False, True), "off": (False,), "only": (True,)}[args.shm]
 
     def report(row: dict) -> None:
         print(
@@ -260,22 +270,27 @@ def main(argv: list[str] | None = None) -> int:
             configs = [([one.address], False), ([one.address], True)]
             if not args.no_two_servers and arenas > 1:
                 configs += [([one.address, two.address], False), ([one.address, two.address], True)]
-            for shm in shm_modes:
+            for path in args.paths:
+                # The doorbell steps the same way whatever `stream` says: measure it once.
                 for addresses, stream in configs:
+                    if path == "doorbell" and stream:
+                        continue
                     pids = [s.pid for s in (one, two) if s.address in addresses]
                     row = bench(
-                        addresses, arenas, stream, args.steps, args.warmup, args.seed, pids, shm
+                        addresses, arenas, stream, args.steps, args.warmup, args.seed, pids, path
                     )
                     rows.append(row)
                     report(row)
             if args.lanes > 1 and arenas % args.lanes == 0 and arenas > 1:
-                for shm in shm_modes:
+                for path in args.paths:
                     for stream in (False, True):
+                        if path == "doorbell" and stream:
+                            continue
                         row = bench_lanes(
                             one.address,
                             *(arenas, stream, args.steps, args.warmup, args.seed, args.lanes),
                             pid=one.pid,
-                            shm=shm,
+                            path=path,
                         )
                         rows.append(row)
                         report(row)
