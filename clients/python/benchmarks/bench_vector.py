@@ -12,6 +12,9 @@ step is in flight while the other's result is read and its next step sent ("2 la
 Every configuration runs over in-message tensors and again over same-host shared memory
 ("+shm": the tensors go through a file the client and server map, see uav_env.shm), and
 over that file's doorbell ("doorbell": a byte on a Unix socket per step, no gRPC call).
+The ceiling is the same configuration stepped in-process through the Rust simulator (the
+`inprocess` example of the Rust client, run with the same arena counts and step counts; it is
+built if missing): its rows are "in-process", and every row's last column is its share of it.
 Each configuration runs
 `--warmup` untimed steps, then `--steps` timed ones; "agent-steps/s" is A·U·steps / elapsed and
 "p50"/"p99" are per-step latencies. The servers are `uav-env-server` processes found as
@@ -26,6 +29,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -206,18 +210,40 @@ def bench_lanes(
     return result_row(arenas, u, transport, 1, latencies, elapsed, used)
 
 
+WORKSPACE = Path(__file__).resolve().parents[3]
+
+
+def in_process(arenas: list[int], steps: int, warmup: int, seed: int) -> dict[int, float]:
+    """Agent-steps/s of the same configurations stepped in-process (Rust `inprocess` example)."""
+    binary = WORKSPACE / "target" / "release" / "examples" / "inprocess"
+    if not binary.exists():
+        subprocess.run(
+            ["cargo", "build", "--release", "-q", "-p", "uav-env-client", "--example", "inprocess"],
+            cwd=WORKSPACE,
+            check=True,
+        )
+    args = ["--steps", str(steps), "--warmup", str(warmup), "--seed", str(seed), "--arenas"]
+    out = subprocess.run(
+        [str(binary), *args, *map(str, arenas)], check=True, capture_output=True, text=True
+    ).stdout
+    rates = (json.loads(line) for line in out.splitlines() if line.strip())
+    return {r["arenas"]: r["agent_steps_per_s"] for r in rates}
+
+
 def markdown(rows: list[dict]) -> str:
     lines = [
         "| arenas (A) | agents (A·U) | transport | servers | agent-steps/s | steps/s | p50 | p99 "
-        "| client CPU / step | server CPU / step |",
-        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| client CPU / step | server CPU / step | vs in-process |",
+        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
+        share = r.get("vs_in_process")
         lines.append(
             f"| {r['arenas']} | {r['agents']} | {r['transport']} | {r['servers']} "
             f"| {r['agent_steps_per_s']:,.0f} | {r['steps_per_s']:,.0f} "
             f"| {_us(r['p50_us'])} | {_us(r['p99_us'])} "
-            f"| {_us(r['client_cpu_us'])} | {_us(r['server_cpu_us'])} |"
+            f"| {_us(r['client_cpu_us'])} | {_us(r['server_cpu_us'])} "
+            f"| {'-' if share is None else f'{100 * share:.0f}%'} |"
         )
     return "\n".join(lines)
 
@@ -294,6 +320,30 @@ def main(argv: list[str] | None = None) -> int:
                         )
                         rows.append(row)
                         report(row)
+    ceiling = in_process(args.arenas, args.steps, args.warmup, args.seed)
+    for arenas, rate in ceiling.items():
+        steps = args.steps
+        rows.append(
+            {
+                "arenas": arenas,
+                "uavs": 4,
+                "agents": arenas * 4,
+                "transport": "in-process",
+                "servers": 0,
+                "steps": steps,
+                "agent_steps_per_s": rate,
+                "steps_per_s": rate / (arenas * 4),
+                "p50_us": None,
+                "p99_us": None,
+                "mean_us": None,
+                "client_cpu_us": None,
+                "server_cpu_us": None,
+            }
+        )
+    for row in rows:
+        if row["arenas"] in ceiling:
+            row["vs_in_process"] = row["agent_steps_per_s"] / ceiling[row["arenas"]]
+    rows.sort(key=lambda r: r["arenas"])
     print(markdown(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
