@@ -173,10 +173,11 @@ def test_the_doorbell_steps_answers_errors_and_loses_its_name_once_connected(con
         assert os.stat(response.doorbell_path).st_mode & 0o777 == 0o600
         shm = SharedMemory.open(response)
         bell = Doorbell(response.doorbell_path, timeout=10)
-        assert not os.path.exists(response.doorbell_path), "removed once connected"
         bell.send()  # before Reset: the Step's own error comes back on the socket
         with pytest.raises(errors.FailedPrecondition, match="Reset"):
             bell.receive()
+        # The server accepted before it answered, and removes the name when it accepts.
+        assert not os.path.exists(response.doorbell_path), "removed once connected"
         connection.call("Reset", uav_env_pb2.ResetRequest(session_id=session))
         for k in (1, 2):
             bell.send()
