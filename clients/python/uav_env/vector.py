@@ -246,8 +246,9 @@ class VectorClient:
         in-message tensors; `shared_memory_servers` lists the servers that use it. False:
         always in-message tensors.
     doorbell: with shared memory, step those sessions by a byte on a Unix socket next to the
-        file instead of a gRPC call (when every server of the batch has one): ~40 µs per
-        1-arena step instead of grpcio's ~150-500 µs. False: gRPC calls (unary or `stream`).
+        file instead of a gRPC call (when every server of the batch has one): several times
+        less client CPU per step than grpcio (BENCHMARKS.md). False: gRPC calls (unary or
+        `stream`).
     timeout: deadline in seconds of every call.
     failover: survive the loss of a server by recreating its arenas on the others (see the
         module docstring); False raises the error (`ServerUnavailable` for a killed server).
