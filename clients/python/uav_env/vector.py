@@ -34,7 +34,7 @@ import json
 import logging
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -822,16 +822,7 @@ class VectorClient:
 
     def _stream_receive(self, parts: list[_Part], sent: list[Any]) -> list[Any]:
         """Each part's response, or the error sending or receiving it raised."""
-        outcomes = list(sent)
-        for i, part in enumerate(parts):
-            if outcomes[i] is not None:
-                continue
-            assert part.stream is not None
-            try:
-                outcomes[i] = part.stream.receive()
-            except UavEnvError as e:
-                outcomes[i] = e
-        return outcomes
+        return _receive(parts, sent, lambda p: p.stream)
 
     # -- inspection ----------------------------------------------------------------------------
 
@@ -925,12 +916,17 @@ def _doorbell_send(parts: list[_Part]) -> list[Any]:
 
 def _doorbell_receive(parts: list[_Part], sent: list[Any]) -> list[Any]:
     """Each rung part's StepResponse, or the error ringing or the Step raised."""
+    return _receive(parts, sent, lambda p: p.doorbell)
+
+
+def _receive(parts: list[_Part], sent: list[Any], via: Callable[[_Part], Any]) -> list[Any]:
+    """Per part the error sending raised (`sent`), else what `via(part).receive()` returns or
+    raises; `via` picks what the part was sent on (its StepStream or its doorbell)."""
     outcomes = list(sent)
     for i, part in enumerate(parts):
         if outcomes[i] is None:
-            assert part.doorbell is not None
             try:
-                outcomes[i] = part.doorbell.receive()
+                outcomes[i] = via(part).receive()
             except UavEnvError as e:
                 outcomes[i] = e
     return outcomes
