@@ -154,14 +154,14 @@ impl StepStream {
         if let Some(shared) = self.shared.as_mut()
             && shared.write_actions(actions)
         {
-            let request = StepRequest {
-                session_id: self.session_id.clone(),
-                actions: None,
-                shared_memory: true,
-            };
             let response = if self.doorbell.is_some() {
                 self.ring().await?
             } else {
+                let request = StepRequest {
+                    session_id: self.session_id.clone(),
+                    actions: None,
+                    shared_memory: true,
+                };
                 self.send(request).await?
             };
             return match &self.shared {

@@ -4,8 +4,8 @@
 //! With the tensors in the shared file, what a Step message still costs is the call itself:
 //! HTTP/2 framing and, in Python, grpcio's threads (~350–450 µs of client CPU per message on
 //! this project's VM, against ~5 µs for a byte over a pipe). On the doorbell a Step is one byte
-//! in and a length-prefixed `DoorbellReply` out, served by the same `UavEnvService::step` as a
-//! gRPC Step (same session lock, validation, metrics and errors).
+//! in and a length-prefixed `DoorbellReply` out, served by the same step path as a gRPC Step
+//! (`UavEnvService::doorbell_step`: same session lock, validation, metrics and errors).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -41,16 +41,13 @@ pub fn open(
     let listener = UnixListener::bind(&path).map_err(|e| {
         ServiceError::Internal(format!("doorbell: binding {}: {e}", path.display()))
     })?;
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        if let Err(e) = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)) {
-            let _ = std::fs::remove_file(&path);
-            return Err(ServiceError::Internal(format!(
-                "doorbell: restricting {}: {e}",
-                path.display()
-            )));
-        }
+    use std::os::unix::fs::PermissionsExt;
+    if let Err(e) = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)) {
+        let _ = std::fs::remove_file(&path);
+        return Err(ServiceError::Internal(format!(
+            "doorbell: restricting {}: {e}",
+            path.display()
+        )));
     }
     let shown = path.display().to_string();
     let token = file.token.clone();
