@@ -43,11 +43,26 @@ enum Path {
 /// Every output of 80 steps of a fresh session (episodes of 25 steps, so that ends, autoresets
 /// and final observations all occur), stepped along `path`.
 async fn trajectory(client: &Client, autoreset: AutoresetMode, path: Path) -> Vec<u8> {
+    run(client, autoreset, path, 3, 25, 80).await.0
+}
+
+/// Every output of `steps` steps of a fresh session of `arenas` arenas and episodes of at
+/// most `max_steps` steps, stepped along `path`; and the most bytes of final observations
+/// that one step returned.
+async fn run(
+    client: &Client,
+    autoreset: AutoresetMode,
+    path: Path,
+    arenas: u32,
+    max_steps: u32,
+    steps: usize,
+) -> (Vec<u8>, usize) {
+    let config = format!(r#"{{"max_steps": {max_steps}, "lidar": {{"noise_std": 0.1}}}}"#);
     let session = client
         .create_session(SessionOptions {
             preset: "dynamic".into(),
-            config_json: Some(r#"{"max_steps": 25, "lidar": {"noise_std": 0.1}}"#.into()),
-            num_arenas: 3,
+            config_json: Some(config),
+            num_arenas: arenas,
             seed: 11,
             autoreset,
             done_mode: AgentDoneMode::Respawn,
@@ -65,19 +80,24 @@ async fn trajectory(client: &Client, autoreset: AutoresetMode, path: Path) -> Ve
     assert_eq!(stream.uses_doorbell(), path == Path::Doorbell);
     let n = session.shape().action_len();
     let mut all = Vec::new();
-    let mut ends = 0;
-    for k in 0..80 {
+    let (mut ends, mut most_final_bytes) = (0, 0);
+    for k in 0..steps {
         let actions: Vec<f32> = (0..n)
             .map(|i| (((i * 5 + k * 11) % 13) as f32 / 6.0) - 1.0)
             .collect();
         let out = stream.step(&actions).await.expect("step");
         ends += out.episode_ends.len();
+        let final_bytes = out
+            .episode_ends
+            .iter()
+            .filter_map(|e| e.final_observation.as_ref());
+        most_final_bytes = most_final_bytes.max(final_bytes.map(|t| t.data.len()).sum());
         all.extend(bytes(&out));
     }
     assert!(ends > 0, "the trajectory must include episode ends");
     stream.close().await.expect("close stream");
     session.close().await.expect("close");
-    all
+    (all, most_final_bytes)
 }
 
 #[tokio::test]
@@ -91,6 +111,27 @@ async fn shared_memory_steps_give_the_bytes_of_in_message_steps() {
             assert_eq!(plain, shared, "{mode:?} {path:?}");
         }
     }
+}
+
+/// A doorbell reply larger than a socket's buffer (every UAV of 1,024 arenas truncated at once,
+/// each with its final observation) arrives whole, as the Step RPC's response would.
+#[tokio::test]
+async fn a_doorbell_reply_larger_than_the_socket_buffer_arrives_whole() {
+    let h = start(&[]).await;
+    let client = Client::connect(h.server.addr()).await.expect("connect");
+    let (arenas, max_steps) = (1024, 2);
+    let mode = AutoresetMode::SameStep;
+    let (plain, _) = run(&client, mode, Path::Messages, arenas, max_steps, 3).await;
+    let (rung, most) = run(&client, mode, Path::Doorbell, arenas, max_steps, 3).await;
+    // Several times the kernel's default send buffer of a Unix socket (208 KiB).
+    assert!(
+        most > 1 << 20,
+        "a reply of {most} bytes of final observations"
+    );
+    assert!(
+        plain == rung,
+        "the doorbell's outputs differ from the Step RPC's"
+    );
 }
 
 #[tokio::test]

@@ -40,6 +40,21 @@ def test_shared_memory_gives_the_bytes_of_in_message_tensors(address, stream, do
     assert not got[-1].obs.flags.writeable
 
 
+def test_a_doorbell_reply_larger_than_the_receive_buffer_arrives_whole(address):
+    # 128 arenas whose 512 episodes end together, each with its final observation: replies
+    # of ~170 KB, over the doorbell's first 64 KiB receive buffer.
+    actions = random_actions(5, (128, 4, 2), seed=3)
+    kw = dict(config={"max_steps": 2}, num_arenas=128, seed=4, done_mode="respawn")
+    with uav_env.VectorClient(address, shared_memory=False, **kw) as plain:
+        _, expected = rollout(plain, actions)
+    with uav_env.VectorClient(address, doorbell=True, **kw) as rung:
+        assert all(p.doorbell is not None for p in rung._parts)
+        _, got = rollout(rung, actions)
+    assert max(len(r.episode_ends) for r in got) == 512
+    for x, y in zip(expected, got, strict=True):
+        assert_same_result(x, y)
+
+
 @pytest.fixture(scope="module")
 def second_server(server_binary):
     with uav_env.LocalServer(server_binary) as s:

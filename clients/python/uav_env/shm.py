@@ -113,6 +113,9 @@ class Doorbell:
         self._socket.settimeout(timeout)
         self.timeout = timeout
         self.broken = False
+        #: Where replies are received, grown to the largest so far (one reply is usually one
+        #: `recv_into`, with no allocation).
+        self._buffer = bytearray(1 << 16)
         try:
             self._socket.connect(path)
         except OSError:
@@ -127,8 +130,7 @@ class Doorbell:
 
     def receive(self) -> uav_env_pb2.StepResponse:
         try:
-            size = int.from_bytes(self._read(4), "little")
-            reply = uav_env_pb2.DoorbellReply.FromString(self._read(size))
+            reply = uav_env_pb2.DoorbellReply.FromString(self._read_frame())
         except TimeoutError:
             raise self._fail(
                 DeadlineExceeded(message=f"doorbell: no reply within {self.timeout} s")
@@ -139,14 +141,26 @@ class Doorbell:
             raise from_status(reply.error.code, reply.error.message)
         return reply.response
 
-    def _read(self, n: int) -> bytes:
-        data = bytearray()
-        while len(data) < n:
-            chunk = self._socket.recv(n - len(data))
-            if not chunk:
-                raise ConnectionResetError("the server closed the doorbell")
-            data += chunk
-        return bytes(data)
+    def _read_frame(self) -> bytes:
+        """One reply's body: after a little-endian u32 length, that many bytes. The server
+        sends one reply per ring, so nothing may follow it."""
+        got = self._recv_into(0)
+        while got < 4:
+            got += self._recv_into(got)
+        end = 4 + int.from_bytes(self._buffer[:4], "little")
+        if end > len(self._buffer):
+            self._buffer.extend(bytes(end - len(self._buffer)))
+        while got < end:
+            got += self._recv_into(got)
+        if got != end:
+            raise ConnectionResetError(f"doorbell: {got - end} bytes after a reply")
+        return bytes(memoryview(self._buffer)[4:end])
+
+    def _recv_into(self, at: int) -> int:
+        n = self._socket.recv_into(memoryview(self._buffer)[at:])
+        if not n:
+            raise ConnectionResetError("the server closed the doorbell")
+        return n
 
     def _fail(self, error: UavEnvError) -> UavEnvError:
         self.close()

@@ -556,7 +556,7 @@ class VectorClient:
         finite) to every arena and advances the batch by one step."""
         requests = self._step_requests(actions)
         parts = list(self._parts)
-        if _doorbells(parts):
+        if requests is None:
             outcomes = _doorbell_receive(parts, _doorbell_send(parts))
         elif self.stream:
             outcomes = self._stream_outcomes(requests)
@@ -573,7 +573,7 @@ class VectorClient:
         self._check_not_pending("step_async")
         requests = self._step_requests(actions)
         parts = list(self._parts)
-        if _doorbells(parts):
+        if requests is None:
             kind, handles = "doorbell", _doorbell_send(parts)
         elif self.stream:
             kind, handles = "stream", self._stream_send(requests)
@@ -604,7 +604,10 @@ class VectorClient:
             outcomes = [_result(f) for f in handles]
         return self._step_result(parts, outcomes)
 
-    def _step_requests(self, actions: np.ndarray) -> list[uav_env_pb2.StepRequest]:
+    def _step_requests(self, actions: np.ndarray) -> list[uav_env_pb2.StepRequest] | None:
+        """Checks `actions`, writes the shared-memory parts' share into their files and returns
+        each part's StepRequest, or None when every part steps over its doorbell (no request
+        is sent then)."""
         self._check_open()
         self._check_not_pending("step")
         actions = np.ascontiguousarray(actions, dtype="<f4")
@@ -615,20 +618,22 @@ class VectorClient:
                 message=f"actions.shape: is {list(actions.shape)}, "
                 f"expected [A={a}, U={u}, act_dim={d}]"
             )
+        doorbells = _doorbells(self._parts)
         requests = []
         for part in self._parts:
             chunk = actions[part.offset : part.offset + part.count]
             if part.shm is not None:
                 part.shm.write_actions(chunk)
-                requests.append(
-                    uav_env_pb2.StepRequest(session_id=part.session_id, shared_memory=True)
-                )
+                if not doorbells:
+                    requests.append(
+                        uav_env_pb2.StepRequest(session_id=part.session_id, shared_memory=True)
+                    )
                 continue
             tensor = tensor_pb2.Tensor(
                 dtype=tensor_pb2.DTYPE_FLOAT32, shape=chunk.shape, data=chunk.tobytes()
             )
             requests.append(uav_env_pb2.StepRequest(session_id=part.session_id, actions=tensor))
-        return requests
+        return None if doorbells else requests
 
     def _step_result(self, parts: list[_Part], outcomes: list[Any]) -> StepResult:
         """Combines the parts' step outcomes, failing over lost servers if asked to."""

@@ -6,13 +6,19 @@
 //! this project's VM, against ~5 µs for a byte over a pipe). On the doorbell a Step is one byte
 //! in and a length-prefixed `DoorbellReply` out, served by the same step path as a gRPC Step
 //! (`UavEnvService::doorbell_step`: same session lock, validation, metrics and errors).
+//!
+//! The reactor reads the bytes, and the pool thread that ran the step writes its reply itself
+//! (on a second descriptor of the socket, non-blocking; the reactor sends whatever the socket's
+//! buffer did not take). That saves the step a wake-up of the reactor before the client's:
+//! 75–80 µs of a 256-arena step on this project's 2-core VM.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use prost::Message;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::UnixListener;
+use tokio::net::{UnixListener, UnixStream};
 use tokio::sync::{oneshot, watch};
 use tonic::Status;
 use uav_env_proto::v1 as pb;
@@ -73,9 +79,15 @@ async fn serve(
     };
     let _ = std::fs::remove_file(&path);
     drop(listener);
-    let Ok(Ok((mut socket, _))) = accepted else {
+    let Ok(Ok((socket, _))) = accepted else {
         return;
     };
+    // The reactor reads the bytes; the pool thread that ran a step writes its reply (a
+    // descriptor of the same socket), so the reply leaves without a hand-off back here.
+    let Ok((mut socket, writer)) = split(socket) else {
+        return;
+    };
+    let writer = Arc::new(writer);
     let mut byte = [0u8; 1];
     loop {
         let read = tokio::select! {
@@ -85,25 +97,74 @@ async fn serve(
         if !matches!(read, Ok(1)) {
             return; // the client closed the socket (or it broke)
         }
-        let reply = match service.doorbell_step(&id, token.clone()).await {
-            Ok(response) => pb::doorbell_reply::Reply::Response(response),
-            Err(e) => {
-                let status = Status::from(e);
-                pb::doorbell_reply::Reply::Error(pb::DoorbellError {
-                    code: status.code() as i32,
-                    message: status.message().to_owned(),
-                })
-            }
+        let w = Arc::clone(&writer);
+        let unsent = match service
+            .doorbell_step(&id, token.clone(), move |r| send_now(&w, frame(r)))
+            .await
+        {
+            Ok(unsent) => unsent,
+            Err(e) => Ok(frame(Err(e))),
         };
-        let body = pb::DoorbellReply { reply: Some(reply) }.encode_to_vec();
-        let Ok(len) = u32::try_from(body.len()) else {
-            return;
+        // The rest of a reply the socket's buffer could not take at once.
+        let sent = match unsent {
+            Ok(rest) if rest.is_empty() => Ok(()),
+            Ok(rest) => socket.write_all(&rest).await,
+            Err(e) => Err(e),
         };
-        let mut frame = Vec::with_capacity(4 + body.len());
-        frame.extend_from_slice(&len.to_le_bytes());
-        frame.extend_from_slice(&body);
-        if socket.write_all(&frame).await.is_err() {
+        if sent.is_err() {
             return;
         }
     }
+}
+
+/// The socket as a tokio stream to read from and a second descriptor of it to write to.
+fn split(socket: UnixStream) -> std::io::Result<(UnixStream, std::os::unix::net::UnixStream)> {
+    let socket = socket.into_std()?;
+    let writer = socket.try_clone()?;
+    Ok((UnixStream::from_std(socket)?, writer))
+}
+
+/// A doorbell reply: a little-endian u32 length, then the encoded `DoorbellReply` (the
+/// response, or the error's gRPC code and message).
+fn frame(outcome: Result<pb::StepResponse, ServiceError>) -> Vec<u8> {
+    let reply = match outcome {
+        Ok(response) => pb::doorbell_reply::Reply::Response(response),
+        Err(e) => {
+            let status = Status::from(e);
+            pb::doorbell_reply::Reply::Error(pb::DoorbellError {
+                code: status.code() as i32,
+                message: status.message().to_owned(),
+            })
+        }
+    };
+    let reply = pb::DoorbellReply { reply: Some(reply) };
+    let Ok(len) = u32::try_from(reply.encoded_len()) else {
+        return frame(Err(ServiceError::ResourceExhausted(
+            "the step's reply exceeds the doorbell's 4 GiB frame: use fewer arenas".into(),
+        )));
+    };
+    let mut frame = Vec::with_capacity(4 + len as usize);
+    frame.extend_from_slice(&len.to_le_bytes());
+    reply.encode_raw(&mut frame);
+    frame
+}
+
+/// Writes what the (non-blocking) socket takes of `frame` now; returns the rest.
+fn send_now(
+    socket: &std::os::unix::net::UnixStream,
+    mut frame: Vec<u8>,
+) -> std::io::Result<Vec<u8>> {
+    use std::io::{ErrorKind, Write};
+    let mut sent = 0;
+    while sent < frame.len() {
+        match (&*socket).write(&frame[sent..]) {
+            Ok(0) => return Err(ErrorKind::WriteZero.into()),
+            Ok(n) => sent += n,
+            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+            Err(e) if e.kind() == ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    frame.drain(..sent);
+    Ok(frame)
 }

@@ -105,17 +105,35 @@ impl UavEnvService {
     }
 
     /// One Step through the shared-memory file whose token is `token` (a doorbell's), refused
-    /// if the session's file has been replaced since.
-    pub(crate) async fn doorbell_step(&self, id: &str, token: Vec<u8>) -> Result<pb::StepResponse> {
-        self.step_with(id, move |s| {
-            if s.shared_token() != Some(token.as_slice()) {
-                return Err(ServiceError::FailedPrecondition(
+    /// if the session's file has been replaced since. `answer` gets the outcome on the pool
+    /// thread that stepped, so the reply leaves without a hand-off back to the reactor; what
+    /// it returns comes back as `Ok`. An error before the step ran (an unknown session) is the
+    /// `Err`, with `answer` never called.
+    pub(crate) async fn doorbell_step<T: Send + 'static>(
+        &self,
+        id: &str,
+        token: Vec<u8>,
+        answer: impl FnOnce(Result<pb::StepResponse>) -> T + Send + 'static,
+    ) -> Result<T> {
+        let started = std::time::Instant::now();
+        let entry = self.registry.get(id)?;
+        refuse_if_attached(&entry)?;
+        let (metrics, counted) = (Arc::clone(&self.metrics), Arc::clone(&entry));
+        self.on_entry(&entry, move |s| {
+            let r = if s.shared_token() == Some(token.as_slice()) {
+                s.step(None, true)
+            } else {
+                Err(ServiceError::FailedPrecondition(
                     "this doorbell's shared memory was replaced by a later MapSharedMemory: \
                      use the new file and its doorbell"
                         .into(),
-                ));
+                ))
+            };
+            // Counted before the reply leaves, as the other step paths count before answering.
+            if r.is_ok() {
+                count_step(&metrics, &counted, started);
             }
-            s.step(None, true)
+            Ok(answer(r))
         })
         .await
     }
@@ -130,15 +148,8 @@ impl UavEnvService {
         let entry = self.registry.get(id)?;
         refuse_if_attached(&entry)?;
         let r = self.on_entry(&entry, f).await?;
-        self.count_step(&entry, started);
+        count_step(&self.metrics, &entry, started);
         Ok(r)
-    }
-
-    /// Counts a completed step of `entry` (session statistics and metrics).
-    fn count_step(&self, entry: &Entry, started: std::time::Instant) {
-        entry.info.steps.fetch_add(1, Ordering::Relaxed);
-        self.metrics
-            .step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
     }
 
     /// Applies a complete agent round to the session, on a task of its own (so that no
@@ -169,7 +180,7 @@ impl UavEnvService {
                 let r = self
                     .on_entry(entry, move |s| s.step_values(&actions))
                     .await?;
-                self.count_step(entry, started);
+                count_step(&self.metrics, entry, started);
                 Ok(Outcome::Step(
                     Box::new(r),
                     std::mem::take(&mut round.hovered),
@@ -205,6 +216,12 @@ impl UavEnvService {
         };
         Ok((uav, outcome))
     }
+}
+
+/// Counts a completed step of `entry` (session statistics and metrics).
+fn count_step(metrics: &Metrics, entry: &Entry, started: std::time::Instant) {
+    entry.info.steps.fetch_add(1, Ordering::Relaxed);
+    metrics.step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
 }
 
 /// Plain Reset and Step would race the learners' rounds: refuse them while any is attached.

@@ -225,10 +225,10 @@ impl SessionState {
         // The client has mapped the file by now: its name is no longer needed.
         shared.unlink();
         shared.read_actions(&mut self.actions);
-        let episode_ends = self.simulate()?;
-        if let Some(shared) = self.shared.as_mut() {
-            shared.write_outputs(&self.out);
-        }
+        self.batch
+            .step(&self.actions, shared.outputs(&mut self.out))?;
+        shared.finish(&self.out);
+        let episode_ends = self.finish_step()?;
         Ok(pb::StepResponse {
             episode_ends,
             step_index: self.step_index,
@@ -280,10 +280,16 @@ impl SessionState {
         self.advance()
     }
 
-    /// Steps the batch with `self.actions` and returns the episodes that ended.
+    /// Steps the batch with `self.actions` into the session's own buffers and returns the
+    /// episodes that ended.
     fn simulate(&mut self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
-        let dt = self.batch.template().cfg.dt;
         self.batch.step(&self.actions, self.out.outputs())?;
+        self.finish_step()
+    }
+
+    /// Counts a step just taken and returns its episode ends.
+    fn finish_step(&mut self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
+        let dt = self.batch.template().cfg.dt;
         self.step_index += 1;
         let mut episode_ends = Vec::new();
         for (i, arena) in self.batch.arenas().iter().enumerate() {

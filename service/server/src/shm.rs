@@ -16,7 +16,7 @@ use std::fs::{File, OpenOptions};
 use std::path::{Path, PathBuf};
 
 use uav_env_proto::v1 as pb;
-use uav_sim::StepBuffers;
+use uav_sim::{StepBuffers, StepOutputs};
 
 use crate::error::ServiceError;
 
@@ -224,23 +224,46 @@ impl SharedStep {
         }
     }
 
-    /// Writes a step's dense outputs into their regions.
-    pub fn write_outputs(&mut self, out: &StepBuffers) {
+    /// The outputs of a Step into the file: the observations and rewards are its regions
+    /// themselves (the simulator writes them in place, with no copy after the step), the
+    /// flags are `flags`' (a `bool` must never be read from bytes the client can write), which
+    /// [`SharedStep::finish`] copies in.
+    pub fn outputs<'a>(&'a mut self, flags: &'a mut StepBuffers) -> StepOutputs<'a> {
         let l = self.layout;
-        write_f32(&mut self.map[l.obs..], &out.obs);
-        write_f32(&mut self.map[l.rewards..], &out.reward);
-        write_bool(&mut self.map[l.terminated..], &out.terminated);
-        write_bool(&mut self.map[l.truncated..], &out.truncated);
-        write_bool(&mut self.map[l.active..], &out.active);
-        write_bool(&mut self.map[l.arena_done..], &out.arena_done);
-        write_bool(&mut self.map[l.episode_start..], &out.episode_start);
+        let (obs_len, reward_len) = (flags.obs.len(), flags.reward.len());
+        let (head, tail) = self.map.split_at_mut(l.rewards);
+        StepOutputs {
+            obs: f32_region(&mut head[l.obs..], obs_len),
+            reward: f32_region(&mut tail[..], reward_len),
+            terminated: &mut flags.terminated,
+            truncated: &mut flags.truncated,
+            active: &mut flags.active,
+            episode_start: &mut flags.episode_start,
+            arena_done: &mut flags.arena_done,
+        }
+    }
+
+    /// Completes a Step written through [`SharedStep::outputs`]: the floats in little-endian
+    /// order (a no-op on little-endian hosts) and the flags copied in.
+    pub fn finish(&mut self, flags: &StepBuffers) {
+        let l = self.layout;
+        for (at, len) in [(l.obs, flags.obs.len()), (l.rewards, flags.reward.len())] {
+            for v in f32_region(&mut self.map[at..], len) {
+                *v = f32::from_bits(v.to_bits().to_le());
+            }
+        }
+        write_bool(&mut self.map[l.terminated..], &flags.terminated);
+        write_bool(&mut self.map[l.truncated..], &flags.truncated);
+        write_bool(&mut self.map[l.active..], &flags.active);
+        write_bool(&mut self.map[l.arena_done..], &flags.arena_done);
+        write_bool(&mut self.map[l.episode_start..], &flags.episode_start);
     }
 }
 
-fn write_f32(dst: &mut [u8], values: &[f32]) {
-    for (d, v) in dst.chunks_exact_mut(4).zip(values) {
-        d.copy_from_slice(&v.to_le_bytes());
-    }
+/// The first `len` f32s of `bytes`, which starts at a region's offset: aligned, since the map
+/// is page-aligned and every offset a multiple of [`ALIGN`], and long enough by the layout.
+fn f32_region(bytes: &mut [u8], len: usize) -> &mut [f32] {
+    bytemuck::cast_slice_mut(&mut bytes[..4 * len])
 }
 
 fn write_bool(dst: &mut [u8], values: &[bool]) {
