@@ -17,7 +17,10 @@ The ceiling is the same configuration stepped in-process through the Rust simula
 built if missing): its rows are "in-process", and every row's last column is its share of it.
 Each configuration runs
 `--warmup` untimed steps, then `--steps` timed ones; "agent-steps/s" is A·U·steps / elapsed and
-"p50"/"p99" are per-step latencies. The servers are `uav-env-server` processes found as
+"p50"/"p99" are per-step latencies. With `--rounds N` everything (the ceiling too) is measured
+N times, on fresh servers each round, and each configuration's best round is kept (highest
+agent-steps/s): on a shared machine that compares each path and its ceiling at their least
+disturbed. The servers are `uav-env-server` processes found as
 LocalServer finds them (release build first); all of them share this machine's cores with
 the client.
 """
@@ -254,43 +257,9 @@ def _us(value: float | None) -> str:
     return f"{value:,.0f} µs" if value < 10_000 else f"{value / 1000:,.1f} ms"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--arenas", type=int, nargs="+", default=[1, 64, 256])
-    parser.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
-    parser.add_argument("--warmup", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--binary", help="uav-env-server to run (default: as LocalServer finds it)")
-    parser.add_argument("--server-threads", type=int, default=0, help="--threads of each server")
-    parser.add_argument("--no-two-servers", action="store_true")
-    parser.add_argument("--lanes", type=int, default=2, help="half batches in flight (1: off)")
-    parser.add_argument(
-        "--paths",
-        nargs="+",
-        choices=tuple(PATHS),
-        default=list(PATHS),
-        help="in-message tensors, same-host shared memory, and its doorbell (default: all)",
-    )
-    parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
-    args = parser.parse_args(argv)
-
-    binary = Path(args.binary) if args.binary else find_server_binary()
-    server_args = ["--threads", str(args.server_threads)]
-    print(
-        f"server: {binary}\nmachine: {platform.machine()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}, numpy {np.__version__}\n",
-        file=sys.stderr,
-    )
+def one_round(args: argparse.Namespace, binary: Path, server_args: list[str], report) -> list[dict]:
+    """Every configuration once, on fresh servers, then the in-process ceiling."""
     rows = []
-
-    def report(row: dict) -> None:
-        print(
-            f"A={row['arenas']:4d} {row['transport']:20s} servers={row['servers']}: "
-            f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs, "
-            f"CPU/step client {_us(row['client_cpu_us'])}, server {_us(row['server_cpu_us'])}",
-            file=sys.stderr,
-        )
-
     with LocalServer(binary, args=server_args) as one, LocalServer(binary, args=server_args) as two:
         for arenas in args.arenas:
             configs = [([one.address], False), ([one.address], True)]
@@ -320,8 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                         )
                         rows.append(row)
                         report(row)
-    ceiling = in_process(args.arenas, args.steps, args.warmup, args.seed)
-    for arenas, rate in ceiling.items():
+    for arenas, rate in in_process(args.arenas, args.steps, args.warmup, args.seed).items():
         steps = args.steps
         rows.append(
             {
@@ -340,6 +308,62 @@ def main(argv: list[str] | None = None) -> int:
                 "server_cpu_us": None,
             }
         )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--arenas", type=int, nargs="+", default=[1, 64, 256])
+    parser.add_argument("--steps", type=int, default=1000, help="timed steps per configuration")
+    parser.add_argument("--warmup", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--binary", help="uav-env-server to run (default: as LocalServer finds it)")
+    parser.add_argument("--server-threads", type=int, default=0, help="--threads of each server")
+    parser.add_argument("--no-two-servers", action="store_true")
+    parser.add_argument("--lanes", type=int, default=2, help="half batches in flight (1: off)")
+    parser.add_argument(
+        "--paths",
+        nargs="+",
+        choices=tuple(PATHS),
+        default=list(PATHS),
+        help="in-message tensors, same-host shared memory, and its doorbell (default: all)",
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="measure everything (the in-process ceiling too) this many times and keep each "
+        "configuration's best round, which filters out other load on a shared machine",
+    )
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
+    args = parser.parse_args(argv)
+
+    binary = Path(args.binary) if args.binary else find_server_binary()
+    server_args = ["--threads", str(args.server_threads)]
+    print(
+        f"server: {binary}\nmachine: {platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}, numpy {np.__version__}\n",
+        file=sys.stderr,
+    )
+
+    def report(row: dict) -> None:
+        print(
+            f"A={row['arenas']:4d} {row['transport']:20s} servers={row['servers']}: "
+            f"{row['agent_steps_per_s']:12,.0f} agent-steps/s, p50 {row['p50_us']:9.0f} µs, "
+            f"CPU/step client {_us(row['client_cpu_us'])}, server {_us(row['server_cpu_us'])}",
+            file=sys.stderr,
+        )
+
+    best: dict[tuple, dict] = {}
+    for round_ in range(args.rounds):
+        if args.rounds > 1:
+            print(f"round {round_ + 1} of {args.rounds}", file=sys.stderr)
+        for row in one_round(args, binary, server_args, report):
+            key = (row["arenas"], row["transport"], row["servers"])
+            if key not in best or row["agent_steps_per_s"] > best[key]["agent_steps_per_s"]:
+                best[key] = row
+    rows = list(best.values())
+    ceiling = {r["arenas"]: r["agent_steps_per_s"] for r in rows if r["transport"] == "in-process"}
     for row in rows:
         if row["arenas"] in ceiling:
             row["vs_in_process"] = row["agent_steps_per_s"] / ceiling[row["arenas"]]
