@@ -304,21 +304,19 @@ class VectorClient:
         self._pool_size = 0
         #: The parts, in-flight calls and their kind of a step_async() not yet collected.
         self._pending: tuple[list[_Part], list[Any], str] | None = None
+        #: Each server's GetServerInfo capabilities, asked once.
+        self._server_capabilities: dict[Connection, frozenset[str]] = {}
         try:
             connections = self._open_connections(
                 address, timeout, _credentials(credentials, tls_ca, token)
             )
-            if stream:
-                for c in connections:
-                    if "step_stream" not in c.server_info().capabilities:
-                        raise UavEnvError(
-                            grpc.StatusCode.UNIMPLEMENTED,
-                            f"server {c.address} does not offer StepStream",
-                        )
-            else:
-                # An idempotent call first: it waits (with retries) for a server still starting.
-                for c in connections:
-                    c.server_info()
+            # An idempotent call first: it waits (with retries) for a server still starting.
+            for c in connections:
+                if stream and "step_stream" not in self._capabilities(c):
+                    raise UavEnvError(
+                        grpc.StatusCode.UNIMPLEMENTED,
+                        f"server {c.address} does not offer StepStream",
+                    )
             self._create_request = uav_env_pb2.CreateSessionRequest(
                 preset=preset,
                 config_json=json.dumps(overrides) if overrides else "",
@@ -354,13 +352,20 @@ class VectorClient:
             offset += n
         return parts
 
+    def _capabilities(self, connection: Connection) -> frozenset[str]:
+        """The capabilities `connection`'s server lists in GetServerInfo (asked once)."""
+        if connection not in self._server_capabilities:
+            info = connection.server_info()
+            self._server_capabilities[connection] = frozenset(info.capabilities)
+        return self._server_capabilities[connection]
+
     def _map_shared_memory(self, part: _Part) -> None:
         """Maps the part's session's shared memory and connects its doorbell, if its server is
         reached over loopback, offers them, and turns out to share this host; else leaves the
         part on in-message tensors."""
         connection = part.connection
         if not _is_loopback(connection.address) or (
-            "shared_memory" not in connection.server_info().capabilities
+            "shared_memory" not in self._capabilities(connection)
         ):
             return
         request = uav_env_pb2.MapSharedMemoryRequest(
