@@ -225,9 +225,10 @@ impl SharedStep {
     }
 
     /// The outputs of a Step into the file: the observations and rewards are its regions
-    /// themselves (the simulator writes them in place, with no copy after the step), the
-    /// flags are `flags`' (a `bool` must never be read from bytes the client can write), which
-    /// [`SharedStep::finish`] copies in.
+    /// themselves (the simulator writes them in place, with no copy after the step); the flags
+    /// are those of the session's buffers `flags` (a `bool` must never be read from bytes the
+    /// client can write), which [`SharedStep::finish`] copies in. `flags`' observations and
+    /// rewards are not written.
     pub fn outputs<'a>(&'a mut self, flags: &'a mut StepBuffers) -> StepOutputs<'a> {
         let l = self.layout;
         let (obs_len, reward_len) = (flags.obs.len(), flags.reward.len());
@@ -243,13 +244,15 @@ impl SharedStep {
         }
     }
 
-    /// Completes a Step written through [`SharedStep::outputs`]: the floats in little-endian
-    /// order (a no-op on little-endian hosts) and the flags copied in.
+    /// Completes a Step written through [`SharedStep::outputs`]: the floats put in
+    /// little-endian order (on a big-endian host) and the flags copied in.
     pub fn finish(&mut self, flags: &StepBuffers) {
         let l = self.layout;
-        for (at, len) in [(l.obs, flags.obs.len()), (l.rewards, flags.reward.len())] {
-            for v in f32_region(&mut self.map[at..], len) {
-                *v = f32::from_bits(v.to_bits().to_le());
+        if cfg!(target_endian = "big") {
+            for (at, len) in [(l.obs, flags.obs.len()), (l.rewards, flags.reward.len())] {
+                for v in f32_region(&mut self.map[at..], len) {
+                    *v = f32::from_bits(v.to_bits().to_le());
+                }
             }
         }
         write_bool(&mut self.map[l.terminated..], &flags.terminated);
