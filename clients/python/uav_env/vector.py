@@ -226,6 +226,15 @@ class _Part:
     obs: np.ndarray | None = None
     active: np.ndarray | None = None
 
+    def close_channels(self) -> None:
+        """Closes the part's StepStream, doorbell and shared-memory file (not its session)."""
+        if self.stream is not None:
+            self.stream.close()
+        if self.doorbell is not None:
+            self.doorbell.close()
+        if self.shm is not None:
+            self.shm.close()
+
 
 class VectorClient:
     """A batch of `num_arenas` arenas on one or several servers, with numpy in and out.
@@ -731,12 +740,7 @@ class VectorClient:
             new.active = tensors.decode_bool(response.active)
         index = next(i for i, p in enumerate(self._parts) if p is lost)
         self._parts[index : index + 1] = new_parts
-        if lost.stream is not None:
-            lost.stream.close()
-        if lost.doorbell is not None:
-            lost.doorbell.close()
-        if lost.shm is not None:
-            lost.shm.close()
+        lost.close_channels()
         record = Failover(
             lost.connection.address,
             range(lost.offset, lost.offset + lost.count),
@@ -874,12 +878,7 @@ class VectorClient:
             return
         self._closed = True
         for part in self._parts:
-            if part.stream is not None:
-                part.stream.close()
-            if part.doorbell is not None:
-                part.doorbell.close()
-            if part.shm is not None:
-                part.shm.close()
+            part.close_channels()
             try:
                 part.connection.close_session(part.session_id)
             except UavEnvError:

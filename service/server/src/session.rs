@@ -280,13 +280,6 @@ impl SessionState {
         self.advance()
     }
 
-    /// Steps the batch with `self.actions` into the session's own buffers and returns the
-    /// episodes that ended.
-    fn simulate(&mut self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
-        self.batch.step(&self.actions, self.out.outputs())?;
-        self.finish_step()
-    }
-
     /// Counts a step just taken and returns its episode ends.
     fn finish_step(&mut self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
         let dt = self.batch.template().cfg.dt;
@@ -300,8 +293,11 @@ impl SessionState {
         Ok(episode_ends)
     }
 
+    /// Steps the batch with `self.actions` into the session's own buffers and answers with
+    /// them as tensors.
     fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
-        let episode_ends = self.simulate()?;
+        self.batch.step(&self.actions, self.out.outputs())?;
+        let episode_ends = self.finish_step()?;
         let (a, u) = self.dims();
         let od = self.batch.template().obs_dim() as u64;
         let internal = |e: uav_env_proto::TensorError| ServiceError::Internal(e.to_string());
