@@ -27,6 +27,7 @@ from uav_env.train.evaluation import (
     wilson,
 )
 from uav_env.train.orca import OrcaController
+from uav_env.train.run import save_atomically
 from uav_env.train.scenario import parse_scenario
 
 #: A quick-preset run small enough for CI: 4 arenas x 4 UAVs = 16 slots, 64-step rollouts.
@@ -125,6 +126,20 @@ def test_a_killed_run_resumes_from_its_last_checkpoint_without_losing_updates(
     assert summary["resumed_from"] == last
     assert summary["agent_steps"] == total
     assert _n_updates(out / "final_model.zip") == epochs * total // ROLLOUT
+
+
+def test_a_save_interrupted_midway_leaves_the_previous_file_whole(tmp_path):
+    path = tmp_path / "model_8_steps.zip"
+    save_atomically(path, lambda p: Path(p).write_bytes(b"first"))
+
+    def dies_midway(partial: str) -> None:
+        Path(partial).write_bytes(b"trunc")
+        raise KeyboardInterrupt  # as a kill while writing would leave it
+
+    with pytest.raises(KeyboardInterrupt):
+        save_atomically(path, dies_midway)
+    assert path.read_bytes() == b"first"
+    assert sorted(p.name for p in tmp_path.glob("model_*_steps.zip")) == ["model_8_steps.zip"]
 
 
 def test_eval_prints_the_table_and_writes_plots(address, tmp_path, capsys):

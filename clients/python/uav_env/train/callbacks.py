@@ -117,11 +117,15 @@ class UpdateCheckpoint(BaseCallback):
     def save(self) -> None:
         import os
 
+        from .run import save_atomically
+
         steps = self.num_timesteps
-        self.model.save(os.path.join(self.directory, f"model_{steps}_steps.zip"))
+        # The statistics first: a model checkpoint on disk always has its statistics.
         env = self.model.get_vec_normalize_env()
         if self.save_vecnormalize and env is not None:
-            env.save(os.path.join(self.directory, f"model_vecnormalize_{steps}_steps.pkl"))
+            stats = os.path.join(self.directory, f"model_vecnormalize_{steps}_steps.pkl")
+            save_atomically(stats, env.save)
+        save_atomically(os.path.join(self.directory, f"model_{steps}_steps.zip"), self.model.save)
         self._next = (steps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:

@@ -29,7 +29,7 @@ import numpy as np
 from ..connection import connect
 from ..errors import UavEnvError
 from ..server import LocalServer
-from .run import RunConfig, write_summary
+from .run import RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 
 #: Manifest of an independent run, in its directory.
@@ -190,9 +190,10 @@ def learner_main(argv: list[str] | None = None) -> int:
                 callback=callbacks,
                 tb_log_name="ppo",
             )
-            model.save(str(out / FINAL_MODEL))
+            # The statistics first: a final model on disk means a finished run.
             if normalize:
-                env.save(str(out / VECNORMALIZE))
+                save_atomically(out / VECNORMALIZE, env.save)
+            save_atomically(out / FINAL_MODEL, model.save)
         except UavEnvError as e:
             print(f"learner {args.uav}: {e.code.name}: {e.message}", file=sys.stderr)
             return 2

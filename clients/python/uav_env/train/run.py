@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -73,6 +75,16 @@ class RunConfig:
     @classmethod
     def load(cls, run_dir: Path) -> RunConfig:
         return cls.from_dict(json.loads((run_dir / TRAIN_CONFIG).read_text()))
+
+
+def save_atomically(path: str | os.PathLike[str], write: Callable[[str], Any]) -> None:
+    """Saves `path` by `write(temporary_path)` next to it, then renames it into place, so a run
+    killed while saving never leaves a truncated file under a name that `--resume` picks up
+    (the temporary name starts with a dot and keeps the suffix that savers expect)."""
+    path = Path(path)
+    partial = path.with_name(f".partial-{path.name}")
+    write(str(partial))
+    os.replace(partial, path)
 
 
 def json_safe(value: Any) -> Any:

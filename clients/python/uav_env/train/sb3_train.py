@@ -25,7 +25,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from ..sb3 import UavVecEnv
 from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
-from .run import RunConfig, write_summary
+from .run import RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 from .wrappers import EpisodeInfo, SyncedArenas
 
@@ -162,9 +162,10 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 tb_log_name="ppo",
                 reset_num_timesteps=resume_from is None,
             )
-        model.save(str(out / FINAL_MODEL))
+        # The statistics first: a final model on disk means a finished run.
         if normalize:
-            env.save(str(out / VECNORMALIZE))
+            save_atomically(out / VECNORMALIZE, env.save)
+        save_atomically(out / FINAL_MODEL, model.save)
         return write_summary(
             cfg,
             framework="sb3",

@@ -35,7 +35,7 @@ from torch import nn
 
 from ..torchrl import UavTorchRLEnv
 from .callbacks import summarize
-from .run import RunConfig, write_summary
+from .run import RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 
 GROUP = "uav"
@@ -366,7 +366,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 state["obs_norm"] = env.normalizer.state()
             if with_optim:
                 state["optim"] = optim.state_dict()
-            torch.save(state, path)
+            save_atomically(path, lambda partial: torch.save(state, partial))
 
         if batches > 0:
             collector = Collector(
