@@ -82,6 +82,13 @@ async fn metrics_report_the_steps_taken_and_errors_by_code() {
         stream.step(&actions).await.expect("stream step");
     }
     drop(stream);
+    // Two rings of the shared-memory doorbell count as steps too.
+    let mut rung = session.stream_shared().await.expect("shared memory");
+    assert!(rung.uses_doorbell(), "a local server offers the doorbell");
+    for _ in 0..2 {
+        rung.step(&actions).await.expect("doorbell step");
+    }
+    drop(rung);
     // Two failed Steps: an unknown session, and a malformed action tensor.
     let mut raw = client.raw();
     let unknown = raw
@@ -120,9 +127,9 @@ async fn metrics_report_the_steps_taken_and_errors_by_code() {
 
     let (_, body) = http_get(&metrics, "/metrics");
     let expect = [
-        ("uav_env_steps_total", 8.0),
-        ("uav_env_arena_steps_total", 32.0),
-        ("uav_env_step_duration_seconds_count", 8.0),
+        ("uav_env_steps_total", 10.0),
+        ("uav_env_arena_steps_total", 40.0),
+        ("uav_env_step_duration_seconds_count", 10.0),
         ("uav_env_sessions", 1.0),
         ("uav_env_arenas", 4.0),
         (

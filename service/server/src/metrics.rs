@@ -4,9 +4,9 @@
 //! |---|---|---|
 //! | `uav_env_sessions` | gauge | open sessions |
 //! | `uav_env_arenas` | gauge | arenas in the open sessions |
-//! | `uav_env_steps_total` | counter | Step calls and StepStream messages that stepped a session; `rate()` of it is steps per second |
+//! | `uav_env_steps_total` | counter | Step calls, StepStream messages and doorbell rings that stepped a session; `rate()` of it is steps per second |
 //! | `uav_env_arena_steps_total` | counter | arenas stepped by them (one Step of an A-arena session adds A) |
-//! | `uav_env_step_duration_seconds` | histogram | server-side time of one successful step: the wait for the session's lock, the step on the pool, and the encoding of its outputs |
+//! | `uav_env_step_duration_seconds` | histogram | server-side time of one successful step: the wait for the session's lock, the step on the pool, and the encoding of its outputs (on the doorbell the outputs are written into the shared file during the step, and the time ends before the reply frame is written) |
 //! | `uav_env_rpcs_total` | counter | finished RPCs by `method` and `code` (OK included) |
 //! | `uav_env_rpc_errors_total` | counter | failed RPCs by `method` and `code` (every code but OK) |
 //!
