@@ -18,9 +18,10 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from uav_env.train.baselines import StraightController
-from uav_env.train.cli import eval_main, train_main
+from uav_env.train.cli import eval_main, train_main, train_parser
 from uav_env.train.evaluation import (
     _t95,
+    eval_parser,
     mean_interval,
     run_episodes,
     statistics,
@@ -191,6 +192,14 @@ def test_orca_avoids_what_flying_straight_hits(address):
     assert straight["collisions"].value >= 2.0  # the paths cross at the centre
     assert orca["collisions"].value < 0.5
     assert orca["success"].value > 0.8
+
+
+@pytest.mark.parametrize("parser", [train_parser, eval_parser])
+def test_help_names_each_default_once_and_no_empty_ones(parser):
+    text = " ".join(parser().format_help().split())
+    assert "(default: None)" not in text and "(default: False)" not in text
+    assert "(default 0) (default" not in text  # --seed's help says its own default
+    assert "(default: 100)" in text or "(default: fast)" in text  # the others still show
 
 
 def test_wilson_interval_matches_published_values():

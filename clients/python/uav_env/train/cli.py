@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .presets import PRESETS, get_preset
-from .run import TRAIN_CONFIG, RunConfig
+from .run import TRAIN_CONFIG, HelpFormatter, RunConfig
 from .scenario import parse_json_object, parse_scenario
 
 
@@ -24,7 +24,7 @@ def train_parser() -> argparse.ArgumentParser:
         prog="uav-env-train",
         description="Train one PPO policy shared by every UAV (decentralized execution) "
         "against uav-env servers.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument(
         "--preset",

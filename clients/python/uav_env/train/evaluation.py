@@ -35,7 +35,7 @@ import numpy as np
 from ..vector import VectorClient
 from .baselines import Controller, PotentialFieldController, StraightController
 from .orca import OrcaController
-from .run import json_safe
+from .run import HelpFormatter, json_safe
 from .scenario import SCENARIO_FILE, Scenario, load_resolved, parse_scenario
 
 #: Base seed of evaluation episodes (episode k: seed + k), away from training's small seeds.
@@ -306,7 +306,7 @@ def eval_parser() -> argparse.ArgumentParser:
         prog="uav-env-eval",
         description="Evaluate a trained policy (and/or baselines) on fixed-seed arena episodes "
         "and print a table with 95% confidence intervals.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("--model", type=Path, default=None, help="final_model.zip (SB3) or .pt")
     p.add_argument("--episodes", type=int, default=100, help="arena episodes per policy")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -17,6 +18,17 @@ from .scenario import Scenario
 TRAIN_CONFIG = "train_config.json"
 #: File name of the run summary inside a run directory.
 SUMMARY = "summary.json"
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's defaults formatter, without the defaults that say nothing: none where the help
+    already names its default, and none of None or of a flag's False."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is False:
+            return text
+        return super()._get_help_string(action)
 
 
 @dataclass
