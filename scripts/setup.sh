@@ -6,6 +6,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# A clean clone grows to ~14 GiB (target/ ~8, .venv ~6 with torch): say so before a build
+# that would stop on a full disk minutes in.
+free_kib=$(df -Pk . 2>/dev/null | awk 'NR == 2 { print $4 }') || true
+if [ -n "$free_kib" ] && [ "$free_kib" -lt $((16 * 1048576)) ]; then
+  echo "warning: $((free_kib / 1048576)) GiB free on this disk; setup needs about 14 GiB" \
+    "(target/ and .venv)" >&2
+fi
+
 echo "==> building the Rust workspace (release server binary)"
 cargo build --release -p uav-env-server --bins
 cargo build --workspace --bins
