@@ -1,4 +1,5 @@
-"""`RunConfig`: one training run as the command line describes it, saved as train_config.json."""
+"""`RunConfig`: one training run as the command line describes it, saved as train_config.json;
+and what the training and evaluation commands share (atomic saves, JSON-safe values, help)."""
 
 from __future__ import annotations
 
