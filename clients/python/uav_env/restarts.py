@@ -25,9 +25,27 @@ import numpy as np
 class ArenaRestarts:
     """Tracks which UAVs of each arena have ended an episode; says which arenas to restart."""
 
-    def __init__(self, arenas: int, uavs: int, max_episode_steps: int, seed: int = 0) -> None:
+    def __init__(
+        self,
+        arenas: int,
+        uavs: int,
+        max_episode_steps: int,
+        seed: int = 0,
+        *,
+        first_arena: int = 0,
+        total_arenas: int | None = None,
+    ) -> None:
+        """`first_arena` / `total_arenas`: these are arenas [first, first + arenas) of a batch
+        of `total_arenas` seeded `seed` (a rank's share in data-parallel training): each
+        arena's first cut-off is then the one it gets in the whole batch."""
         self.arenas, self.uavs = arenas, uavs
         self.limit = max(int(max_episode_steps), 1)
+        self._first = first_arena
+        self._total = arenas if total_arenas is None else total_arenas
+        if not 0 <= first_arena <= self._total - arenas:
+            raise ValueError(
+                f"arenas [{first_arena}, {first_arena + arenas}) are not within {self._total}"
+            )
         self._rng = np.random.default_rng(seed)
         self._ended = np.zeros((arenas, uavs), dtype=bool)
         self._countdown = np.zeros(arenas, dtype=np.int64)
@@ -37,7 +55,8 @@ class ArenaRestarts:
     def start(self) -> None:
         """All arenas were just reset: forget the ended episodes, draw the first cut-offs."""
         self._ended[:] = False
-        self._countdown = self._rng.integers(1, self.limit + 1, size=self.arenas)
+        draws = self._rng.integers(1, self.limit + 1, size=self._total)
+        self._countdown = draws[self._first : self._first + self.arenas].copy()
 
     def update(self, done: np.ndarray) -> np.ndarray:
         """Records one step's per-UAV ``done`` [A, U]; returns the arenas to restart now [A]."""

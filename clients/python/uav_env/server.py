@@ -4,7 +4,8 @@ The binary is found through, in order: the `UAV_ENV_SERVER` environment variable
 on PATH, and the Cargo workspace containing this file (`target/release`, then `target/debug`,
 searching upward). The server is started on `127.0.0.1` with `--port 0`; it prints one JSON line
 `{"listening": "127.0.0.1:54321", "version": "0.1.0"}` on stdout once bound, which gives the
-address. Its log (stderr) is kept in a temporary file so a failed start can quote it.
+address. Its log (stderr) is kept in a temporary file so a failed start can quote it. It runs
+with `--exit-on-stdin-eof` on a pipe this process holds, so it never outlives its parent.
 """
 
 from __future__ import annotations
@@ -74,9 +75,12 @@ class LocalServer:
         self.binary = Path(binary) if binary is not None else find_server_binary()
         self.stop_timeout = stop_timeout
         self._log = tempfile.TemporaryFile(prefix="uav-env-server-", suffix=".log")
+        # The server holds the read end of a pipe on stdin and shuts down when it ends: this
+        # process keeps the write end, so a parent that dies any way (SIGKILL included, e.g. a
+        # training rank torchrun restarts) takes its server with it instead of leaving it behind.
         self._process: subprocess.Popen[bytes] | None = subprocess.Popen(
-            [str(self.binary), "--host", "127.0.0.1", "--port", "0", *args],
-            stdin=subprocess.DEVNULL,
+            [str(self.binary), "--host", "127.0.0.1", "--port", "0", "--exit-on-stdin-eof", *args],
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._log,
         )
@@ -159,8 +163,9 @@ class LocalServer:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-        if process.stdout is not None:
-            process.stdout.close()
+        for pipe in (process.stdin, process.stdout):
+            if pipe is not None:
+                pipe.close()
         self._log.close()
 
     def __enter__(self) -> LocalServer:

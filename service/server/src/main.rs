@@ -82,6 +82,10 @@ struct ServeArgs {
     /// `authorization: Bearer <token>` (health stays open).
     #[arg(long)]
     auth_token_file: Option<PathBuf>,
+    /// Shut down, as on SIGTERM, once standard input reaches its end: a parent that starts the
+    /// server with a pipe on stdin stops it by exiting, however it exits (even SIGKILLed).
+    #[arg(long)]
+    exit_on_stdin_eof: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -219,7 +223,8 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         auth = config.auth.is_some(),
         "serving uav_env.v1"
     );
-    uav_env_server::serve(config, listener, metrics_listener, shutdown_signal()).await?;
+    let shutdown = shutdown_signal(args.exit_on_stdin_eof);
+    uav_env_server::serve(config, listener, metrics_listener, shutdown).await?;
     Ok(())
 }
 
@@ -266,8 +271,41 @@ async fn run_probe(args: ProbeArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// Completes on Ctrl-C or SIGTERM.
-async fn shutdown_signal() {
+/// Completes once standard input reaches its end (or cannot be read). The read runs on a
+/// plain thread, not tokio's blocking pool: a read still pending at exit must not hold up the
+/// runtime's shutdown, and a detached thread ends with the process.
+async fn stdin_closed() {
+    let (done, closed) = tokio::sync::oneshot::channel::<()>();
+    let spawned = std::thread::Builder::new()
+        .name("stdin-eof".into())
+        .spawn(move || {
+            let mut buf = [0_u8; 256];
+            let mut stdin = std::io::stdin().lock();
+            while matches!(std::io::Read::read(&mut stdin, &mut buf), Ok(n) if n > 0) {}
+            let _ = done.send(());
+        });
+    match spawned {
+        // A dropped sender (the thread ended) completes the receiver too.
+        Ok(_) => {
+            let _ = closed.await;
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot watch stdin; --exit-on-stdin-eof is ignored");
+            std::future::pending::<()>().await;
+        }
+    }
+}
+
+/// Completes on Ctrl-C or SIGTERM, and with `stdin_eof` when standard input ends.
+async fn shutdown_signal(stdin_eof: bool) {
+    let eof = async {
+        if stdin_eof {
+            stdin_closed().await;
+            tracing::info!("standard input closed: shutting down");
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
     let ctrl_c = async {
         if let Err(e) = tokio::signal::ctrl_c().await {
             tracing::warn!(error = %e, "cannot listen for Ctrl-C");
@@ -291,5 +329,6 @@ async fn shutdown_signal() {
     tokio::select! {
         _ = ctrl_c => {}
         _ = term => {}
+        _ = eof => {}
     }
 }

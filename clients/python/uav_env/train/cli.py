@@ -3,20 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from .distributed import Ranks, default_threads, launched_by_torchrun, usable_cpus
 from .presets import PRESETS, get_preset
 from .run import TRAIN_CONFIG, HelpFormatter, RunConfig
 from .scenario import parse_json_object, parse_scenario
 
 
-def _threads(n: int) -> None:
+def _threads(cfg: RunConfig, local_ranks: int) -> int:
+    """Sets torch's thread count (the one given, else the CPUs shared among local ranks)."""
     import torch
 
-    if n > 0:
-        torch.set_num_threads(n)
+    n = cfg.threads if cfg.threads else default_threads(local_ranks)
+    torch.set_num_threads(n)
+    return n
 
 
 def train_parser() -> argparse.ArgumentParser:
@@ -87,7 +91,35 @@ def train_parser() -> argparse.ArgumentParser:
         help="with several servers: when one is lost, recreate its arenas on the others and go "
         "on (their running episodes count as truncated)",
     )
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default 1)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads per process (default: the CPUs here shared evenly among the ranks "
+        "on this machine)",
+    )
+    p.add_argument(
+        "--device",
+        choices=["auto", "cpu", "cuda"],
+        default=None,
+        help="torchrl: where inference and the PPO update run; auto (the default): a GPU when "
+        "torch sees one",
+    )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="torchrl: this process is one rank of a data-parallel run that torchrun started "
+        "(DD-PPO: each rank its own arenas and servers, gradients and statistics averaged "
+        "over all ranks)",
+    )
+    p.add_argument(
+        "--nproc-per-node",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torchrl: run N data-parallel ranks on this machine (starts torchrun --standalone "
+        "with --distributed; for several machines run torchrun yourself, see README)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p
@@ -100,10 +132,11 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         if (args.out / TRAIN_CONFIG).exists():
             cfg = RunConfig.load(args.out)
             cfg.out = args.out
-            for name in ("timesteps", "arenas", "checkpoint_every", "threads", "seed"):
+            for name in ("timesteps", "arenas", "checkpoint_every", "threads", "seed", "device"):
                 value = getattr(args, name)
                 if value is not None:
                     setattr(cfg, name, value)
+            cfg.distributed = args.distributed
             if args.server:
                 cfg.servers = list(args.server)
             cfg.failover = cfg.failover or args.failover
@@ -132,26 +165,84 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         failover=args.failover,
         independent=args.independent,
         on_missing=args.on_missing,
-        threads=1 if args.threads is None else args.threads,
+        threads=args.threads,
+        device=args.device or "auto",
+        distributed=args.distributed,
         resume=args.resume,
         progress=not args.no_progress,
         verbose=args.verbose,
     )
 
 
+def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
+    """Refuses combinations that cannot run, before anything is written."""
+    torchrl_only = [
+        flag
+        for flag, given in (
+            ("--distributed", cfg.distributed),
+            ("--nproc-per-node", args.nproc_per_node is not None),
+            ("--device", args.device not in (None, "auto")),
+        )
+        if given
+    ]
+    if torchrl_only and (cfg.framework != "torchrl" or cfg.independent):
+        kind = "--independent (sb3)" if cfg.independent else f"--framework {cfg.framework}"
+        raise SystemExit(
+            f"uav-env-train: {', '.join(torchrl_only)} needs --framework torchrl, not {kind} "
+            "(SB3 has no data-parallel learner)"
+        )
+    if cfg.independent and cfg.framework != "sb3":
+        raise SystemExit("uav-env-train: --independent trains with sb3")
+    if cfg.distributed and not launched_by_torchrun():
+        raise SystemExit(
+            "uav-env-train: --distributed runs as one rank of a torchrun group; start it with "
+            "`torchrun --nproc-per-node N -m uav_env.train.cli ... --distributed` or use "
+            "`uav-env-train --nproc-per-node N ...`"
+        )
+    if args.nproc_per_node is not None and args.nproc_per_node < 1:
+        raise SystemExit("uav-env-train: --nproc-per-node must be at least 1")
+
+
+def _exec_torchrun(argv: Sequence[str], nproc: int) -> None:
+    """Replaces this process by ``torchrun --standalone --nproc-per-node N`` running this
+    command line (without --nproc-per-node, with --distributed) in every rank."""
+    rest, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--nproc-per-node":
+            skip = True
+        elif not arg.startswith("--nproc-per-node="):
+            rest.append(arg)
+    if "--distributed" not in rest:
+        rest.append("--distributed")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone",
+           f"--nproc-per-node={nproc}", "-m", "uav_env.train.cli", *rest]  # fmt: skip
+    print(f"uav-env-train: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
+    os.execv(sys.executable, cmd)
+
+
 def train_main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = train_parser().parse_args(argv)
     cfg = _run_config(args)
-    _threads(cfg.threads)
-    print(
-        f"uav-env-train: {cfg.framework}{' MAPPO' if cfg.mappo else ''} preset {cfg.preset}, "
-        f"scenario {cfg.scenario.describe()}, {cfg.arenas} arenas, {cfg.timesteps} agent steps "
-        f"-> {cfg.out}",
-        file=sys.stderr,
-    )
+    _check_launch(args, cfg)
+    if args.nproc_per_node is not None:
+        _exec_torchrun(argv, args.nproc_per_node)
+    ranks = Ranks.from_env() if cfg.distributed else Ranks()
+    threads = _threads(cfg, ranks.local_world)
+    if ranks.main:
+        layout = f"{ranks.world} rank{'s' if ranks.world > 1 else ''}"
+        if ranks.distributed:
+            layout += f" ({ranks.local_world} on this machine)"
+        print(
+            f"uav-env-train: {cfg.framework}{' MAPPO' if cfg.mappo else ''} preset {cfg.preset}, "
+            f"scenario {cfg.scenario.describe()}, {cfg.arenas} arenas, {cfg.timesteps} agent "
+            f"steps, {layout} x {threads} torch thread{'s' if threads > 1 else ''} "
+            f"({usable_cpus()} CPUs) -> {cfg.out}",
+            file=sys.stderr,
+        )
     if cfg.independent:
-        if cfg.framework != "sb3":
-            raise SystemExit("--independent trains with sb3")
         from .independent import train
     elif cfg.framework == "torchrl":
         from .torchrl_train import train
@@ -160,7 +251,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     from .sb3_train import summary_line
 
     summary = train(cfg)
-    print(summary_line(summary))
+    if ranks.main:
+        print(summary_line(summary))
     return 0
 
 

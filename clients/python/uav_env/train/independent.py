@@ -155,7 +155,8 @@ def learner_main(argv: list[str] | None = None) -> int:
     from .wrappers import EpisodeInfo
 
     cfg = RunConfig.load(args.run)
-    torch.set_num_threads(max(cfg.threads, 1))
+    # One learner process per UAV already fills the machine's cores: one thread each by default.
+    torch.set_num_threads(max(cfg.threads or 1, 1))
     out = args.run / f"uav_{args.uav}"
     h = cfg.hparams
     started = time.monotonic()

@@ -53,7 +53,13 @@ class RunConfig:
     """One PPO learner per UAV index, each in its own process (agent views), not one shared."""
     on_missing: str = "fail"
     """Independent learners: what the others do when one is missing ("fail" or "hover")."""
-    threads: int = 1
+    threads: int | None = None
+    """Torch threads per process; None: `uav_env.train.distributed.default_threads`."""
+    device: str = "auto"
+    """Where the learner runs: "auto" (a GPU when there is one), "cpu" or "cuda"."""
+    distributed: bool = False
+    """This process is one rank of a torchrun group (not saved: a run resumes at any world
+    size, distributed or not)."""
     resume: bool = False
     progress: bool = True
     verbose: int = 0
@@ -66,7 +72,7 @@ class RunConfig:
         d = asdict(self)
         d["out"] = str(self.out)
         d["scenario"] = {"preset": self.scenario.preset, "overrides": self.scenario.overrides}
-        for transient in ("resume", "progress", "verbose"):
+        for transient in ("distributed", "resume", "progress", "verbose"):
             d.pop(transient)
         return d
 
@@ -119,8 +125,10 @@ def write_summary(
     wall_s: float,
     history: list[dict[str, float]],
     resumed_from: int | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Writes summary.json: steps, wall time, machine, the metrics of the last rollouts."""
+    """Writes summary.json: steps, wall time, machine, the metrics of the last rollouts, and
+    `extra` (e.g. what a distributed run checked)."""
     tail = history[-5:]
     final = {}
     if tail:
@@ -136,6 +144,7 @@ def write_summary(
         "wall_s": round(wall_s, 1),
         "machine": f"{platform.machine()}, {_cpu_count()} CPUs, {platform.python_version()}",
         "final_metrics": final,
+        **(extra or {}),
         "history": history,
     }
     (cfg.out / SUMMARY).write_text(json.dumps(json_safe(summary), indent=2) + "\n")

@@ -14,10 +14,19 @@ return scaling as `VecNormalize` does, and arena restarts as `SyncedArenas` does
 distribution is TanhNormal (TorchRL's bounded Gaussian) where SB3 clips a Gaussian, and the
 actor's and the critic's gradients are clipped separately (one joint norm measured worse).
 
-Agent steps = collected frames × U (a frame is one arena step). The run directory holds
-``final_model.pt`` (actor, critic and the metadata `load_actor` needs), ``checkpoints/
-model_<agent steps>_steps.pt`` (with the optimizer, for ``--resume``), ``tb/`` and the same
-``train_config.json``, ``scenario.json`` and ``summary.json`` as SB3 runs.
+Data-parallel (``--distributed`` under torchrun, `uav_env.train.distributed`): every rank
+collects n_steps on its own equal share of the arenas (arena i seeded seed + i wherever it
+runs), DDP averages the actor's and the critic's gradients, the observation and return
+statistics are merged over all ranks at every step, and advantages are standardized over the
+W local minibatches together, so each update is the one a single process makes on the whole
+batch. After every update the ranks compare SHA-256 digests of their parameters and stop if
+they differ. Rank 0 writes every file; a restarted group (torchrun ``--max-restarts``) resumes
+from rank 0's last checkpoint, broadcast to every rank.
+
+Agent steps = collected frames × U (a frame is one arena step), summed over ranks. The run
+directory holds ``final_model.pt`` (actor, critic and the metadata `load_actor` needs),
+``checkpoints/model_<agent steps>_steps.pt`` (with the optimizer, for ``--resume``), ``tb/``
+and the same ``train_config.json``, ``scenario.json`` and ``summary.json`` as SB3 runs.
 """
 
 from __future__ import annotations
@@ -29,12 +38,24 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
+from ..connection import DEFAULT_TIMEOUT
+from ..restarts import ArenaRestarts
+from ..server import LocalServer
 from ..torchrl import UavTorchRLEnv
 from .callbacks import summarize
+from .distributed import (
+    Ranks,
+    connect_shard,
+    default_threads,
+    digest,
+    resolve_device,
+    shard_arenas,
+    shard_servers,
+)
+from .normalization import ObsNormalizer, ReturnScaler
 from .run import RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 
@@ -44,69 +65,16 @@ CHECKPOINT_RE = re.compile(r"model_(\d+)_steps\.pt$")
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
-class RunningMeanVar:
-    """Running per-feature mean and (population) variance, merged batch by batch (Chan et al.),
-    starting from a unit-variance prior of weight 1e-4 as SB3's RunningMeanStd."""
-
-    def __init__(self, dim: int | tuple[()] = ()) -> None:
-        self.mean, self.var, self.count = np.zeros(dim), np.ones(dim), 1e-4
-
-    def update(self, batch: np.ndarray) -> None:
-        n, m, v = len(batch), batch.mean(axis=0), batch.var(axis=0)
-        total = self.count + n
-        delta = m - self.mean
-        self.mean = self.mean + delta * n / total
-        self.var = (self.var * self.count + v * n + delta**2 * self.count * n / total) / total
-        self.count = total
-
-
-class ReturnScaler:
-    """Divides rewards by the running standard deviation of the discounted return, as SB3's
-    `VecNormalize(norm_reward=True)` does (the `normalize_reward` hyperparameter): the critic
-    then regresses targets of order 1 whatever the reward's scale."""
-
-    def __init__(self, gamma: float, shape: tuple[int, ...], clip: float = 10.0) -> None:
-        self.gamma, self.clip = gamma, clip
-        self.returns = np.zeros(shape)
-        self.stats = RunningMeanVar()
-
-    def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
-        self.returns = self.returns * self.gamma + reward
-        self.stats.update(self.returns.ravel())
-        self.returns[done] = 0.0
-        scaled = reward / np.sqrt(self.stats.var + 1e-8)
-        return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
-
-
-class ObsNormalizer:
-    """Running per-feature mean and variance of the observations, applied as (obs − mean) / std
-    clipped to ±10, as SB3's `VecNormalize(norm_obs=True)` (the `normalize_obs` hyperparameter).
-    The statistics are saved with the actor, which applies them at evaluation."""
-
-    def __init__(self, dim: int, clip: float = 10.0) -> None:
-        self.clip = clip
-        self.stats = RunningMeanVar(dim)
-
-    def update(self, obs: np.ndarray) -> None:
-        self.stats.update(obs.reshape(-1, self.stats.mean.size))
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        out = (obs - self.stats.mean) / np.sqrt(self.stats.var + 1e-8)
-        return np.clip(out, -self.clip, self.clip).astype(np.float32)
-
-    def state(self) -> dict[str, Any]:
-        st = self.stats
-        return {"mean": st.mean.tolist(), "var": st.var.tolist(), "count": st.count}
-
-    def load(self, state: dict[str, Any]) -> None:
-        self.stats.mean, self.stats.var = np.asarray(state["mean"]), np.asarray(state["var"])
-        self.stats.count = float(state["count"])
-
-
 class _MetricsEnv(UavTorchRLEnv):
     """`UavTorchRLEnv` that also keeps the EpisodeMetrics of every UAV episode that ends
-    (the adapter puts only flags in the tensordict), for the TensorBoard curves, and scales
-    the rewards the learner sees with `scaler` when one is set."""
+    (the adapter puts only flags in the tensordict), for the TensorBoard curves, scales the
+    rewards the learner sees with `scaler` and normalizes observations with `normalizer` when
+    they are set.
+
+    Both statistics are updated once per step, from that step's rewards and observations, and
+    never on a reset: a reset happens on one rank and not on another (arena restarts), and in a
+    distributed run every update is a collective that every rank must join in the same order.
+    Reset observations are normalized with the statistics as they stand."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -137,7 +105,6 @@ class _MetricsEnv(UavTorchRLEnv):
         def normalized_reset(*args, **kwargs):
             obs, active = reset(*args, **kwargs)
             if self.normalizer is not None:
-                self.normalizer.update(obs)
                 obs = self.normalizer(obs)
             return obs, active
 
@@ -239,8 +206,72 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
     return best
 
 
+def _standardize_over_ranks(adv: torch.Tensor, ranks: Ranks) -> torch.Tensor:
+    """`adv` [M, U, 1] standardized per UAV index over the minibatches of every rank together,
+    as the loss's own `normalize_advantage` (excluding dim -2) does over one minibatch: the
+    W local minibatches of a step form the global one a 1-rank run draws."""
+    dims = tuple(d for d in range(adv.dim()) if d != adv.dim() - 2)
+    wide = adv.double()
+    count = torch.tensor([adv.numel() / adv.shape[-2]], dtype=torch.float64, device=adv.device)
+    sums = ranks.sum(torch.cat([wide.sum(dims), (wide * wide).sum(dims), count]))
+    u = adv.shape[-2]
+    n = sums[-1]
+    mean = sums[:u] / n
+    # The loss standardizes with torch's unbiased std: the same over the union.
+    var = (sums[u : 2 * u] - n * mean * mean) / (n - 1).clamp_min(1)
+    shape = [1] * adv.dim()
+    shape[-2] = u
+    mean, std = mean.reshape(shape), var.clamp_min(0).sqrt().reshape(shape)
+    eps = torch.finfo(torch.float).resolution  # the loss's own floor
+    return ((wide - mean) / std.clamp_min(eps)).to(adv.dtype)
+
+
+def _open_env(cfg: RunConfig, ranks: Ranks, first_arena: int, arenas: int, threads: int):
+    """This rank's environment over its servers (its share of ``--server``, else a LocalServer
+    of its own), and what to close after it."""
+    owned: list[Any] = []
+    address: Any = None
+    if cfg.servers:
+        address = connect_shard(
+            shard_servers(cfg.servers, ranks.world, ranks.rank), DEFAULT_TIMEOUT
+        )
+        owned.extend(address)
+    elif ranks.distributed:
+        # Each rank steps its arenas on its own server, sized to its share of the CPUs.
+        server = LocalServer(args=["--threads", str(threads)])
+        owned.append(server)
+        address = server.address
+    try:
+        env = _MetricsEnv(
+            address,
+            num_arenas=arenas,
+            seed=cfg.seed + first_arena,
+            group=GROUP,
+            stream=cfg.stream,
+            failover=cfg.failover,
+            sync_arenas=cfg.hparams["sync_arenas"],
+            **cfg.scenario.client_kwargs(),
+        )
+    except BaseException:
+        for item in owned:
+            item.close()
+        raise
+    if env.restarts is not None:
+        # The cut-offs the whole batch's arenas get, not those of a batch of this share alone.
+        env.restarts = ArenaRestarts(
+            arenas,
+            env.uavs_per_arena,
+            env.client.spec.max_episode_steps,
+            cfg.seed,
+            first_arena=first_arena,
+            total_arenas=cfg.arenas,
+        )
+    return env, owned
+
+
 def train(cfg: RunConfig) -> dict[str, Any]:
-    """Trains (or resumes) IPPO / MAPPO as `cfg` says; returns the summary written to disk."""
+    """Trains (or resumes) IPPO / MAPPO as `cfg` says, as one rank of a torchrun group when
+    ``cfg.distributed``; returns the summary (rank 0 writes it and every other file)."""
     import torchrl.collectors
     from tensordict.nn import TensorDictModule
     from torch.utils.tensorboard import SummaryWriter
@@ -255,57 +286,87 @@ def train(cfg: RunConfig) -> dict[str, Any]:
 
     h = cfg.hparams
     out = cfg.out
+    ranks = Ranks.from_env() if cfg.distributed else Ranks()
+    try:
+        first_arena, arenas = shard_arenas(cfg.arenas, ranks.world, ranks.rank)
+        device = resolve_device(cfg.device, ranks.local_rank)
+    except ValueError as e:
+        raise SystemExit(f"uav-env-train: {e}") from None
+    threads = cfg.threads or default_threads(ranks.local_world)
     torch.manual_seed(cfg.seed)
     started = time.monotonic()
-    env = _MetricsEnv(
-        cfg.address(),
-        num_arenas=cfg.arenas,
-        seed=cfg.seed,
-        group=GROUP,
-        stream=cfg.stream,
-        failover=cfg.failover,
-        sync_arenas=h["sync_arenas"],
-        **cfg.scenario.client_kwargs(),
-    )
-    collector = None
-    writer = None
+    if ranks.distributed:
+        ranks.open(device)
+    env = collector = writer = None
+    owned: list[Any] = []
     try:
-        cfg.save()
-        save_resolved(env.client.spec.scenario_json, out)
+        env, owned = _open_env(cfg, ranks, first_arena, arenas, threads)
         a, u = env.num_arenas, env.uavs_per_arena
+        frames_per_batch = h["n_steps"] * a
+        global_frames_per_batch = frames_per_batch * ranks.world
+        global_minibatch = max(1, min(h["batch_size"] // u, global_frames_per_batch))
+        if global_minibatch % ranks.world:
+            raise SystemExit(
+                f"uav-env-train: a minibatch of {global_minibatch} arena steps (batch_size "
+                f"{h['batch_size']} / {u} UAVs) does not split evenly over {ranks.world} ranks"
+            )
+        minibatch = global_minibatch // ranks.world
+        minibatches = max(global_frames_per_batch // global_minibatch, 1)
+        if ranks.main:
+            cfg.save()
+            save_resolved(env.client.spec.scenario_json, out)
         if h["normalize_reward"]:
-            env.scaler = ReturnScaler(h["gamma"], (a, u))
+            env.scaler = ReturnScaler(h["gamma"], (a, u), merger=ranks.merge_moments)
         obs_dim, act_dim = env.client.obs_dim, env.client.act_dim
         if h["normalize_obs"]:
-            env.normalizer = ObsNormalizer(obs_dim)
+            env.normalizer = ObsNormalizer(obs_dim, merger=ranks.merge_moments)
         actor_net, critic_net = _networks(obs_dim, act_dim, u, h, cfg.mappo)
-        actor = ProbabilisticActor(
-            TensorDictModule(
-                actor_net,
-                in_keys=[(GROUP, "observation")],
-                out_keys=[(GROUP, "loc"), (GROUP, "scale")],
-            ),
-            spec=env.full_action_spec[GROUP, "action"],
-            in_keys=[(GROUP, "loc"), (GROUP, "scale")],
-            out_keys=[(GROUP, "action")],
-            distribution_class=TanhNormal,
-            distribution_kwargs={"low": -1.0, "high": 1.0},
-            return_log_prob=True,
-        )
+        actor_net, critic_net = actor_net.to(device), critic_net.to(device)
+        if ranks.rank > 0:
+            # Same initial networks everywhere (DDP broadcasts rank 0's anyway), but each
+            # rank its own action noise and minibatch order.
+            torch.manual_seed(cfg.seed + 7919 * ranks.rank)
+        loss_actor_net, loss_critic_net = actor_net, critic_net
+        if ranks.distributed:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [device.index] if device.type == "cuda" else None
+            loss_actor_net = DistributedDataParallel(actor_net, device_ids=ids)
+            loss_critic_net = DistributedDataParallel(critic_net, device_ids=ids)
+
+        def policy(net: nn.Module) -> ProbabilisticActor:
+            return ProbabilisticActor(
+                TensorDictModule(
+                    net,
+                    in_keys=[(GROUP, "observation")],
+                    out_keys=[(GROUP, "loc"), (GROUP, "scale")],
+                ),
+                spec=env.full_action_spec[GROUP, "action"],
+                in_keys=[(GROUP, "loc"), (GROUP, "scale")],
+                out_keys=[(GROUP, "action")],
+                distribution_class=TanhNormal,
+                distribution_kwargs={"low": -1.0, "high": 1.0},
+                return_log_prob=True,
+            )
+
         critic = TensorDictModule(
-            critic_net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")]
+            loss_critic_net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")]
         )
         loss = ClipPPOLoss(
-            actor_network=actor,
+            actor_network=policy(loss_actor_net),
             critic_network=critic,
             clip_epsilon=h["clip_range"],
             entropy_coeff=h["ent_coef"],
             critic_coeff=h["vf_coef"],
-            normalize_advantage=True,
+            # Over several ranks, advantages are standardized over all ranks' minibatches
+            # (`_standardize_over_ranks`) before the loss sees them.
+            normalize_advantage=not ranks.distributed,
             loss_critic_type="l2",
             # Advantages are [A, T, U, 1]: normalize each UAV's separately, as TorchRL's
             # multi-agent tutorials do.
             normalize_advantage_exclude_dims=(-2,),
+            # DDP needs the modules called as they are, not through functional parameters.
+            functional=False,
         )
         loss.set_keys(
             reward=(GROUP, "reward"),
@@ -316,28 +377,36 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             sample_log_prob=(GROUP, "action_log_prob"),
         )
         loss.make_value_estimator(ValueEstimators.GAE, gamma=h["gamma"], lmbda=h["gae_lambda"])
-        optim = torch.optim.Adam(loss.parameters(), lr=h["learning_rate"], eps=1e-5)
+        params = [*actor_net.parameters(), *critic_net.parameters()]
+        optim = torch.optim.Adam(params, lr=h["learning_rate"], eps=1e-5)
 
         done_steps = 0
         resumed_from = None
-        if cfg.resume:
-            found = latest_checkpoint(out)
-            source = found[0] if found else out / FINAL_MODEL
-            if not source.exists():
+        resume = cfg.resume or ranks.restarts > 0
+        if resume:
+            saved = None
+            if ranks.main:
+                found = latest_checkpoint(out)
+                source = found[0] if found else out / FINAL_MODEL
+                if source.exists():
+                    saved = torch.load(source, map_location="cpu", weights_only=False)
+            # Rank 0's checkpoint on every rank: other machines need no copy of the run dir.
+            saved = ranks.broadcast(saved)
+            if saved is None and cfg.resume:
                 raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
-            saved = torch.load(source, map_location="cpu", weights_only=False)
-            actor_net.load_state_dict(saved["actor"])
-            critic_net.load_state_dict(saved["critic"])
-            if "optim" in saved:
-                optim.load_state_dict(saved["optim"])
-            if env.normalizer is not None and "obs_norm" in saved:
-                env.normalizer.load(saved["obs_norm"])
-            done_steps = resumed_from = int(saved["agent_steps"])
+            if saved is not None:
+                actor_net.load_state_dict(saved["actor"])
+                critic_net.load_state_dict(saved["critic"])
+                if "optim" in saved:
+                    optim.load_state_dict(saved["optim"])
+                if env.normalizer is not None and "obs_norm" in saved:
+                    env.normalizer.load(saved["obs_norm"])
+                if env.scaler is not None and "return_norm" in saved:
+                    env.scaler.stats.load(saved["return_norm"])
+                done_steps = resumed_from = int(saved["agent_steps"])
 
-        frames_per_batch = h["n_steps"] * a
         remaining_frames = max(cfg.timesteps - done_steps, 0) // u
-        batches = -(-remaining_frames // frames_per_batch)
-        minibatch = max(1, min(h["batch_size"] // u, frames_per_batch))
+        batches = -(-remaining_frames // global_frames_per_batch)
         meta = {
             "framework": "torchrl",
             "obs_dim": obs_dim,
@@ -346,7 +415,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             "mappo": cfg.mappo,
             "hparams": h,
         }
-        writer = SummaryWriter(str(out / "tb" / ("mappo" if cfg.mappo else "ippo")))
+        if ranks.main:
+            writer = SummaryWriter(str(out / "tb" / ("mappo" if cfg.mappo else "ippo")))
         history: list[dict[str, float]] = []
         next_checkpoint = (
             (done_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
@@ -358,56 +428,74 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             path.parent.mkdir(parents=True, exist_ok=True)
             state = {
                 "meta": meta,
-                "actor": actor_net.state_dict(),
-                "critic": critic_net.state_dict(),
+                "actor": {k: v.cpu() for k, v in actor_net.state_dict().items()},
+                "critic": {k: v.cpu() for k, v in critic_net.state_dict().items()},
                 "agent_steps": done_steps,
             }
             if env.normalizer is not None:
                 state["obs_norm"] = env.normalizer.state()
+            if env.scaler is not None:
+                state["return_norm"] = env.scaler.stats.state()
             if with_optim:
                 state["optim"] = optim.state_dict()
             save_atomically(path, lambda partial: torch.save(state, partial))
 
+        def parameters_digest() -> str:
+            return digest(
+                {
+                    **{f"actor.{k}": v for k, v in actor_net.state_dict().items()},
+                    **{f"critic.{k}": v for k, v in critic_net.state_dict().items()},
+                }
+            )
+
+        in_sync_updates, last_digest = 0, parameters_digest()
+        if ranks.distributed and len(set(ranks.gather(last_digest))) != 1:
+            raise RuntimeError("ranks start from different parameters")
         if batches > 0:
             collector = Collector(
                 env,
-                actor,
+                policy(actor_net),
                 frames_per_batch=frames_per_batch,
                 total_frames=batches * frames_per_batch,
+                env_device="cpu",
+                policy_device=device,
+                storing_device=device,
             )
             buffer = ReplayBuffer(
-                storage=LazyTensorStorage(frames_per_batch),
+                storage=LazyTensorStorage(frames_per_batch, device=device),
                 sampler=SamplerWithoutReplacement(),
                 batch_size=minibatch,
             )
-            total_updates = batches * h["n_epochs"] * max(frames_per_batch // minibatch, 1)
+            total_updates = batches * h["n_epochs"] * minibatches
             progress = None
-            if cfg.progress:
+            if cfg.progress and ranks.main:
                 from tqdm import tqdm
 
                 progress = tqdm(total=cfg.timesteps, initial=done_steps, unit="step")
             update = 0
+            advantage_key = loss.tensor_keys.advantage
             for data in collector:
                 with torch.no_grad():
-                    loss.value_estimator(
-                        data,
-                        params=loss.critic_network_params,
-                        target_params=loss.target_critic_network_params,
-                    )
+                    loss.value_estimator(data)
                 buffer.extend(data.reshape(-1))
                 logs: dict[str, list[float]] = {}
                 for _ in range(h["n_epochs"]):
-                    for _ in range(max(frames_per_batch // minibatch, 1)):
+                    for _ in range(minibatches):
                         if h["lr_schedule"] == "linear":
                             for group in optim.param_groups:
                                 group["lr"] = h["learning_rate"] * (1 - update / total_updates)
-                        values = loss(buffer.sample())
+                        sample = buffer.sample()
+                        if ranks.distributed:
+                            adv = _standardize_over_ranks(sample.get(advantage_key), ranks)
+                            sample.set(advantage_key, adv)
+                        values = loss(sample)
                         total = (
                             values["loss_objective"]
                             + values["loss_critic"]
                             + values["loss_entropy"]
                         )
                         optim.zero_grad()
+                        # Under DDP, backward also averages the gradients over the ranks.
                         total.backward()
                         # Clip the actor's and the critic's gradients separately: the
                         # critic's loss is on the scale of the returns (tens here), and one
@@ -420,7 +508,21 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                             if key in values.keys():
                                 logs.setdefault(key, []).append(float(values[key].detach()))
                 collector.update_policy_weights_()
-                done_steps += data.numel() * u
+                frames = int(ranks.sum(torch.tensor([data.numel()], dtype=torch.int64)).item())
+                done_steps += frames * u
+                last_digest = parameters_digest()
+                if ranks.distributed:
+                    digests = ranks.gather(last_digest)
+                    if len(set(digests)) != 1:
+                        raise RuntimeError(
+                            f"ranks diverged after {done_steps} agent steps: parameter digests "
+                            f"{digests}"
+                        )
+                in_sync_updates += 1
+                ended = [m for part in ranks.gather(env.ended) for m in part]
+                env.ended.clear()
+                if not ranks.main:
+                    continue
                 value = data[GROUP, "state_value"]
                 # GAE writes its targets where its tensor_keys say (the root in torchrl 0.15).
                 target = data.get(loss.value_estimator.tensor_keys.value_target)
@@ -429,14 +531,13 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                     writer.add_scalar(f"train/{key}", sum(vals) / len(vals), done_steps)
                 writer.add_scalar("train/explained_variance", explained, done_steps)
                 writer.add_scalar("train/learning_rate", optim.param_groups[0]["lr"], done_steps)
-                stats = summarize(env.ended)
-                env.ended.clear()
+                stats = summarize(ended)
                 for key, v in stats.items():
                     writer.add_scalar(f"episode/{key}", v, done_steps)
                 if stats:
                     history.append({"timesteps": float(done_steps), **stats})
                 if progress is not None:
-                    progress.update(data.numel() * u)
+                    progress.update(frames * u)
                     if stats:
                         progress.set_postfix(
                             success=f"{stats['success_rate']:.2f}",
@@ -449,6 +550,20 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                     )
             if progress is not None:
                 progress.close()
+        learner = {
+            "world_size": ranks.world,
+            "arenas_per_rank": a,
+            "device": str(device),
+            "torch_threads": torch.get_num_threads(),
+            "samples_per_update": global_frames_per_batch * u,
+            "minibatches_per_epoch": minibatches,
+            "parameter_bytes": sum(p.numel() * p.element_size() for p in params),
+            "updates_in_sync": in_sync_updates,
+            "parameters_sha256": last_digest,
+            "restarts": ranks.restarts,
+        }
+        if not ranks.main:
+            return {"agent_steps": done_steps, "learner": learner}
         save(out / FINAL_MODEL, True)
         return write_summary(
             cfg,
@@ -457,11 +572,15 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             resumed_from=resumed_from,
             wall_s=time.monotonic() - started,
             history=history,
+            extra={"learner": learner},
         )
     finally:
         if writer is not None:
             writer.close()
         if collector is not None:
             collector.shutdown()
-        if not env.is_closed:
+        if env is not None and not env.is_closed:
             env.close()
+        for item in owned:
+            item.close()
+        ranks.close()

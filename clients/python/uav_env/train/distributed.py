@@ -1,0 +1,244 @@
+"""Data-parallel PPO across processes and machines (DD-PPO) on `torch.distributed`.
+
+`torchrun` starts the processes (ranks) and rendezvous; this module only reads what it set
+(``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``LOCAL_WORLD_SIZE``, ``TORCHELASTIC_RESTART_COUNT``)
+and opens the process group. Each rank collects its own rollouts on its own share of the arenas
+and servers; DDP averages the actor's and the critic's gradients; the running statistics that
+PPO normalizes with are merged over all ranks (`Ranks.merge_moments`, `Ranks.sum`), so a W-rank
+run is the algorithm of a 1-rank run on the same total batch. Rank 0 alone writes.
+
+Collectives run on two groups: the default one (gloo on CPU, NCCL on GPU) for gradients, and a
+gloo group for the small CPU-side statistics and objects, so the statistics never travel through
+a GPU.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import timedelta
+from typing import Any
+
+import numpy as np
+
+from ..connection import Connection, Credentials, dns_name, resolve
+from .normalization import Moments, merge_moments
+
+#: Environment variables torchrun sets for every rank.
+TORCHRUN_ENV = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "LOCAL_WORLD_SIZE")
+#: How long a collective waits for the slowest rank before the group fails.
+COLLECTIVE_TIMEOUT = timedelta(minutes=10)
+
+
+def launched_by_torchrun() -> bool:
+    """True in a process that torchrun (torch.distributed.run) started."""
+    return all(name in os.environ for name in TORCHRUN_ENV)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask; cgroup quotas are not read)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(len(os.sched_getaffinity(0)), 1)
+    return max(os.cpu_count() or 1, 1)
+
+
+def default_threads(local_ranks: int) -> int:
+    """Torch threads per rank when --threads is not given: the machine's CPUs shared evenly
+    among the ranks on it (BENCHMARKS.md, "Distributed training", measured the choices)."""
+    return max(usable_cpus() // max(local_ranks, 1), 1)
+
+
+def resolve_device(choice: str, local_rank: int = 0) -> Any:
+    """`--device`: "cpu", "cuda" (this rank's GPU: cuda:LOCAL_RANK) or "auto" (cuda when
+    available). ValueError for cuda without a GPU."""
+    import torch
+
+    if choice not in ("auto", "cpu", "cuda"):
+        raise ValueError(f"--device must be auto, cpu or cuda, got {choice!r}")
+    if choice == "auto":
+        choice = "cuda" if torch.cuda.is_available() else "cpu"
+    if choice == "cpu":
+        return torch.device("cpu")
+    if not torch.cuda.is_available():
+        raise ValueError("--device cuda: torch sees no CUDA device here (try --device auto)")
+    return torch.device("cuda", local_rank % torch.cuda.device_count())
+
+
+def shard_arenas(total: int, world: int, rank: int) -> tuple[int, int]:
+    """(first global arena, count) of `rank`'s share: equal shares of `total` in rank order, so
+    the union over ranks is arenas 0..total-1, each seeded seed + its global index as in a
+    1-rank run. Equal shares keep every rank's gradient the mean over the same number of
+    samples, which DDP's averaging needs to equal the 1-rank gradient."""
+    if world > total:
+        raise ValueError(
+            f"world size {world} is larger than --arenas {total}: each rank needs an arena"
+        )
+    if total % world:
+        below, above = total - total % world, total - total % world + world
+        raise ValueError(
+            f"--arenas {total} does not split evenly over {world} ranks (each rank must hold "
+            f"as many arenas); use {below} or {above}"
+        )
+    share = total // world
+    return rank * share, share
+
+
+def shard_servers(targets: Sequence[str], world: int, rank: int) -> list[tuple[str, str | None]]:
+    """`rank`'s servers among `targets` ("host:port" or "dns:///name:port", each name expanded
+    to every address it resolves to, in the sorted order every rank sees), as (address, the
+    dns name it came from or None): every world-th server from the rank's index on; with
+    fewer servers than ranks, ranks share server rank mod S."""
+    expanded = [(address, dns_name(t)) for t in targets for address in resolve(t)]
+    if not expanded:
+        return []
+    if len(expanded) < world:
+        return [expanded[rank % len(expanded)]]
+    return expanded[rank::world]
+
+
+def connect_shard(shard: Sequence[tuple[str, str | None]], timeout: float) -> list[Connection]:
+    """Connections to a `shard_servers` share, with the environment's credentials; a server
+    found through a dns: name is verified against that name under TLS, as `connect_all` does."""
+    creds = Credentials.from_env()
+    connections: list[Connection] = []
+    try:
+        for address, name in shard:
+            connections.append(
+                Connection(address, timeout=timeout, credentials=creds.with_server_name(name))
+            )
+    except BaseException:
+        for c in connections:
+            c.close()
+        raise
+    return connections
+
+
+def digest(state: dict[str, Any]) -> str:
+    """SHA-256 over the bytes of every tensor of a state dict, in key order: equal digests on
+    every rank mean bit-identical parameters."""
+    h = hashlib.sha256()
+    for key in sorted(state):
+        value = state[key]
+        h.update(key.encode())
+        h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+@dataclass
+class Ranks:
+    """This process's place in the group (rank 0 of 1 when not distributed) and the
+    collectives the trainer uses. Every method is a no-op on one rank."""
+
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+    local_world: int = 1
+    #: How many times torchrun has restarted the group (0 on the first start).
+    restarts: int = 0
+    _stats_group: Any = field(default=None, repr=False)
+
+    @classmethod
+    def from_env(cls) -> Ranks:
+        """The ranks torchrun describes in the environment (before the group is opened)."""
+        env = os.environ
+        return cls(
+            rank=int(env["RANK"]),
+            world=int(env["WORLD_SIZE"]),
+            local_rank=int(env["LOCAL_RANK"]),
+            local_world=int(env["LOCAL_WORLD_SIZE"]),
+            restarts=int(env.get("TORCHELASTIC_RESTART_COUNT", "0")),
+        )
+
+    @property
+    def main(self) -> bool:
+        """True on the rank that writes (TensorBoard, checkpoints, summary)."""
+        return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        return self.world > 1
+
+    def open(self, device: Any) -> None:
+        """Joins the process group (NCCL for a CUDA device, else gloo) and opens the gloo
+        group for statistics."""
+        import torch.distributed as dist
+
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        if device.type == "cuda":
+            import torch
+
+            torch.cuda.set_device(device)
+        dist.init_process_group(backend, timeout=COLLECTIVE_TIMEOUT)
+        self._stats_group = dist.new_group(backend="gloo") if backend != "gloo" else None
+
+    def close(self) -> None:
+        import torch.distributed as dist
+
+        if dist.is_available() and dist.is_initialized():
+            dist.destroy_process_group()
+
+    def merge_moments(self, n: float, mean: np.ndarray, var: np.ndarray) -> Moments:
+        """The moments of the union of every rank's batch (each rank passes its own)."""
+        if not self.distributed:
+            return n, mean, var
+        import torch
+        import torch.distributed as dist
+
+        mean, var = np.asarray(mean, dtype=np.float64), np.asarray(var, dtype=np.float64)
+        mine = torch.from_numpy(np.concatenate([[n], mean.ravel(), var.ravel()]))
+        parts = [torch.empty_like(mine) for _ in range(self.world)]
+        dist.all_gather(parts, mine, group=self._stats_group)
+        d = mean.size
+        moments = []
+        for p in parts:
+            a = p.numpy()
+            moments.append((float(a[0]), a[1 : 1 + d].reshape(mean.shape),
+                            a[1 + d :].reshape(var.shape)))  # fmt: skip
+        return merge_moments(moments)
+
+    def sum(self, tensor: Any) -> Any:
+        """`tensor` summed over ranks (on every rank), on the tensor's own device."""
+        if not self.distributed:
+            return tensor
+        import torch.distributed as dist
+
+        out = tensor.clone()
+        group = self._stats_group if out.device.type == "cpu" else None
+        dist.all_reduce(out, group=group)
+        return out
+
+    def gather(self, obj: Any) -> list[Any]:
+        """Every rank's `obj`, in rank order, on every rank (picklable objects)."""
+        if not self.distributed:
+            return [obj]
+        import torch.distributed as dist
+
+        out: list[Any] = [None] * self.world
+        dist.all_gather_object(out, obj, group=self._stats_group)
+        return out
+
+    def broadcast(self, obj: Any) -> Any:
+        """Rank 0's `obj` on every rank."""
+        if not self.distributed:
+            return obj
+        import torch.distributed as dist
+
+        box = [obj if self.main else None]
+        dist.broadcast_object_list(box, src=0, group=self._stats_group)
+        return box[0]
+
+
+__all__ = [
+    "COLLECTIVE_TIMEOUT",
+    "Ranks",
+    "connect_shard",
+    "default_threads",
+    "digest",
+    "launched_by_torchrun",
+    "resolve_device",
+    "shard_arenas",
+    "shard_servers",
+    "usable_cpus",
+]
