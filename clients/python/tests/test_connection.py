@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
+import time
 
 import grpc
 import pytest
@@ -26,6 +31,42 @@ def test_local_server_announces_address_and_stops(server_binary):
             assert "paper-crossing" in [p.name for p in info.presets]
     assert not s.running
     assert s.pid is None
+
+
+def _alive(pid: int) -> bool:
+    """True while `pid` runs (a zombie, dead but not yet reaped, counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_local_server_exits_when_its_parent_is_killed(server_binary):
+    """A process that started a LocalServer and is then SIGKILLed (a training rank torchrun
+    restarts) leaves no server behind: the server sees its stdin pipe end and shuts down."""
+    parent = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time, uav_env; s = uav_env.LocalServer(sys.argv[1]); "
+         "print(s.pid, flush=True); time.sleep(600)", str(server_binary)],
+        stdout=subprocess.PIPE,
+    )  # fmt: skip
+    server_pid = None
+    try:
+        assert parent.stdout is not None
+        server_pid = int(parent.stdout.readline())
+        assert _alive(server_pid)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        while _alive(server_pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(server_pid), "the server outlived its SIGKILLed parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        if server_pid is not None and _alive(server_pid):
+            os.kill(server_pid, signal.SIGKILL)
 
 
 def test_binary_found_through_environment(server_binary, monkeypatch):

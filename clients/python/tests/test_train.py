@@ -264,7 +264,7 @@ def test_torchrl_mappo_trains_and_evaluates(address, tmp_path, capsys):
 
 def test_return_scaler_divides_by_the_std_of_discounted_returns():
     pytest.importorskip("torchrl")
-    from uav_env.train.torchrl_train import ReturnScaler
+    from uav_env.train.normalization import ReturnScaler
 
     rng = np.random.default_rng(0)
     scaler, gamma = ReturnScaler(0.9, (3, 2)), 0.9

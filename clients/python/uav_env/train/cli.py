@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from .distributed import Ranks, default_threads, launched_by_torchrun, usable_cpus
+from .launch import run_torchrun, torchrun_command
 from .presets import PRESETS, get_preset
 from .run import TRAIN_CONFIG, HelpFormatter, RunConfig
 from .scenario import parse_json_object, parse_scenario
@@ -117,8 +117,37 @@ def train_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="N",
-        help="torchrl: run N data-parallel ranks on this machine (starts torchrun --standalone "
-        "with --distributed; for several machines run torchrun yourself, see README)",
+        help="torchrl: run N data-parallel ranks on this machine: starts torchrun with this "
+        "command and --distributed in every rank (standalone, or with --nnodes)",
+    )
+    p.add_argument(
+        "--nnodes",
+        type=int,
+        default=1,
+        metavar="M",
+        help="with --nproc-per-node: machines in the run; start the same command on each",
+    )
+    p.add_argument(
+        "--rdzv-endpoint",
+        default=None,
+        metavar="HOST:PORT",
+        help="with --nnodes: where the machines meet (c10d rendezvous hosted by HOST, e.g. "
+        "the first machine, port 29400)",
+    )
+    p.add_argument(
+        "--rdzv-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --nnodes: seconds to wait for every machine (default torchrun's, 600)",
+    )
+    p.add_argument(
+        "--max-restarts",
+        type=int,
+        default=0,
+        metavar="K",
+        help="with --nproc-per-node: restart the ranks up to K times after a failure; they "
+        "resume from the last checkpoint (set --checkpoint-every)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -201,25 +230,25 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
         )
     if args.nproc_per_node is not None and args.nproc_per_node < 1:
         raise SystemExit("uav-env-train: --nproc-per-node must be at least 1")
-
-
-def _exec_torchrun(argv: Sequence[str], nproc: int) -> None:
-    """Replaces this process by ``torchrun --standalone --nproc-per-node N`` running this
-    command line (without --nproc-per-node, with --distributed) in every rank."""
-    rest, skip = [], False
-    for arg in argv:
-        if skip:
-            skip = False
-        elif arg == "--nproc-per-node":
-            skip = True
-        elif not arg.startswith("--nproc-per-node="):
-            rest.append(arg)
-    if "--distributed" not in rest:
-        rest.append("--distributed")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone",
-           f"--nproc-per-node={nproc}", "-m", "uav_env.train.cli", *rest]  # fmt: skip
-    print(f"uav-env-train: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
-    os.execv(sys.executable, cmd)
+    launch_only = [
+        flag
+        for flag, given in (
+            ("--nnodes", args.nnodes != 1),
+            ("--rdzv-endpoint", args.rdzv_endpoint is not None),
+            ("--rdzv-timeout", args.rdzv_timeout is not None),
+            ("--max-restarts", args.max_restarts != 0),
+        )
+        if given
+    ]
+    if launch_only and args.nproc_per_node is None:
+        raise SystemExit(
+            f"uav-env-train: {', '.join(launch_only)} go with --nproc-per-node (or pass them "
+            "to torchrun itself)"
+        )
+    if args.nnodes < 1 or args.max_restarts < 0:
+        raise SystemExit("uav-env-train: --nnodes must be at least 1, --max-restarts at least 0")
+    if args.nnodes > 1 and not args.rdzv_endpoint:
+        raise SystemExit("uav-env-train: --nnodes > 1 needs --rdzv-endpoint HOST:PORT")
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:
@@ -228,7 +257,15 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     cfg = _run_config(args)
     _check_launch(args, cfg)
     if args.nproc_per_node is not None:
-        _exec_torchrun(argv, args.nproc_per_node)
+        cmd = torchrun_command(
+            argv,
+            args.nproc_per_node,
+            nnodes=args.nnodes,
+            endpoint=args.rdzv_endpoint,
+            timeout_s=args.rdzv_timeout,
+            max_restarts=args.max_restarts,
+        )
+        return run_torchrun(cmd, args.nnodes, args.rdzv_endpoint)
     ranks = Ranks.from_env() if cfg.distributed else Ranks()
     threads = _threads(cfg, ranks.local_world)
     if ranks.main:

@@ -179,24 +179,30 @@ class Ranks:
         if dist.is_available() and dist.is_initialized():
             dist.destroy_process_group()
 
-    def merge_moments(self, n: float, mean: np.ndarray, var: np.ndarray) -> Moments:
-        """The moments of the union of every rank's batch (each rank passes its own)."""
+    def merge_moments(self, parts: list[Moments]) -> list[Moments]:
+        """For each of this rank's batch moments in `parts`, the moments of the union of that
+        batch over every rank: one all-gather for all of them (a `MomentsMerger`)."""
         if not self.distributed:
-            return n, mean, var
+            return parts
         import torch
         import torch.distributed as dist
 
-        mean, var = np.asarray(mean, dtype=np.float64), np.asarray(var, dtype=np.float64)
-        mine = torch.from_numpy(np.concatenate([[n], mean.ravel(), var.ravel()]))
-        parts = [torch.empty_like(mine) for _ in range(self.world)]
-        dist.all_gather(parts, mine, group=self._stats_group)
-        d = mean.size
-        moments = []
-        for p in parts:
-            a = p.numpy()
-            moments.append((float(a[0]), a[1 : 1 + d].reshape(mean.shape),
-                            a[1 + d :].reshape(var.shape)))  # fmt: skip
-        return merge_moments(moments)
+        flat = [np.concatenate([[n], np.ravel(m), np.ravel(v)]) for n, m, v in parts]
+        mine = torch.from_numpy(np.concatenate(flat).astype(np.float64))
+        gathered = [torch.empty_like(mine) for _ in range(self.world)]
+        dist.all_gather(gathered, mine, group=self._stats_group)
+        ranks = [g.numpy() for g in gathered]
+        out, offset = [], 0
+        for _, m, v in parts:
+            d = np.size(m)
+            per_rank = [
+                (float(a[offset]), a[offset + 1 : offset + 1 + d].reshape(np.shape(m)),
+                 a[offset + 1 + d : offset + 1 + 2 * d].reshape(np.shape(v)))
+                for a in ranks
+            ]  # fmt: skip
+            out.append(merge_moments(per_rank))
+            offset += 1 + 2 * d
+        return out
 
     def sum(self, tensor: Any) -> Any:
         """`tensor` summed over ranks (on every rank), on the tensor's own device."""
@@ -208,6 +214,32 @@ class Ranks:
         group = self._stats_group if out.device.type == "cpu" else None
         dist.all_reduce(out, group=group)
         return out
+
+    def broadcast_parameters(self, params: Sequence[Any]) -> None:
+        """Overwrites every rank's `params` with rank 0's (the starting point of a run)."""
+        if not self.distributed:
+            return
+        import torch.distributed as dist
+
+        for p in params:
+            dist.broadcast(p.data, src=0)
+
+    def average_gradients(self, params: Sequence[Any]) -> None:
+        """Replaces each parameter's gradient by its mean over the ranks, in one all-reduce of
+        all gradients flattened together (see ARCHITECTURE.md for why not DDP)."""
+        if not self.distributed:
+            return
+        import torch
+        import torch.distributed as dist
+
+        grads = [p.grad for p in params if p.grad is not None]
+        flat = torch.cat([g.reshape(-1) for g in grads])
+        dist.all_reduce(flat)
+        flat /= self.world
+        offset = 0
+        for g in grads:
+            g.copy_(flat[offset : offset + g.numel()].view_as(g))
+            offset += g.numel()
 
     def gather(self, obj: Any) -> list[Any]:
         """Every rank's `obj`, in rank order, on every rank (picklable objects)."""

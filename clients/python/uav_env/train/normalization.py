@@ -17,8 +17,9 @@ import numpy as np
 
 #: (count, mean, population variance) of one batch, per feature.
 Moments = tuple[float, np.ndarray, np.ndarray]
-#: Combines this process's batch moments with those of the other ranks (identity by default).
-MomentsMerger = Callable[[float, np.ndarray, np.ndarray], Moments]
+#: Combines this process's moments of several batches with the other ranks' moments of theirs,
+#: batch by batch, in one exchange: [this rank's moments] -> [moments of the union].
+MomentsMerger = Callable[[list[Moments]], list[Moments]]
 
 
 def merge_moments(parts: list[Moments]) -> Moments:
@@ -32,6 +33,11 @@ def merge_moments(parts: list[Moments]) -> Moments:
     return n, np.asarray(mean), np.asarray(var)
 
 
+def moments(batch: np.ndarray) -> Moments:
+    """(count, mean, population variance) of `batch` along its first axis."""
+    return float(len(batch)), batch.mean(axis=0), batch.var(axis=0)
+
+
 class RunningMeanVar:
     """Running per-feature mean and (population) variance, merged batch by batch (Chan et al.),
     starting from a unit-variance prior of weight 1e-4 as SB3's RunningMeanStd."""
@@ -41,9 +47,11 @@ class RunningMeanVar:
         self.merger = merger
 
     def update(self, batch: np.ndarray) -> None:
-        n, m, v = float(len(batch)), batch.mean(axis=0), batch.var(axis=0)
-        if self.merger is not None:
-            n, m, v = self.merger(n, m, v)
+        update_together([(self, batch)], self.merger)
+
+    def add(self, batch_moments: Moments) -> None:
+        """Merges the moments of one more batch into the running ones."""
+        n, m, v = batch_moments
         total = self.count + n
         delta = m - self.mean
         self.mean = self.mean + delta * n / total
@@ -51,18 +59,35 @@ class RunningMeanVar:
         self.count = total
 
     def state(self) -> dict[str, Any]:
-        return {"mean": np.asarray(self.mean).tolist(), "var": np.asarray(self.var).tolist(),
-                "count": self.count}  # fmt: skip
+        return {
+            "mean": np.asarray(self.mean).tolist(),
+            "var": np.asarray(self.var).tolist(),
+            "count": self.count,
+        }
 
     def load(self, state: dict[str, Any]) -> None:
         self.mean, self.var = np.asarray(state["mean"]), np.asarray(state["var"])
         self.count = float(state["count"])
 
 
+def update_together(
+    batches: list[tuple[RunningMeanVar, np.ndarray]], merger: MomentsMerger | None
+) -> None:
+    """Updates each statistic with its batch; with a `merger`, the moments of all of them are
+    merged over the ranks in one exchange (a collective every rank joins, even with none)."""
+    local = [moments(batch) for _, batch in batches]
+    merged = merger(local) if merger is not None else local
+    for (stats, _), m in zip(batches, merged, strict=True):
+        stats.add(m)
+
+
 class ReturnScaler:
     """Divides rewards by the running standard deviation of the discounted return, as SB3's
     `VecNormalize(norm_reward=True)` does (the `normalize_reward` hyperparameter): the critic
-    then regresses targets of order 1 whatever the reward's scale."""
+    then regresses targets of order 1 whatever the reward's scale.
+
+    ``scaler(reward, done)`` is one step; `accumulate` then `scale` are the same step split, so
+    that the returns' batch can join other statistics' in one merge (`update_together`)."""
 
     def __init__(
         self,
@@ -76,8 +101,16 @@ class ReturnScaler:
         self.stats = RunningMeanVar(merger=merger)
 
     def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
+        self.stats.update(self.accumulate(reward))
+        return self.scale(reward, done)
+
+    def accumulate(self, reward: np.ndarray) -> np.ndarray:
+        """Adds this step's rewards to the discounted returns; the batch to update stats with."""
         self.returns = self.returns * self.gamma + reward
-        self.stats.update(self.returns.ravel())
+        return self.returns.ravel()
+
+    def scale(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Ends the step: the scaled rewards; the returns of ended episodes start again."""
         self.returns[done] = 0.0
         scaled = reward / np.sqrt(self.stats.var + 1e-8)
         return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
@@ -93,7 +126,11 @@ class ObsNormalizer:
         self.stats = RunningMeanVar(dim, merger=merger)
 
     def update(self, obs: np.ndarray) -> None:
-        self.stats.update(obs.reshape(-1, self.stats.mean.size))
+        self.stats.update(self.rows(obs))
+
+    def rows(self, obs: np.ndarray) -> np.ndarray:
+        """`obs` [..., dim] as the [N, dim] batch the statistics are updated with."""
+        return obs.reshape(-1, self.stats.mean.size)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         out = (obs - self.stats.mean) / np.sqrt(self.stats.var + 1e-8)
@@ -113,4 +150,6 @@ __all__ = [
     "ReturnScaler",
     "RunningMeanVar",
     "merge_moments",
+    "moments",
+    "update_together",
 ]

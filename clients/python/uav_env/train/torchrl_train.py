@@ -16,12 +16,13 @@ actor's and the critic's gradients are clipped separately (one joint norm measur
 
 Data-parallel (``--distributed`` under torchrun, `uav_env.train.distributed`): every rank
 collects n_steps on its own equal share of the arenas (arena i seeded seed + i wherever it
-runs), DDP averages the actor's and the critic's gradients, the observation and return
-statistics are merged over all ranks at every step, and advantages are standardized over the
-W local minibatches together, so each update is the one a single process makes on the whole
-batch. After every update the ranks compare SHA-256 digests of their parameters and stop if
-they differ. Rank 0 writes every file; a restarted group (torchrun ``--max-restarts``) resumes
-from rank 0's last checkpoint, broadcast to every rank.
+runs), the actor's and the critic's gradients are averaged over the ranks (one all-reduce per
+minibatch), the observation and return statistics are merged over all ranks at every step,
+and advantages are standardized over the W local minibatches together, so each update is the
+one a single process makes on the whole batch. After every update the ranks compare SHA-256
+digests of their parameters and stop if they differ. Rank 0 writes every file; a restarted
+group (torchrun ``--max-restarts``) resumes from rank 0's last checkpoint, broadcast to every
+rank.
 
 Agent steps = collected frames × U (a frame is one arena step), summed over ranks. The run
 directory holds ``final_model.pt`` (actor, critic and the metadata `load_actor` needs),
@@ -55,7 +56,7 @@ from .distributed import (
     shard_arenas,
     shard_servers,
 )
-from .normalization import ObsNormalizer, ReturnScaler
+from .normalization import MomentsMerger, ObsNormalizer, ReturnScaler, update_together
 from .run import RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 
@@ -81,17 +82,25 @@ class _MetricsEnv(UavTorchRLEnv):
         self.ended: list[dict[str, Any]] = []
         self.scaler: ReturnScaler | None = None
         self.normalizer: ObsNormalizer | None = None
+        #: Merges batch moments over ranks (`Ranks.merge_moments`); None: this process only.
+        self.merger: MomentsMerger | None = None
         step, reset = self.client.step, self.client.reset
 
         def recording_step(actions):
             result = step(actions)
             self.ended.extend(e.metrics for e in result.episode_ends if e.metrics)
+            # Both statistics take this step's batch together: one merge over the ranks.
+            batches = []
+            if self.scaler is not None:
+                batches.append((self.scaler.stats, self.scaler.accumulate(result.reward)))
+            if self.normalizer is not None:
+                batches.append((self.normalizer.stats, self.normalizer.rows(result.obs)))
+            update_together(batches, self.merger)
             if self.scaler is not None:
                 done = result.terminated | result.truncated
-                result = dataclasses.replace(result, reward=self.scaler(result.reward, done))
+                result = dataclasses.replace(result, reward=self.scaler.scale(result.reward, done))
             if self.normalizer is not None:
                 norm = self.normalizer
-                norm.update(result.obs)
                 result = dataclasses.replace(
                     result,
                     obs=norm(result.obs),
@@ -206,24 +215,32 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
     return best
 
 
-def _standardize_over_ranks(adv: torch.Tensor, ranks: Ranks) -> torch.Tensor:
-    """`adv` [M, U, 1] standardized per UAV index over the minibatches of every rank together,
-    as the loss's own `normalize_advantage` (excluding dim -2) does over one minibatch: the
-    W local minibatches of a step form the global one a 1-rank run draws."""
-    dims = tuple(d for d in range(adv.dim()) if d != adv.dim() - 2)
-    wide = adv.double()
-    count = torch.tensor([adv.numel() / adv.shape[-2]], dtype=torch.float64, device=adv.device)
-    sums = ranks.sum(torch.cat([wide.sum(dims), (wide * wide).sum(dims), count]))
-    u = adv.shape[-2]
-    n = sums[-1]
-    mean = sums[:u] / n
-    # The loss standardizes with torch's unbiased std: the same over the union.
-    var = (sums[u : 2 * u] - n * mean * mean) / (n - 1).clamp_min(1)
-    shape = [1] * adv.dim()
-    shape[-2] = u
-    mean, std = mean.reshape(shape), var.clamp_min(0).sqrt().reshape(shape)
+def _standardize_over_ranks(advantages: list[torch.Tensor], ranks: Ranks) -> list[torch.Tensor]:
+    """Each minibatch's advantages [M, U, 1] standardized per UAV index over that minibatch on
+    every rank together (the global minibatch a 1-rank run draws), as the loss's own
+    `normalize_advantage` (excluding dim -2) standardizes one. One collective for a whole epoch:
+    gloo's all-reduce costs ~2 ms whatever its size here (BENCHMARKS.md)."""
+    first = advantages[0]
+    u = first.shape[-2]
+    dims = tuple(d for d in range(first.dim()) if d != first.dim() - 2)
+    rows = []
+    for adv in advantages:
+        wide = adv.double()
+        count = torch.full((1,), adv.numel() / u, dtype=torch.float64, device=adv.device)
+        rows.append(torch.cat([wide.sum(dims), (wide * wide).sum(dims), count]))
+    sums = ranks.sum(torch.stack(rows))
     eps = torch.finfo(torch.float).resolution  # the loss's own floor
-    return ((wide - mean) / std.clamp_min(eps)).to(adv.dtype)
+    shape = [1] * first.dim()
+    shape[-2] = u
+    out = []
+    for adv, row in zip(advantages, sums, strict=True):
+        n = row[-1]
+        mean = row[:u] / n
+        # The loss standardizes with torch's unbiased std: the same over the union.
+        var = (row[u : 2 * u] - n * mean * mean) / (n - 1).clamp_min(1)
+        std = var.clamp_min(0).sqrt().reshape(shape)
+        out.append(((adv.double() - mean.reshape(shape)) / std.clamp_min(eps)).to(adv.dtype))
+    return out
 
 
 def _open_env(cfg: RunConfig, ranks: Ranks, first_arena: int, arenas: int, threads: int):
@@ -315,24 +332,20 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         if ranks.main:
             cfg.save()
             save_resolved(env.client.spec.scenario_json, out)
+        env.merger = ranks.merge_moments if ranks.distributed else None
         if h["normalize_reward"]:
-            env.scaler = ReturnScaler(h["gamma"], (a, u), merger=ranks.merge_moments)
+            env.scaler = ReturnScaler(h["gamma"], (a, u))
         obs_dim, act_dim = env.client.obs_dim, env.client.act_dim
         if h["normalize_obs"]:
-            env.normalizer = ObsNormalizer(obs_dim, merger=ranks.merge_moments)
+            env.normalizer = ObsNormalizer(obs_dim)
         actor_net, critic_net = _networks(obs_dim, act_dim, u, h, cfg.mappo)
         actor_net, critic_net = actor_net.to(device), critic_net.to(device)
+        # Every rank starts from rank 0's networks (built from the same seed anyway); the
+        # averaged gradients keep them equal (checked after every update).
+        ranks.broadcast_parameters([*actor_net.parameters(), *critic_net.parameters()])
         if ranks.rank > 0:
-            # Same initial networks everywhere (DDP broadcasts rank 0's anyway), but each
-            # rank its own action noise and minibatch order.
+            # Each rank its own action noise and minibatch order.
             torch.manual_seed(cfg.seed + 7919 * ranks.rank)
-        loss_actor_net, loss_critic_net = actor_net, critic_net
-        if ranks.distributed:
-            from torch.nn.parallel import DistributedDataParallel
-
-            ids = [device.index] if device.type == "cuda" else None
-            loss_actor_net = DistributedDataParallel(actor_net, device_ids=ids)
-            loss_critic_net = DistributedDataParallel(critic_net, device_ids=ids)
 
         def policy(net: nn.Module) -> ProbabilisticActor:
             return ProbabilisticActor(
@@ -350,10 +363,11 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             )
 
         critic = TensorDictModule(
-            loss_critic_net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")]
+            critic_net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")]
         )
+        actor = policy(actor_net)
         loss = ClipPPOLoss(
-            actor_network=policy(loss_actor_net),
+            actor_network=actor,
             critic_network=critic,
             clip_epsilon=h["clip_range"],
             entropy_coeff=h["ent_coef"],
@@ -365,7 +379,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             # Advantages are [A, T, U, 1]: normalize each UAV's separately, as TorchRL's
             # multi-agent tutorials do.
             normalize_advantage_exclude_dims=(-2,),
-            # DDP needs the modules called as they are, not through functional parameters.
+            # The networks are called as they are: their parameters are the ones whose
+            # gradients the ranks average (`Ranks.average_gradients`).
             functional=False,
         )
         loss.set_keys(
@@ -451,10 +466,13 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         in_sync_updates, last_digest = 0, parameters_digest()
         if ranks.distributed and len(set(ranks.gather(last_digest))) != 1:
             raise RuntimeError("ranks start from different parameters")
+        loop_started = time.monotonic()
+        # Seconds this rank spent collecting, updating, and checking/gathering after updates.
+        timing = {"collect_s": 0.0, "update_s": 0.0, "sync_s": 0.0}
         if batches > 0:
             collector = Collector(
                 env,
-                policy(actor_net),
+                actor,
                 frames_per_batch=frames_per_batch,
                 total_frames=batches * frames_per_batch,
                 env_device="cpu",
@@ -474,20 +492,26 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 progress = tqdm(total=cfg.timesteps, initial=done_steps, unit="step")
             update = 0
             advantage_key = loss.tensor_keys.advantage
+            mark = time.monotonic()
             for data in collector:
+                timing["collect_s"] += time.monotonic() - mark
+                mark = time.monotonic()
                 with torch.no_grad():
                     loss.value_estimator(data)
                 buffer.extend(data.reshape(-1))
                 logs: dict[str, list[float]] = {}
                 for _ in range(h["n_epochs"]):
-                    for _ in range(minibatches):
+                    samples = [buffer.sample() for _ in range(minibatches)]
+                    if ranks.distributed:
+                        advantages = [sample.get(advantage_key) for sample in samples]
+                        for sample, adv in zip(
+                            samples, _standardize_over_ranks(advantages, ranks), strict=True
+                        ):
+                            sample.set(advantage_key, adv)
+                    for sample in samples:
                         if h["lr_schedule"] == "linear":
                             for group in optim.param_groups:
                                 group["lr"] = h["learning_rate"] * (1 - update / total_updates)
-                        sample = buffer.sample()
-                        if ranks.distributed:
-                            adv = _standardize_over_ranks(sample.get(advantage_key), ranks)
-                            sample.set(advantage_key, adv)
                         values = loss(sample)
                         total = (
                             values["loss_objective"]
@@ -495,8 +519,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                             + values["loss_entropy"]
                         )
                         optim.zero_grad()
-                        # Under DDP, backward also averages the gradients over the ranks.
                         total.backward()
+                        ranks.average_gradients(params)
                         # Clip the actor's and the critic's gradients separately: the
                         # critic's loss is on the scale of the returns (tens here), and one
                         # joint norm would let it shrink every policy step to nothing.
@@ -508,6 +532,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                             if key in values.keys():
                                 logs.setdefault(key, []).append(float(values[key].detach()))
                 collector.update_policy_weights_()
+                timing["update_s"] += time.monotonic() - mark
+                mark = time.monotonic()
                 frames = int(ranks.sum(torch.tensor([data.numel()], dtype=torch.int64)).item())
                 done_steps += frames * u
                 last_digest = parameters_digest()
@@ -521,7 +547,9 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 in_sync_updates += 1
                 ended = [m for part in ranks.gather(env.ended) for m in part]
                 env.ended.clear()
+                timing["sync_s"] += time.monotonic() - mark
                 if not ranks.main:
+                    mark = time.monotonic()
                     continue
                 value = data[GROUP, "state_value"]
                 # GAE writes its targets where its tensor_keys say (the root in torchrl 0.15).
@@ -548,6 +576,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                     next_checkpoint = (done_steps // cfg.checkpoint_every + 1) * (
                         cfg.checkpoint_every
                     )
+                mark = time.monotonic()
             if progress is not None:
                 progress.close()
         learner = {
@@ -561,6 +590,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             "updates_in_sync": in_sync_updates,
             "parameters_sha256": last_digest,
             "restarts": ranks.restarts,
+            "train_loop_s": round(time.monotonic() - loop_started, 2),
+            **{k: round(v, 2) for k, v in timing.items()},
         }
         if not ranks.main:
             return {"agent_steps": done_steps, "learner": learner}
