@@ -23,11 +23,13 @@ RUN --mount=type=cache,target=/usr/local/cargo/registry \
  && install -D -m 0755 target/release/uav-env-server /out/uav-env-server
 
 # ---- trainer: the Python client with the training extras (deploy/compose.yaml) --------------
+# SB3 and TorchRL (the data-parallel trainer, started by `torchrun`, which torch installs). The
+# default torch wheel carries its CUDA libraries (a few GB): the same image trains on a GPU node.
 FROM python:${PYTHON_VERSION}-slim-bookworm AS trainer
 RUN useradd --create-home --uid 10001 trainer \
  && mkdir /runs && chown trainer:trainer /runs
 COPY clients/python /opt/uav-env/clients/python
-RUN pip install --no-cache-dir "/opt/uav-env/clients/python[sb3]"
+RUN pip install --no-cache-dir "/opt/uav-env/clients/python[sb3,torchrl]"
 USER 10001:10001
 WORKDIR /runs
 ENTRYPOINT ["uav-env-train"]

@@ -8,7 +8,46 @@
 # per address and pins one session to each (session state lives on the server that created it,
 # so the calls of one session must never be balanced across replicas). Repeating
 # `--server host:port` works the same way with explicit addresses.
+#
+#   docker compose -f deploy/compose.yaml --profile ddp up --build  # + a two-rank DD-PPO trainer
+#
+# The `ddp` profile adds a data-parallel run of two trainer containers (two torchrun nodes of
+# one rank each, as two machines would run it): they meet at `ddp-rank0:29400` (c10d
+# rendezvous hosted by rank 0's container) and split the servers and the arenas between them.
 name: uav-env
+
+x-ddp-rank: &ddp-rank
+  build:
+    context: ..
+    dockerfile: deploy/Dockerfile
+    target: trainer
+  image: uav-env-trainer:local
+  profiles: ["ddp"]
+  depends_on:
+    server:
+      condition: service_healthy
+  entrypoint: ["torchrun"]
+  command:
+    - --nnodes=2
+    - --nproc-per-node=1
+    - --rdzv-backend=c10d
+    - --rdzv-endpoint=ddp-rank0:29400
+    - --rdzv-id=compose
+    - --max-restarts=2
+    - -m
+    - uav_env.train.cli
+    - --framework
+    - torchrl
+    - --distributed
+    - --server
+    - dns:///server:50051
+    - --arenas
+    - "96"
+    - --checkpoint-every
+    - "200000"
+    - --out
+    - /runs/compose-ddp
+    - --no-progress
 
 services:
   server:
@@ -66,6 +105,17 @@ services:
       - --no-progress
     volumes:
       - runs:/runs
+
+  ddp-rank0:
+    <<: *ddp-rank
+    expose:
+      - "29400"
+    # Rank 0 writes the run (checkpoints, TensorBoard, summary); the other rank writes nothing.
+    volumes:
+      - runs:/runs
+
+  ddp-rank1:
+    <<: *ddp-rank
 
 volumes:
   runs: {}

@@ -291,7 +291,8 @@ def test_compose_trainer_arguments_are_the_training_cli():
 def test_manifests_parse_and_are_listed_in_the_kustomization():
     kinds = sorted(d["kind"] for d in k8s_documents())
     assert kinds == sorted(
-        ["Service", "StatefulSet", "PodDisruptionBudget", "Job", "Kustomization"]
+        # The servers, the trainer Job, and the data-parallel trainer with its Service.
+        ["Service", "StatefulSet", "PodDisruptionBudget", "Job", "Kustomization", "Service", "Job"]
     )
     kustomization = yaml.safe_load((DEPLOY / "k8s" / "kustomization.yaml").read_text())
     for resource in kustomization["resources"]:
@@ -365,6 +366,63 @@ def test_the_trainer_job_targets_the_headless_service():
     servers = [args[i + 1] for i, a in enumerate(args) if a == "--server"]
     assert servers == [f"dns:///{service['metadata']['name']}:{GRPC_PORT}"]
     assert job["spec"]["template"]["spec"]["securityContext"]["runAsNonRoot"] is True
+
+
+def torchrun_launch(args: list[str]):
+    """(torchrun's parsed arguments, the training CLI's parsed arguments) of a container command
+    that starts `uav_env.train.cli` under torchrun."""
+    torchrun = pytest.importorskip("torch.distributed.run")
+    train = pytest.importorskip("uav_env.train.cli")
+    launch = torchrun.get_args_parser().parse_args(args)
+    assert launch.module and launch.training_script == "uav_env.train.cli"
+    return launch, train.train_parser().parse_args(launch.training_script_args)
+
+
+def test_the_distributed_trainer_meets_at_pod_0_of_its_headless_service():
+    job, service = k8s("Job", "ddp-trainer"), k8s("Service", "ddp-rendezvous")
+    spec, pod = job["spec"], job["spec"]["template"]["spec"]
+    (c,) = pod["containers"]
+    assert c["command"] == ["torchrun"]
+    launch, train = torchrun_launch([str(a) for a in c["args"]])
+    # One torchrun node per pod of an Indexed Job, all of them running at once.
+    assert spec["completionMode"] == "Indexed"
+    assert spec["completions"] == spec["parallelism"] == int(launch.nnodes)
+    assert launch.rdzv_backend == "c10d" and launch.max_restarts > 0
+    # Pod 0's stable name under the headless Service, on a port the Service and pod expose.
+    assert (
+        service["spec"]["clusterIP"] == "None" and pod["subdomain"] == service["metadata"]["name"]
+    )
+    assert (
+        service["spec"]["selector"].items() <= job["spec"]["template"]["metadata"]["labels"].items()
+    )
+    host, _, port = launch.rdzv_endpoint.rpartition(":")
+    assert host == f"{job['metadata']['name']}-0.{service['metadata']['name']}"
+    assert int(port) in [p["port"] for p in service["spec"]["ports"]]
+    assert int(port) in [p["containerPort"] for p in c["ports"]]
+    # Every rank trains with torchrl on its share of the server StatefulSet's pods.
+    assert train.distributed and train.framework == "torchrl"
+    assert train.server == [f"dns:///{k8s('Service')['metadata']['name']}:{GRPC_PORT}"]
+    ranks = int(launch.nnodes) * int(launch.nproc_per_node)
+    assert train.arenas % ranks == 0 and train.checkpoint_every > 0
+    assert pod["securityContext"]["runAsNonRoot"] is True
+
+
+def test_compose_runs_a_two_rank_trainer_that_meets_at_rank_0():
+    services = compose()["services"]
+    ranks = sorted(name for name in services if name.startswith("ddp-rank"))
+    assert ranks == ["ddp-rank0", "ddp-rank1"]
+    commands = [[str(a) for a in services[r]["command"]] for r in ranks]
+    assert commands[0] == commands[1], "every node runs the same command"
+    for r in ranks:
+        assert services[r]["entrypoint"] == ["torchrun"] and services[r]["profiles"] == ["ddp"]
+        assert services[r]["depends_on"]["server"]["condition"] == "service_healthy"
+    launch, train = torchrun_launch(commands[0])
+    assert int(launch.nnodes) == len(ranks) and launch.rdzv_endpoint == "ddp-rank0:29400"
+    assert "29400" in [str(p) for p in services["ddp-rank0"]["expose"]]
+    assert train.distributed and train.server == ["dns:///server:50051"]
+    assert train.arenas % len(ranks) == 0
+    # Rank 0 writes the run, so it is the one with the volume.
+    assert any(str(v).startswith("runs:") for v in services["ddp-rank0"]["volumes"])
 
 
 def test_the_kubernetes_arguments_start_a_serving_server(server_binary):

@@ -271,6 +271,12 @@ def test_more_ranks_than_arenas_is_refused_before_anything_is_written(tmp_path, 
     monkeypatch.setenv("WORLD_SIZE", "3")
     with pytest.raises(SystemExit, match="does not split evenly over 3 ranks"):
         train_main([*TINY, "--distributed", "--out", str(out)])
+    # The launcher refuses it once, before starting torchrun.
+    for name in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "LOCAL_WORLD_SIZE"):
+        monkeypatch.delenv(name)
+    with pytest.raises(SystemExit, match="world size 8 is larger than --arenas 4"):
+        train_main([*TINY, "--nproc-per-node", "4", "--nnodes", "2", "--rdzv-endpoint", "h:1",
+                    "--out", str(out)])  # fmt: skip
     assert not out.exists()
 
 

@@ -7,7 +7,13 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .distributed import Ranks, default_threads, launched_by_torchrun, usable_cpus
+from .distributed import (
+    Ranks,
+    default_threads,
+    launched_by_torchrun,
+    shard_arenas,
+    usable_cpus,
+)
 from .launch import run_torchrun, torchrun_command
 from .presets import PRESETS, get_preset
 from .run import TRAIN_CONFIG, HelpFormatter, RunConfig
@@ -102,8 +108,8 @@ def train_parser() -> argparse.ArgumentParser:
         "--device",
         choices=["auto", "cpu", "cuda"],
         default=None,
-        help="torchrl: where inference and the PPO update run; auto (the default): a GPU when "
-        "torch sees one",
+        help="where inference and the PPO update run; auto (the default): torchrl on a GPU when "
+        "torch sees one, sb3 on the CPU (as SB3 advises for MLP policies)",
     )
     p.add_argument(
         "--distributed",
@@ -210,7 +216,6 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
         for flag, given in (
             ("--distributed", cfg.distributed),
             ("--nproc-per-node", args.nproc_per_node is not None),
-            ("--device", args.device not in (None, "auto")),
         )
         if given
     ]
@@ -249,6 +254,11 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
         raise SystemExit("uav-env-train: --nnodes must be at least 1, --max-restarts at least 0")
     if args.nnodes > 1 and not args.rdzv_endpoint:
         raise SystemExit("uav-env-train: --nnodes > 1 needs --rdzv-endpoint HOST:PORT")
+    if args.nproc_per_node is not None:
+        try:  # the ranks would each refuse it; say so once, before starting any
+            shard_arenas(cfg.arenas, args.nproc_per_node * args.nnodes, 0)
+        except ValueError as e:
+            raise SystemExit(f"uav-env-train: {e}") from None
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:

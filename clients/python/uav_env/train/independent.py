@@ -151,7 +151,7 @@ def learner_main(argv: list[str] | None = None) -> int:
     from ..agents import AgentView
     from ..sb3 import AgentVecEnv
     from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
-    from .sb3_train import FINAL_MODEL, VECNORMALIZE, _ppo_kwargs
+    from .sb3_train import FINAL_MODEL, VECNORMALIZE, _ppo_kwargs, sb3_device
     from .wrappers import EpisodeInfo
 
     cfg = RunConfig.load(args.run)
@@ -176,7 +176,7 @@ def learner_main(argv: list[str] | None = None) -> int:
                 "MlpPolicy",
                 env,
                 seed=cfg.seed + args.uav,
-                device="cpu",
+                device=sb3_device(cfg.device),
                 tensorboard_log=str(out / "tb"),
                 verbose=cfg.verbose,
                 **_ppo_kwargs(h, env.num_envs),

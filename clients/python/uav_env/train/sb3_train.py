@@ -25,6 +25,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from ..sb3 import UavVecEnv
 from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
+from .distributed import resolve_device
 from .run import RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 from .wrappers import EpisodeInfo, SyncedArenas
@@ -132,7 +133,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             model = PPO.load(
                 str(resume_from[0]),
                 env=env,
-                device="cpu",
+                device=sb3_device(cfg.device),
                 tensorboard_log=str(out / "tb"),
                 custom_objects={"n_steps": kwargs["n_steps"], "batch_size": kwargs["batch_size"]},
             )
@@ -141,7 +142,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 "MlpPolicy",
                 env,
                 seed=cfg.seed,
-                device="cpu",
+                device=sb3_device(cfg.device),
                 tensorboard_log=str(out / "tb"),
                 verbose=cfg.verbose,
                 **kwargs,
@@ -194,6 +195,14 @@ def load_policy(model_path: Path):
                 stats = pickle.load(f)  # a VecNormalize without its venv: normalize_obs works
             break
     return model, stats
+
+
+def sb3_device(choice: str) -> str:
+    """`--device` for SB3: "auto" is the CPU, where SB3 itself advises running PPO with an MLP
+    policy (small networks gain nothing from a GPU); "cuda" puts it on the GPU anyway."""
+    if choice == "cuda":
+        return str(resolve_device("cuda"))
+    return "cpu"
 
 
 def summary_line(summary: dict[str, Any]) -> str:

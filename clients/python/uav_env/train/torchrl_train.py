@@ -563,7 +563,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 for key, v in stats.items():
                     writer.add_scalar(f"episode/{key}", v, done_steps)
                 if stats:
-                    history.append({"timesteps": float(done_steps), **stats})
+                    wall = round(time.monotonic() - started, 1)
+                    history.append({"timesteps": float(done_steps), "wall_s": wall, **stats})
                 if progress is not None:
                     progress.update(frames * u)
                     if stats:
