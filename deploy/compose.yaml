@@ -27,6 +27,9 @@ x-ddp-rank: &ddp-rank
     server:
       condition: service_healthy
   entrypoint: ["torchrun"]
+  # A fresh store for each restarted group (pytorch/pytorch#135712).
+  environment:
+    TORCH_DISABLE_SHARE_RDZV_TCP_STORE: "1"
   command:
     - --nnodes=2
     - --nproc-per-node=1

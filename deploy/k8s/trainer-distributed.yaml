@@ -86,10 +86,14 @@ spec:
           ports:
             - name: rendezvous
               containerPort: 29400
-          # With --auth-token-file on the servers, give the trainers the same token:
-          # env:
-          #   - name: UAV_ENV_TOKEN_FILE
-          #     value: /var/run/uav-env/tokens
+          env:
+            # A fresh store for each restarted group: torchrun's shared one can hand a
+            # restarted group the old group's addresses (pytorch/pytorch#135712).
+            - name: TORCH_DISABLE_SHARE_RDZV_TCP_STORE
+              value: "1"
+            # With --auth-token-file on the servers, give the trainers the same token:
+            # - name: UAV_ENV_TOKEN_FILE
+            #   value: /var/run/uav-env/tokens
           resources:
             requests:
               cpu: "2"

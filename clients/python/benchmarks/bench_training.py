@@ -2,6 +2,7 @@
 for ranks × torch threads layouts, run in alternating rounds on the same machine.
 
     python benchmarks/bench_training.py --layouts 1x1 1x2 2x1 --rounds 3 --timesteps 131072
+    python benchmarks/bench_training.py --layouts 1x8 --device cuda --arenas 256 --rounds 1
 
 Each layout RxT is one run of R ranks (torchrun --standalone, via ``--nproc-per-node``; R = 1
 runs without torchrun) of T torch threads each, on the same preset, arenas, seed and budget, each
@@ -27,7 +28,8 @@ def run_layout(layout: str, args: argparse.Namespace, out: Path) -> dict:
     ranks, threads = (int(x) for x in layout.split("x"))
     cmd = [sys.executable, "-m", "uav_env.train.cli", "--framework", "torchrl",
            "--preset", args.preset, "--timesteps", str(args.timesteps), "--seed", str(args.seed),
-           "--threads", str(threads), "--out", str(out), "--no-progress"]  # fmt: skip
+           "--threads", str(threads), "--device", args.device, "--out", str(out),
+           "--no-progress"]  # fmt: skip
     if args.arenas:
         cmd += ["--arenas", str(args.arenas)]
     if ranks > 1:
@@ -51,6 +53,8 @@ def main() -> int:
     p.add_argument("--preset", default="fast")
     p.add_argument("--arenas", type=int, default=None, help="total arenas (default: preset's)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="cpu",
+                   help="the learner's device (cuda: the GPU learner's throughput)")  # fmt: skip
     p.add_argument("--json", type=Path, default=None, help="also write every run here")
     args = p.parse_args()
     runs: dict[str, list[dict]] = {layout: [] for layout in args.layouts}

@@ -405,6 +405,9 @@ def test_the_distributed_trainer_meets_at_pod_0_of_its_headless_service():
     ranks = int(launch.nnodes) * int(launch.nproc_per_node)
     assert train.arenas % ranks == 0 and train.checkpoint_every > 0
     assert pod["securityContext"]["runAsNonRoot"] is True
+    # Restarts get a fresh store (pytorch/pytorch#135712).
+    env = {e["name"]: e["value"] for e in c["env"]}
+    assert env["TORCH_DISABLE_SHARE_RDZV_TCP_STORE"] == "1"
 
 
 def test_compose_runs_a_two_rank_trainer_that_meets_at_rank_0():
@@ -421,6 +424,8 @@ def test_compose_runs_a_two_rank_trainer_that_meets_at_rank_0():
     assert "29400" in [str(p) for p in services["ddp-rank0"]["expose"]]
     assert train.distributed and train.server == ["dns:///server:50051"]
     assert train.arenas % len(ranks) == 0
+    for r in ranks:
+        assert services[r]["environment"]["TORCH_DISABLE_SHARE_RDZV_TCP_STORE"] == "1"
     # Rank 0 writes the run, so it is the one with the volume.
     assert any(str(v).startswith("runs:") for v in services["ddp-rank0"]["volumes"])
 

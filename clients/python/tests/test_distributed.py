@@ -43,7 +43,10 @@ def _torchrun(*args: str) -> list[str]:
 
 
 def _env(server_binary) -> dict[str, str]:
-    return {**os.environ, "UAV_ENV_SERVER": str(server_binary), "PYTHONPATH": str(HERE.parent)}
+    from uav_env.train.launch import FRESH_STORE_ENV
+
+    return {**os.environ, **FRESH_STORE_ENV, "UAV_ENV_SERVER": str(server_binary),
+            "PYTHONPATH": str(HERE.parent)}  # fmt: skip
 
 
 def _train_cmd(*args: str) -> list[str]:
@@ -219,12 +222,18 @@ def test_a_killed_rank_restarts_the_group_from_the_last_checkpoint(server_binary
     cmd = _torchrun("--standalone", "--nproc-per-node", "2", "--max-restarts", "1",
                     *_train_cmd("--distributed", "--out", str(out), "--timesteps", str(total),
                                 "--checkpoint-every", str(UPDATE)))  # fmt: skip
-    proc = subprocess.Popen(cmd, env=_env(server_binary), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+    log_path = tmp_path / "torchrun.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(cmd, env=_env(server_binary), stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+
+    def log_tail() -> str:
+        return log_path.read_text(errors="replace")[-4000:]
+
     try:
         deadline = time.monotonic() + 180
         while len(list((out / "checkpoints").glob("model_*_steps.pt"))) < 2:
-            assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
+            assert proc.poll() is None, log_tail()
             assert time.monotonic() < deadline, "no two checkpoints within 180 s"
             time.sleep(0.05)
         ranks = _children(proc.pid)
@@ -233,11 +242,11 @@ def test_a_killed_rank_restarts_the_group_from_the_last_checkpoint(server_binary
         servers = _children(victim)
         saved = max(int(p.name.split("_")[1]) for p in (out / "checkpoints").glob("*.pt"))
         os.kill(victim, signal.SIGKILL)
-        output = proc.communicate(timeout=300)[0].decode()
+        proc.wait(timeout=300)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 0, output[-3000:]
+    assert proc.returncode == 0, log_tail()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["learner"]["restarts"] == 1
     assert summary["agent_steps"] == total

@@ -28,6 +28,10 @@ pub struct ServerConfig {
     pub session_idle_timeout: Duration,
     /// Threads of the rayon pool that steps arenas (0: one per core).
     pub threads: usize,
+    /// After shutdown begins, how long in-flight calls and open streams may take to end;
+    /// whatever is still open then (a health `Watch` or reflection stream without a deadline)
+    /// is closed, so a drain always ends.
+    pub shutdown_grace: Duration,
     /// TLS on the gRPC port; `None` serves plaintext.
     pub tls: Option<TlsSettings>,
     /// Bearer tokens the API and reflection require; `None` lets every call in. Health is
@@ -47,6 +51,7 @@ impl Default for ServerConfig {
             max_session_bytes: 2 << 30,
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
+            shutdown_grace: Duration::from_secs(5),
             tls: None,
             auth: None,
         }

@@ -72,7 +72,7 @@ pub enum RunError {
 
 /// Serves `uav_env.v1.UavEnv`, health and reflection on `listener` until `shutdown` completes.
 /// Then health turns NOT_SERVING, streams end with UNAVAILABLE, in-flight unary calls finish,
-/// and it returns.
+/// and it returns; connections still open after `config.shutdown_grace` are closed.
 pub async fn run(
     config: ServerConfig,
     listener: TcpListener,
@@ -147,6 +147,8 @@ pub async fn serve(
     let api = InterceptedService::new(api, auth.clone());
     let reflection = InterceptedService::new(reflection, auth);
     let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    // Fires when the drain begins; the grace period counts from then.
+    let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
     let signal = async move {
         shutdown.await;
         tracing::info!("shutting down: health NOT_SERVING, draining in-flight calls");
@@ -154,6 +156,15 @@ pub async fn serve(
             .set_not_serving::<UavEnvServer<UavEnvService>>()
             .await;
         let _ = stop_tx.send(true);
+        let _ = draining_tx.send(());
+    };
+    let grace = config.shutdown_grace;
+    let grace_over = async move {
+        if draining_rx.await.is_err() {
+            // The server ended before any shutdown began: nothing to time.
+            std::future::pending::<()>().await;
+        }
+        tokio::time::sleep(grace).await;
     };
     // Large flow-control windows: a batched Step response is hundreds of kilobytes, and the
     // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
@@ -167,8 +178,17 @@ pub async fn serve(
         .add_service(health)
         .add_service(reflection)
         .add_service(api)
-        .serve_with_incoming_shutdown(incoming, signal)
-        .await;
+        .serve_with_incoming_shutdown(incoming, signal);
+    // tonic's graceful shutdown waits for every connection, and a client's stream without a
+    // deadline (health Watch, reflection) would hold it forever: past the grace period the
+    // server future is dropped, which closes the connections still open.
+    let served = tokio::select! {
+        served = served => served,
+        () = grace_over => {
+            tracing::warn!(grace_s = grace.as_secs_f64(), "grace period over: closing the connections still open");
+            Ok(())
+        }
+    };
     reaper.abort();
     if let Some(m) = metrics_server {
         m.abort();

@@ -56,6 +56,10 @@ struct ServeArgs {
     /// Threads that step arenas (0: one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Seconds that in-flight calls and open streams get to end after SIGTERM; connections
+    /// still open then (e.g. a health Watch without a deadline) are closed.
+    #[arg(long, default_value_t = ServerConfig::default().shutdown_grace.as_secs_f64())]
+    shutdown_grace: f64,
     /// Largest request or response message in bytes.
     #[arg(long, default_value_t = ServerConfig::default().max_message_bytes)]
     max_message_bytes: usize,
@@ -177,6 +181,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         max_arenas_per_session: args.max_arenas_per_session,
         session_idle_timeout: Duration::from_secs(args.session_idle_timeout.max(1)),
         threads: args.threads,
+        shutdown_grace: grace(args.shutdown_grace)?,
         max_message_bytes: args.max_message_bytes,
         tls,
         auth,
@@ -226,6 +231,14 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let shutdown = shutdown_signal(args.exit_on_stdin_eof);
     uav_env_server::serve(config, listener, metrics_listener, shutdown).await?;
     Ok(())
+}
+
+/// `--shutdown-grace` as a duration: finite, from 0 to a day.
+fn grace(seconds: f64) -> anyhow::Result<Duration> {
+    if !(seconds.is_finite() && (0.0..=86_400.0).contains(&seconds)) {
+        anyhow::bail!("--shutdown-grace must be a number of seconds from 0 to 86400");
+    }
+    Ok(Duration::from_secs_f64(seconds))
 }
 
 async fn run_probe(args: ProbeArgs) -> anyhow::Result<ExitCode> {

@@ -3,9 +3,10 @@
 `torchrun` starts the processes (ranks) and rendezvous; this module only reads what it set
 (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``LOCAL_WORLD_SIZE``, ``TORCHELASTIC_RESTART_COUNT``)
 and opens the process group. Each rank collects its own rollouts on its own share of the arenas
-and servers; DDP averages the actor's and the critic's gradients; the running statistics that
-PPO normalizes with are merged over all ranks (`Ranks.merge_moments`, `Ranks.sum`), so a W-rank
-run is the algorithm of a 1-rank run on the same total batch. Rank 0 alone writes.
+and servers; the actor's and the critic's gradients are averaged over the ranks after every
+minibatch (`Ranks.average_gradients`); the running statistics that PPO normalizes with are
+merged over all ranks (`Ranks.merge_moments`, `Ranks.sum`), so a W-rank run is the algorithm of
+a 1-rank run on the same total batch. Rank 0 alone writes.
 
 Collectives run on two groups: the default one (gloo on CPU, NCCL on GPU) for gradients, and a
 gloo group for the small CPU-side statistics and objects, so the statistics never travel through
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import timedelta
@@ -28,6 +30,8 @@ from .normalization import Moments, merge_moments
 
 #: Environment variables torchrun sets for every rank.
 TORCHRUN_ENV = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "LOCAL_WORLD_SIZE")
+#: torchrun's switch for a fresh store per restarted group (see `launch.FRESH_STORE_ENV`).
+SHARED_STORE_OFF = "TORCH_DISABLE_SHARE_RDZV_TCP_STORE"
 #: How long a collective waits for the slowest rank before the group fails.
 COLLECTIVE_TIMEOUT = timedelta(minutes=10)
 
@@ -70,7 +74,7 @@ def shard_arenas(total: int, world: int, rank: int) -> tuple[int, int]:
     """(first global arena, count) of `rank`'s share: equal shares of `total` in rank order, so
     the union over ranks is arenas 0..total-1, each seeded seed + its global index as in a
     1-rank run. Equal shares keep every rank's gradient the mean over the same number of
-    samples, which DDP's averaging needs to equal the 1-rank gradient."""
+    samples, which the average of the ranks' gradients needs to equal the 1-rank gradient."""
     if world > total:
         raise ValueError(
             f"world size {world} is larger than --arenas {total}: each rank needs an arena"
@@ -164,6 +168,15 @@ class Ranks:
         """Joins the process group (NCCL for a CUDA device, else gloo) and opens the gloo
         group for statistics."""
         import torch.distributed as dist
+
+        restarts_allowed = int(os.environ.get("TORCHELASTIC_MAX_RESTARTS", "0")) > 0
+        if restarts_allowed and os.environ.get(SHARED_STORE_OFF) != "1" and self.main:
+            print(
+                f"uav-env-train: warning: torchrun may restart this group, but {SHARED_STORE_OFF}"
+                " is not 1: a restarted group can then read the old group's addresses and fail "
+                "or hang (pytorch/pytorch#135712); set it in torchrun's environment",
+                file=sys.stderr,
+            )
 
         backend = "nccl" if device.type == "cuda" else "gloo"
         if device.type == "cuda":

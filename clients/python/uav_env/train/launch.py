@@ -3,21 +3,28 @@
 On one machine it is ``torchrun --standalone``; with ``--nnodes M --rdzv-endpoint HOST:PORT``
 (the same command on every machine) a c10d rendezvous at HOST:PORT, which the machine whose
 address HOST is hosts. torchrun itself does the rendezvous, the restarts and the supervision;
-this only builds its command line, forwards SIGINT/SIGTERM to it, and turns a failed
-rendezvous (torchrun's traceback) into one line saying what to check.
+this only builds its command line and environment, forwards SIGINT/SIGTERM to it, and turns a
+failed rendezvous (torchrun's traceback) into one line saying what to check.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
 import sys
 from collections.abc import Sequence
 
+from .distributed import SHARED_STORE_OFF
+
 #: The launcher's own flags (with a value each), removed from what the ranks are given.
 LAUNCH_FLAGS = ("--nproc-per-node", "--nnodes", "--rdzv-endpoint", "--rdzv-timeout",
                 "--max-restarts")  # fmt: skip
+#: Makes torchrun give each restarted worker group a fresh store. With the store it shares with
+#: its c10d rendezvous by default, a restarted group can read the previous group's addresses
+#: and fail or hang connecting to a dead rank (pytorch/pytorch#135712; here 4 restarts in 8).
+FRESH_STORE_ENV = {SHARED_STORE_OFF: "1"}
 #: What torchrun's agent raises when the nodes do not meet.
 RENDEZVOUS_FAILED = re.compile(
     r"Rendezvous(Timeout|Connection|Closed)Error|DistNetworkError|DistStoreError"
@@ -67,7 +74,8 @@ def run_torchrun(cmd: list[str], nnodes: int, endpoint: str | None) -> int:
     """Runs `cmd`, passing its output through; returns its exit code (after one line of
     explanation when the rendezvous failed)."""
     print(f"uav-env-train: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, errors="replace")
+    env = {**FRESH_STORE_ENV, **os.environ}
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, errors="replace")
     forwarded = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         forwarded[sig] = signal.signal(sig, lambda s, _frame: proc.send_signal(s))
@@ -92,4 +100,4 @@ def run_torchrun(cmd: list[str], nnodes: int, endpoint: str | None) -> int:
     return code
 
 
-__all__ = ["LAUNCH_FLAGS", "rank_arguments", "run_torchrun", "torchrun_command"]
+__all__ = ["FRESH_STORE_ENV", "LAUNCH_FLAGS", "rank_arguments", "run_torchrun", "torchrun_command"]
