@@ -8,22 +8,7 @@ use uav_env_contract_tests::*;
 
 #[tokio::test]
 async fn sigterm_turns_health_off_finishes_and_exits_zero() {
-    let binary = server_binary();
-    let mut child = Command::new(binary)
-        .args(["--port", "0", "--host", "127.0.0.1"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("first line");
-    let v: serde_json::Value = serde_json::from_str(&line).expect("the first stdout line is JSON");
-    let addr = v["listening"]
-        .as_str()
-        .expect("listening address")
-        .to_string();
+    let (mut child, addr) = spawn_server(&[]);
     assert!(
         addr.starts_with("127.0.0.1:") && !addr.ends_with(":0"),
         "{addr}"
