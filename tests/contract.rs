@@ -487,3 +487,36 @@ async fn health_and_reflection_serve_generic_tools() {
     assert!(names.contains(&"uav_env.v1.UavEnv"), "{names:?}");
     assert!(names.contains(&"grpc.health.v1.Health"), "{names:?}");
 }
+
+#[tokio::test]
+async fn reflection_v1alpha_is_served_beside_v1() {
+    // Python's grpcio-reflection client and older tools speak only v1alpha.
+    use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse;
+    let h = start(&[]).await;
+    let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", h.server.addr()))
+        .expect("endpoint")
+        .connect()
+        .await
+        .expect("connect");
+    let req = tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::FileContainingSymbol(
+            "uav_env.v1.UavEnv".into(),
+        )),
+    };
+    let msg = ServerReflectionClient::new(channel)
+        .server_reflection_info(tokio_stream::iter(vec![req]))
+        .await
+        .expect("v1alpha reflection")
+        .into_inner()
+        .message()
+        .await
+        .expect("message")
+        .expect("one response");
+    let Some(MessageResponse::FileDescriptorResponse(files)) = msg.message_response else {
+        panic!("unexpected v1alpha answer {msg:?}");
+    };
+    assert!(!files.file_descriptor_proto.is_empty());
+}

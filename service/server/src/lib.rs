@@ -118,10 +118,15 @@ pub async fn serve(
     health_reporter
         .set_serving::<UavEnvServer<UavEnvService>>()
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(uav_env_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Reflection in both versions: grpcurl and current tools speak v1; Python's
+    // grpcio-reflection client and older tools only v1alpha.
+    let reflection_builder = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(uav_env_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection_builder().build_v1()?;
+    let reflection_v1alpha = reflection_builder().build_v1alpha()?;
 
     let reaper = tokio::spawn(reap_idle_sessions(
         Arc::clone(&registry),
@@ -145,7 +150,8 @@ pub async fn serve(
     // probes that cannot send metadata keep working.
     let auth = auth::AuthInterceptor::new(config.auth.clone());
     let api = InterceptedService::new(api, auth.clone());
-    let reflection = InterceptedService::new(reflection, auth);
+    let reflection = InterceptedService::new(reflection, auth.clone());
+    let reflection_v1alpha = InterceptedService::new(reflection_v1alpha, auth);
     let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
     // Fires when the drain begins; the grace period counts from then.
     let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
@@ -177,6 +183,7 @@ pub async fn serve(
         .layer(metrics::RpcMetricsLayer::new(Arc::clone(&metrics)))
         .add_service(health)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(api)
         .serve_with_incoming_shutdown(incoming, signal);
     // tonic's graceful shutdown waits for every connection, and a client's stream without a
