@@ -441,11 +441,7 @@ async fn another_client_cannot_see_or_step_a_session() {
 #[tokio::test]
 async fn health_and_reflection_serve_generic_tools() {
     let h = start(&[]).await;
-    let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", h.server.addr()))
-        .expect("endpoint")
-        .connect()
-        .await
-        .expect("connect");
+    let channel = channel(h.server.addr()).await;
     let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
     for service in ["", "uav_env.v1.UavEnv"] {
         let r = health
@@ -495,11 +491,7 @@ async fn reflection_v1alpha_is_served_beside_v1() {
     use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse;
     let h = start(&[]).await;
-    let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", h.server.addr()))
-        .expect("endpoint")
-        .connect()
-        .await
-        .expect("connect");
+    let channel = channel(h.server.addr()).await;
     let req = tonic_reflection::pb::v1alpha::ServerReflectionRequest {
         host: String::new(),
         message_request: Some(MessageRequest::FileContainingSymbol(

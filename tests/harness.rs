@@ -46,15 +46,20 @@ pub async fn start(args: &[&str]) -> Harness {
     Harness { server, client }
 }
 
-/// A raw client to `addr`.
-pub async fn connect(addr: &str) -> UavEnvClient<Channel> {
-    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+/// A plaintext channel to `addr`, for the generated clients of any service (API, health,
+/// reflection).
+pub async fn channel(addr: &str) -> Channel {
+    tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
         .expect("endpoint")
         .tcp_nodelay(true)
         .connect()
         .await
-        .expect("connect");
-    UavEnvClient::new(channel)
+        .expect("connect")
+}
+
+/// A raw client to `addr`.
+pub async fn connect(addr: &str) -> UavEnvClient<Channel> {
+    UavEnvClient::new(channel(addr).await)
         .max_decoding_message_size(256 << 20)
         .max_encoding_message_size(256 << 20)
 }

@@ -87,11 +87,7 @@ async fn streams_without_deadlines_do_not_hold_up_the_drain() {
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
 
     let (mut child, addr) = spawn_server(&["--shutdown-grace", "1"]);
-    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-        .expect("endpoint")
-        .connect()
-        .await
-        .expect("connect");
+    let channel = channel(&addr).await;
     // A health Watch and a reflection stream, both left open with no deadline.
     let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
     let mut watch = health

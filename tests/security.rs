@@ -242,12 +242,34 @@ async fn a_bearer_token_guards_the_api_but_not_health() {
     });
     assert_eq!(err(r.await).0, tonic::Code::Unauthenticated);
 
+    // Reflection needs the token too, in both versions.
+    {
+        use tonic_reflection::pb::{v1, v1alpha};
+        let open = channel(addr).await;
+        let list = v1::server_reflection_request::MessageRequest::ListServices(String::new());
+        let request = v1::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(list),
+        };
+        let mut client = v1::server_reflection_client::ServerReflectionClient::new(open.clone());
+        let r = client
+            .server_reflection_info(tokio_stream::iter(vec![request]))
+            .await;
+        assert_eq!(err(r).0, tonic::Code::Unauthenticated, "reflection v1");
+        let list = v1alpha::server_reflection_request::MessageRequest::ListServices(String::new());
+        let request = v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(list),
+        };
+        let mut client = v1alpha::server_reflection_client::ServerReflectionClient::new(open);
+        let r = client
+            .server_reflection_info(tokio_stream::iter(vec![request]))
+            .await;
+        assert_eq!(err(r).0, tonic::Code::Unauthenticated, "reflection v1alpha");
+    }
+
     // Health stays open to probes.
-    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-        .expect("endpoint")
-        .connect()
-        .await
-        .expect("connect");
+    let channel = channel(addr).await;
     let status = HealthClient::new(channel)
         .check(HealthCheckRequest {
             service: "uav_env.v1.UavEnv".into(),

@@ -18,7 +18,6 @@ import torch
 
 from uav_env.train.distributed import Ranks
 from uav_env.train.normalization import ObsNormalizer, ReturnScaler
-from uav_env.train.torchrl_train import _standardize_over_ranks
 
 OBS_DIM, UAVS, BATCHES, MINIBATCHES = 5, 3, 4, 3
 
@@ -53,7 +52,7 @@ def main(out: Path) -> int:
             norm.update(data["obs"][k])
             scaler(data["reward"][k], data["done"][k])
         advantages = [torch.from_numpy(a) for a in data["advantage"]]
-        standardized = _standardize_over_ranks(advantages, ranks)
+        standardized = ranks.standardize_advantages(advantages)
         net = model()
         net(torch.from_numpy(data["x"])).pow(2).mean().backward()
         params = list(net.parameters())

@@ -254,6 +254,43 @@ class Ranks:
             g.copy_(flat[offset : offset + g.numel()].view_as(g))
             offset += g.numel()
 
+    def standardize_advantages(self, advantages: list[Any]) -> list[Any]:
+        """Each minibatch's advantages [M, U, 1] standardized per UAV index over that minibatch on
+        every rank together (the global minibatch a 1-rank run draws), as the loss's own
+        `normalize_advantage` (excluding dim -2) standardizes one. One collective for a whole epoch:
+        gloo's all-reduce costs ~2 ms whatever its size here (BENCHMARKS.md)."""
+        import torch
+
+        first = advantages[0]
+        u = first.shape[-2]
+        dims = tuple(d for d in range(first.dim()) if d != first.dim() - 2)
+        rows = []
+        for adv in advantages:
+            wide = adv.double()
+            count = torch.full((1,), adv.numel() / u, dtype=torch.float64, device=adv.device)
+            rows.append(torch.cat([wide.sum(dims), (wide * wide).sum(dims), count]))
+        sums = self.sum(torch.stack(rows))
+        eps = torch.finfo(torch.float).resolution  # the loss's own floor
+        shape = [1] * first.dim()
+        shape[-2] = u
+        out = []
+        for adv, row in zip(advantages, sums, strict=True):
+            n = row[-1]
+            mean = row[:u] / n
+            # The loss standardizes with torch's unbiased std: the same over the union.
+            var = (row[u : 2 * u] - n * mean * mean) / (n - 1).clamp_min(1)
+            std = var.clamp_min(0).sqrt().reshape(shape)
+            out.append(((adv.double() - mean.reshape(shape)) / std.clamp_min(eps)).to(adv.dtype))
+        return out
+
+    def check_same(self, value: str, what: str) -> None:
+        """Raises RuntimeError unless every rank holds the same `value` (a digest of `what`)."""
+        if not self.distributed:
+            return
+        values = self.gather(value)
+        if len(set(values)) != 1:
+            raise RuntimeError(f"ranks differ in {what}: {values}")
+
     def gather(self, obj: Any) -> list[Any]:
         """Every rank's `obj`, in rank order, on every rank (picklable objects)."""
         if not self.distributed:

@@ -215,34 +215,6 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
     return best
 
 
-def _standardize_over_ranks(advantages: list[torch.Tensor], ranks: Ranks) -> list[torch.Tensor]:
-    """Each minibatch's advantages [M, U, 1] standardized per UAV index over that minibatch on
-    every rank together (the global minibatch a 1-rank run draws), as the loss's own
-    `normalize_advantage` (excluding dim -2) standardizes one. One collective for a whole epoch:
-    gloo's all-reduce costs ~2 ms whatever its size here (BENCHMARKS.md)."""
-    first = advantages[0]
-    u = first.shape[-2]
-    dims = tuple(d for d in range(first.dim()) if d != first.dim() - 2)
-    rows = []
-    for adv in advantages:
-        wide = adv.double()
-        count = torch.full((1,), adv.numel() / u, dtype=torch.float64, device=adv.device)
-        rows.append(torch.cat([wide.sum(dims), (wide * wide).sum(dims), count]))
-    sums = ranks.sum(torch.stack(rows))
-    eps = torch.finfo(torch.float).resolution  # the loss's own floor
-    shape = [1] * first.dim()
-    shape[-2] = u
-    out = []
-    for adv, row in zip(advantages, sums, strict=True):
-        n = row[-1]
-        mean = row[:u] / n
-        # The loss standardizes with torch's unbiased std: the same over the union.
-        var = (row[u : 2 * u] - n * mean * mean) / (n - 1).clamp_min(1)
-        std = var.clamp_min(0).sqrt().reshape(shape)
-        out.append(((adv.double() - mean.reshape(shape)) / std.clamp_min(eps)).to(adv.dtype))
-    return out
-
-
 def _open_env(cfg: RunConfig, ranks: Ranks, first_arena: int, arenas: int, threads: int):
     """This rank's environment over its servers (its share of ``--server``, else a LocalServer
     of its own), and what to close after it."""
@@ -373,7 +345,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             entropy_coeff=h["ent_coef"],
             critic_coeff=h["vf_coef"],
             # Over several ranks, advantages are standardized over all ranks' minibatches
-            # (`_standardize_over_ranks`) before the loss sees them.
+            # (`Ranks.standardize_advantages`) before the loss sees them.
             normalize_advantage=not ranks.distributed,
             loss_critic_type="l2",
             # Advantages are [A, T, U, 1]: normalize each UAV's separately, as TorchRL's
@@ -464,8 +436,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             )
 
         in_sync_updates, last_digest = 0, parameters_digest()
-        if ranks.distributed and len(set(ranks.gather(last_digest))) != 1:
-            raise RuntimeError("ranks start from different parameters")
+        ranks.check_same(last_digest, "parameters at the start")
         loop_started = time.monotonic()
         # Seconds this rank spent collecting, updating, and checking/gathering after updates.
         timing = {"collect_s": 0.0, "update_s": 0.0, "sync_s": 0.0}
@@ -505,7 +476,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                     if ranks.distributed:
                         advantages = [sample.get(advantage_key) for sample in samples]
                         for sample, adv in zip(
-                            samples, _standardize_over_ranks(advantages, ranks), strict=True
+                            samples, ranks.standardize_advantages(advantages), strict=True
                         ):
                             sample.set(advantage_key, adv)
                     for sample in samples:
@@ -534,16 +505,11 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 collector.update_policy_weights_()
                 timing["update_s"] += time.monotonic() - mark
                 mark = time.monotonic()
-                frames = int(ranks.sum(torch.tensor([data.numel()], dtype=torch.int64)).item())
+                # Every rank collects the same number of frames (equal shares).
+                frames = data.numel() * ranks.world
                 done_steps += frames * u
                 last_digest = parameters_digest()
-                if ranks.distributed:
-                    digests = ranks.gather(last_digest)
-                    if len(set(digests)) != 1:
-                        raise RuntimeError(
-                            f"ranks diverged after {done_steps} agent steps: parameter digests "
-                            f"{digests}"
-                        )
+                ranks.check_same(last_digest, f"parameters after {done_steps} agent steps")
                 in_sync_updates += 1
                 ended = [m for part in ranks.gather(env.ended) for m in part]
                 env.ended.clear()
