@@ -1,5 +1,6 @@
 //! Same-host shared memory (MapSharedMemory, `StepRequest.shared_memory`): the same bytes as
-//! in-message tensors, the file's life cycle, and every misuse answered with its code.
+//! in-message tensors, the file's life cycle, every misuse answered with its code, and a
+//! hostile same-host client (truncating its file, squatting names) harming nobody else.
 
 use tonic::Code;
 use uav_env_client::{AgentDoneMode, AutoresetMode, Client, SessionOptions, StepOutput};
@@ -134,6 +135,16 @@ async fn a_doorbell_reply_larger_than_the_socket_buffer_arrives_whole() {
     );
 }
 
+/// Whether `path` opens here as the file whose token is `token` (a closed descriptor's number
+/// may already name another file of the server).
+fn holds(path: &str, token: &[u8]) -> bool {
+    use std::io::Read;
+    let mut head = [0u8; 16];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut head))
+        .is_ok_and(|()| head == token)
+}
+
 #[tokio::test]
 async fn the_file_holds_the_token_and_loses_its_name_at_the_first_step_or_close() {
     let mut h = start(&[]).await;
@@ -174,8 +185,8 @@ async fn the_file_holds_the_token_and_loses_its_name_at_the_first_step_or_close(
     assert!(r.observations.is_none() && r.rewards.is_none() && r.active.is_none());
     assert_eq!(r.step_index, 1);
     assert!(
-        !std::path::Path::new(&m.path).exists(),
-        "unlinked at the first shared step"
+        !holds(&m.path, &m.token),
+        "no name after the first shared step"
     );
 
     // Mapped but never stepped: closing removes the file.
@@ -186,14 +197,14 @@ async fn the_file_holds_the_token_and_loses_its_name_at_the_first_step_or_close(
         .await
         .expect("map")
         .into_inner();
-    assert!(std::path::Path::new(&m2.path).exists());
+    assert!(holds(&m2.path, &m2.token));
     h.client
         .close_session(pb::CloseSessionRequest {
             session_id: id2.clone(),
         })
         .await
         .expect("close");
-    assert!(!std::path::Path::new(&m2.path).exists(), "removed at close");
+    assert!(!holds(&m2.path, &m2.token), "gone at close");
 
     let unknown = h.client.map_shared_memory(map(&"0".repeat(32))).await;
     assert_eq!(unknown.err().map(|s| s.code()), Some(Code::NotFound));
@@ -275,8 +286,8 @@ async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() 
         .await
         .expect("a second map replaces the first")
         .into_inner();
-    assert_ne!(remapped.path, m.path);
-    assert!(std::path::Path::new(&remapped.path).exists());
+    assert_ne!(remapped.token, m.token);
+    assert!(holds(&remapped.path, &remapped.token));
     let ok = h
         .client
         .step(shared_step(None))
@@ -284,6 +295,19 @@ async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() 
         .expect("shared step on the new (zeroed) file")
         .into_inner();
     assert!(ok.shared_memory);
+}
+
+/// The abstract address of `doorbell_path` ("@name").
+fn doorbell_addr(doorbell_path: &str) -> std::os::unix::net::SocketAddr {
+    use std::os::linux::net::SocketAddrExt;
+    let name = doorbell_path
+        .strip_prefix('@')
+        .unwrap_or_else(|| panic!("{doorbell_path:?} is not an abstract socket"));
+    std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes()).expect("address")
+}
+
+fn connect_doorbell(doorbell_path: &str) -> std::io::Result<std::os::unix::net::UnixStream> {
+    std::os::unix::net::UnixStream::connect_addr(&doorbell_addr(doorbell_path))
 }
 
 /// One doorbell Step: a byte in, a length-prefixed DoorbellReply out.
@@ -314,9 +338,7 @@ async fn the_doorbell_steps_through_shared_memory_without_grpc_calls() {
         .await
         .expect("map")
         .into_inner();
-    let path = std::path::PathBuf::from(&m.doorbell_path);
-    assert!(path.exists(), "the socket waits for its client");
-    let mut socket = std::os::unix::net::UnixStream::connect(&path).expect("connect");
+    let mut socket = connect_doorbell(&m.doorbell_path).expect("connect");
     socket
         .set_read_timeout(Some(std::time::Duration::from_secs(10)))
         .expect("timeout");
@@ -327,7 +349,10 @@ async fn the_doorbell_steps_through_shared_memory_without_grpc_calls() {
         }
         other => panic!("a Step before Reset succeeded: {other:?}"),
     }
-    assert!(!path.exists(), "the name goes once the client is connected");
+    assert!(
+        connect_doorbell(&m.doorbell_path).is_err(),
+        "the name goes once the client is connected"
+    );
     h.client.reset(reset_all(&id)).await.expect("reset");
     for k in 1..=3 {
         match ring(&mut socket) {
@@ -373,4 +398,159 @@ async fn the_doorbell_steps_through_shared_memory_without_grpc_calls() {
         pb::doorbell_reply::Reply::Error(e) => assert_eq!(e.code, Code::NotFound as i32),
         other => panic!("a closed session stepped: {other:?}"),
     }
+}
+
+/// The names under /dev/shm that start with `uav-env`.
+fn shm_names() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok()?.file_name().into_string().ok())
+                .filter(|n| n.starts_with("uav-env"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[tokio::test]
+async fn a_client_that_truncates_or_scribbles_on_its_file_harms_only_its_own_session() {
+    let mut h = start(&[]).await;
+    let (victim, spec) = session(&mut h.client, create("paper-crossing", 2, 3)).await;
+    let (hostile, _) = session(&mut h.client, create("paper-crossing", 2, 4)).await;
+    h.client.reset(reset_all(&victim)).await.expect("reset");
+    h.client.reset(reset_all(&hostile)).await.expect("reset");
+    let m = h
+        .client
+        .map_shared_memory(pb::MapSharedMemoryRequest {
+            session_id: hostile.clone(),
+            doorbell: false,
+        })
+        .await
+        .expect("map")
+        .into_inner();
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&m.path)
+        .expect("the client opens its file");
+    // The size is sealed: neither shrinking (what used to SIGBUS the server) nor growing.
+    for size in [0, 16, m.size_bytes / 2, m.size_bytes + 1] {
+        let e = file.set_len(size).expect_err("truncating the file");
+        assert_eq!(e.raw_os_error(), Some(1), "set_len({size}) is EPERM: {e}");
+    }
+    assert_eq!(file.metadata().expect("stat").len(), m.size_bytes);
+    // Garbage everywhere (NaN actions, a wrong token, bytes in every flag): its own steps fail
+    // or give garbage, nobody else's.
+    {
+        use std::io::Write;
+        (&file)
+            .write_all(&vec![0xff; m.size_bytes as usize])
+            .expect("scribble");
+    }
+    let shared_step = pb::StepRequest {
+        session_id: hostile.clone(),
+        actions: None,
+        shared_memory: true,
+    };
+    let e = h
+        .client
+        .step(shared_step.clone())
+        .await
+        .expect_err("NaN actions from the file");
+    assert_eq!(e.code(), Code::InvalidArgument, "{}", e.message());
+    // The victim steps on as a fresh server would step it.
+    let n = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
+    let mut got = Vec::new();
+    for _ in 0..5 {
+        let r = h
+            .client
+            .step(step_req(&victim, &spec, &vec![0.3; n]))
+            .await
+            .expect("the victim's step")
+            .into_inner();
+        got.push(step_bytes(&r));
+    }
+    let mut fresh = start(&[]).await;
+    let (replay, _) = session(&mut fresh.client, create("paper-crossing", 2, 3)).await;
+    fresh.client.reset(reset_all(&replay)).await.expect("reset");
+    for (k, want) in got.iter().enumerate() {
+        let r = fresh
+            .client
+            .step(step_req(&replay, &spec, &vec![0.3; n]))
+            .await
+            .expect("replay")
+            .into_inner();
+        assert_eq!(
+            &step_bytes(&r),
+            want,
+            "victim step {k} differs from a fresh replay"
+        );
+    }
+    // And the hostile session itself recovers once its file holds valid actions again.
+    {
+        use std::io::{Seek, SeekFrom, Write};
+        let actions = m.actions.expect("actions region");
+        let mut f = &file;
+        f.seek(SeekFrom::Start(actions.offset)).expect("seek");
+        f.write_all(&vec![0u8; 4 * n]).expect("zero actions");
+    }
+    let ok = h
+        .client
+        .step(shared_step)
+        .await
+        .expect("valid actions step again")
+        .into_inner();
+    assert!(ok.shared_memory);
+}
+
+#[tokio::test]
+async fn nothing_is_left_in_dev_shm_and_doorbell_names_cannot_be_squatted() {
+    let before = shm_names();
+    let mut h = start(&[]).await;
+    let (id, _) = session(&mut h.client, create("paper-crossing", 1, 3)).await;
+    let m = h
+        .client
+        .map_shared_memory(pb::MapSharedMemoryRequest {
+            session_id: id.clone(),
+            doorbell: true,
+        })
+        .await
+        .expect("map")
+        .into_inner();
+    let pid = h.server.pid();
+    assert!(
+        m.path.starts_with(&format!("/proc/{pid}/fd/")),
+        "the file has no name in a directory: {}",
+        m.path
+    );
+    // The doorbell's name is random (16 bytes) and already taken: nobody can bind it first or
+    // bind it now.
+    let name = m
+        .doorbell_path
+        .strip_prefix("@uav-env-")
+        .expect("abstract name");
+    assert_eq!(name.len(), 32, "{}", m.doorbell_path);
+    let squat = std::os::unix::net::UnixListener::bind_addr(&doorbell_addr(&m.doorbell_path));
+    assert_eq!(
+        squat.err().map(|e| e.kind()),
+        Some(std::io::ErrorKind::AddrInUse)
+    );
+    let _socket = connect_doorbell(&m.doorbell_path).expect("connect");
+    assert_eq!(shm_names(), before, "nothing new in /dev/shm");
+    // SIGKILLed, the server leaves nothing behind either.
+    let killed = std::process::Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    for _ in 0..100 {
+        if !std::path::Path::new(&format!("/proc/{pid}/fd")).exists() {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    assert_eq!(
+        shm_names(),
+        before,
+        "nothing left in /dev/shm after SIGKILL"
+    );
 }

@@ -135,17 +135,35 @@ def test_a_file_that_is_not_this_hosts_is_not_used(connection):
             SharedMemory.open(other)
     finally:
         connection.close_session(session)
-    assert not os.path.exists(response.path), "closing the session removes the file"
+    assert not _holds(response.path, response.token), "closing the session closes the file"
+
+
+def _holds(path: str, token: bytes) -> bool:
+    """Whether `path` opens here as the file of `token` (a closed descriptor's number may
+    already name another file of the server)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(16) == token
+    except OSError:
+        return False
 
 
 def test_the_file_loses_its_name_at_the_first_shared_step(connection):
     session, response = _map(connection, num_arenas=1)
     try:
-        assert os.stat(response.path).st_mode & 0o777 == 0o600
+        # No name in a directory, and a size nobody can change (a truncated file used to
+        # crash the server at its next access).
+        assert response.path.startswith("/proc/")
+        fd = os.open(response.path, os.O_RDWR)
+        try:
+            with pytest.raises(PermissionError):
+                os.ftruncate(fd, 0)
+        finally:
+            os.close(fd)
         connection.call("Reset", uav_env_pb2.ResetRequest(session_id=session))
         r = connection.call("Step", uav_env_pb2.StepRequest(session_id=session, shared_memory=True))
         assert r.shared_memory and not r.HasField("observations") and r.step_index == 1
-        assert not os.path.exists(response.path)
+        assert not _holds(response.path, response.token)
     finally:
         connection.close_session(session)
 
@@ -185,14 +203,17 @@ def test_the_doorbell_steps_answers_errors_and_loses_its_name_once_connected(con
             "MapSharedMemory",
             uav_env_pb2.MapSharedMemoryRequest(session_id=session, doorbell=True),
         )
-        assert os.stat(response.doorbell_path).st_mode & 0o777 == 0o600
+        # An abstract socket: no file to squat or leave behind.
+        assert response.doorbell_path.startswith("@uav-env-")
+        assert not os.path.exists(response.doorbell_path)
         shm = SharedMemory.open(response)
         bell = Doorbell(response.doorbell_path, timeout=10)
         bell.send()  # before Reset: the Step's own error comes back on the socket
         with pytest.raises(errors.FailedPrecondition, match="Reset"):
             bell.receive()
-        # The server accepted before it answered, and removes the name when it accepts.
-        assert not os.path.exists(response.doorbell_path), "removed once connected"
+        # The server accepted before it answered, and frees the name when it accepts.
+        with pytest.raises(ConnectionRefusedError):
+            Doorbell(response.doorbell_path, timeout=10)
         connection.call("Reset", uav_env_pb2.ResetRequest(session_id=session))
         for k in (1, 2):
             bell.send()

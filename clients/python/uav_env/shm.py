@@ -6,8 +6,8 @@ and the outputs are read back from it. With a `Doorbell` the Step messages thems
 gRPC: a byte on a Unix socket steps the session, and the reply (episode ends, step index, or an
 error) comes back on it. `VectorClient` does this by itself where it can (its
 `shared_memory` argument) and keeps in-message tensors where it cannot: a server on another host
-(the file does not open here, or holds another token), another user's server (the file is
-mode 0600), or a server without the "shared_memory" capability.
+(the file does not open here, or holds another token), another user's server (only its user
+opens its files), or a server without the "shared_memory" capability.
 """
 
 from __future__ import annotations
@@ -117,7 +117,8 @@ class Doorbell:
         #: `recv_into`, with no allocation).
         self._buffer = bytearray(1 << 16)
         try:
-            self._socket.connect(path)
+            # "@name" is in Linux's abstract namespace: its address is a NUL byte and the name.
+            self._socket.connect("\0" + path[1:] if path.startswith("@") else path)
         except OSError:
             self._socket.close()
             raise

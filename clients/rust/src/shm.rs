@@ -206,6 +206,22 @@ impl SharedMemory {
     }
 }
 
+/// Connects to the abstract Unix socket `name` (a local connect does not block: the server's
+/// listener takes it into its backlog).
+#[cfg(target_os = "linux")]
+fn connect_abstract(name: &str) -> std::io::Result<UnixStream> {
+    use std::os::linux::net::SocketAddrExt;
+    let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())?;
+    let socket = std::os::unix::net::UnixStream::connect_addr(&addr)?;
+    socket.set_nonblocking(true)?;
+    UnixStream::from_std(socket)
+}
+
+#[cfg(not(target_os = "linux"))]
+fn connect_abstract(_name: &str) -> std::io::Result<UnixStream> {
+    Err(std::io::ErrorKind::Unsupported.into())
+}
+
 /// A session's doorbell socket (`MapSharedMemoryResponse.doorbell_path`).
 #[derive(Debug)]
 pub(crate) struct Doorbell {
@@ -213,12 +229,14 @@ pub(crate) struct Doorbell {
 }
 
 impl Doorbell {
-    /// Connects to the doorbell at `path`; `None` where it cannot (another host).
+    /// Connects to the doorbell at `path` (`@name`: Linux's abstract namespace); `None` where
+    /// it cannot (another host).
     pub(crate) async fn connect(path: &str) -> Option<Self> {
-        UnixStream::connect(path)
-            .await
-            .ok()
-            .map(|socket| Self { socket })
+        let socket = match path.strip_prefix('@') {
+            Some(name) => connect_abstract(name).ok()?,
+            None => UnixStream::connect(path).await.ok()?,
+        };
+        Some(Self { socket })
     }
 
     /// One Step through shared memory: a byte out, the length-prefixed reply in.

@@ -12,7 +12,6 @@
 //! buffer did not take). That saves the step a wake-up of the reactor before the client's:
 //! 75–80 µs of a 256-arena step on this project's 2-core VM.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -29,8 +28,14 @@ use crate::service::UavEnvService;
 /// How long a doorbell waits for its client to connect.
 pub const ACCEPT_TIMEOUT: Duration = Duration::from_secs(60);
 
-/// Binds the doorbell socket of session `id` next to the shared file `file` describes and
-/// serves it on a task of its own; returns the socket's path.
+/// Binds the doorbell socket of session `id` (the shared file `file` describes) and serves it
+/// on a task of its own; returns the socket's address as `doorbell_path` shows it.
+///
+/// The socket lives in Linux's abstract namespace under a random name (shown with a leading
+/// `@`): binding it is atomic, so no other process can have squatted the name (a taken name
+/// fails the bind), and it has no file, so nothing is left behind when the server dies. An
+/// abstract socket has no file permissions: connections from another user are closed and the
+/// doorbell goes on waiting for its own client.
 ///
 /// The task waits [`ACCEPT_TIMEOUT`] for its client, or less if `replaced` resolves first (the
 /// file was replaced or the session closed), so that unconnected doorbells do not pile up.
@@ -43,24 +48,60 @@ pub fn open(
     shutdown: watch::Receiver<bool>,
     replaced: oneshot::Receiver<()>,
 ) -> Result<String, ServiceError> {
-    let path = PathBuf::from(format!("{}.sock", file.path));
-    let listener = UnixListener::bind(&path).map_err(|e| {
-        ServiceError::Internal(format!("doorbell: binding {}: {e}", path.display()))
-    })?;
-    use std::os::unix::fs::PermissionsExt;
-    if let Err(e) = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)) {
-        let _ = std::fs::remove_file(&path);
-        return Err(ServiceError::Internal(format!(
-            "doorbell: restricting {}: {e}",
-            path.display()
-        )));
-    }
-    let shown = path.display().to_string();
+    let (listener, shown) = bind()?;
     let token = file.token.clone();
-    tokio::spawn(serve(
-        service, id, token, listener, path, shutdown, replaced,
-    ));
+    tokio::spawn(serve(service, id, token, listener, shutdown, replaced));
     Ok(shown)
+}
+
+/// A listening socket under a new random abstract name, and that name with a leading `@`.
+#[cfg(target_os = "linux")]
+fn bind() -> Result<(UnixListener, String), ServiceError> {
+    use std::os::linux::net::SocketAddrExt;
+    let failed = |what: &str, e: std::io::Error| {
+        ServiceError::Internal(format!("doorbell: {what} the socket: {e}"))
+    };
+    let mut random = [0u8; 16];
+    getrandom::fill(&mut random).map_err(|e| ServiceError::Internal(format!("getrandom: {e}")))?;
+    let name: String = std::iter::once("uav-env-".to_owned())
+        .chain(random.iter().map(|b| format!("{b:02x}")))
+        .collect();
+    let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())
+        .map_err(|e| failed("naming", e))?;
+    let listener =
+        std::os::unix::net::UnixListener::bind_addr(&addr).map_err(|e| failed("binding", e))?;
+    listener
+        .set_nonblocking(true)
+        .map_err(|e| failed("configuring", e))?;
+    let listener = UnixListener::from_std(listener).map_err(|e| failed("registering", e))?;
+    Ok((listener, format!("@{name}")))
+}
+
+#[cfg(not(target_os = "linux"))]
+fn bind() -> Result<(UnixListener, String), ServiceError> {
+    Err(ServiceError::FailedPrecondition(
+        "doorbells need a Linux server (abstract Unix sockets)".into(),
+    ))
+}
+
+/// The first connection from this server's own user; others are closed as they come.
+async fn accept_own(listener: &UnixListener) -> std::io::Result<UnixStream> {
+    let own = rustix::process::geteuid().as_raw();
+    loop {
+        let (socket, _) = listener.accept().await?;
+        match socket.peer_cred() {
+            Ok(cred) if cred.uid() == own => return Ok(socket),
+            Ok(cred) => {
+                tracing::warn!(
+                    uid = cred.uid(),
+                    "doorbell: refused a connection from another user"
+                );
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "doorbell: refused a connection without credentials")
+            }
+        }
+    }
 }
 
 async fn serve(
@@ -68,18 +109,17 @@ async fn serve(
     id: String,
     token: Vec<u8>,
     listener: UnixListener,
-    path: PathBuf,
     mut shutdown: watch::Receiver<bool>,
     mut replaced: oneshot::Receiver<()>,
 ) {
     let accepted = tokio::select! {
-        r = tokio::time::timeout(ACCEPT_TIMEOUT, listener.accept()) => r,
+        r = tokio::time::timeout(ACCEPT_TIMEOUT, accept_own(&listener)) => r,
         () = crate::stopped(&mut shutdown) => Ok(Err(std::io::ErrorKind::Interrupted.into())),
         _ = &mut replaced => Ok(Err(std::io::ErrorKind::Interrupted.into())),
     };
-    let _ = std::fs::remove_file(&path);
+    // Closing the listener frees its name: nobody else can connect from now on.
     drop(listener);
-    let Ok(Ok((socket, _))) = accepted else {
+    let Ok(Ok(socket)) = accepted else {
         return;
     };
     // The reactor reads the bytes; the pool thread that ran a step writes its reply (a

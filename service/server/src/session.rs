@@ -223,7 +223,7 @@ impl SessionState {
             )
         })?;
         // The client has mapped the file by now: its name is no longer needed.
-        shared.unlink();
+        shared.forget_name();
         shared.read_actions(&mut self.actions);
         self.batch
             .step(&self.actions, shared.outputs(&mut self.out))?;

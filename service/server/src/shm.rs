@@ -1,19 +1,29 @@
 //! Same-host shared memory for a session's dense Step tensors (`MapSharedMemory`).
 //!
-//! The server creates a file (in `/dev/shm` where it exists), reserves its pages, maps it and
-//! hands the client its path, a 16-byte token (also the file's first bytes) and the regions'
-//! offsets. A Step with `shared_memory = true` then reads the actions from the file and writes
-//! the outputs into it, and the gRPC messages carry only the episode ends: no tensor is
-//! encoded, framed, sent, received or decoded. The messages still order the two processes'
-//! accesses (the client writes the actions before it sends the request and reads the outputs
-//! after the response arrives), so the file needs no locks of its own.
+//! The server creates an anonymous file (a memfd), reserves its pages, seals its size, maps it
+//! and hands the client its name (`/proc/<server pid>/fd/<n>`), a 16-byte token (also the
+//! file's first bytes) and the regions' offsets. A Step with `shared_memory = true` then reads
+//! the actions from the file and writes the outputs into it, and the gRPC messages carry only
+//! the episode ends: no tensor is encoded, framed, sent, received or decoded. The messages
+//! still order the two processes' accesses (the client writes the actions before it sends the
+//! request and reads the outputs after the response arrives), so the file needs no locks of
+//! its own.
 //!
-//! What a client writes into the file is copied out once and then validated like any action
-//! (the simulator rejects NaN and infinity). A client that scribbles on the file while its Step
-//! is in flight can only corrupt its own session's numbers.
+//! What the client can do to the file cannot reach the server or another session:
+//! - its size is sealed (`F_SEAL_SHRINK | F_SEAL_GROW`, then `F_SEAL_SEAL`): `ftruncate` fails
+//!   with EPERM, so the server's mapping can never lose its pages (a truncated file would
+//!   SIGBUS the whole server at its next access), and no later seal can be added;
+//! - it has no name in any directory: nothing to squat in `/dev/shm`, and nothing is left
+//!   behind when the server dies, however it dies (the kernel frees the file with the last
+//!   descriptor or mapping);
+//! - only the server's user can open its `/proc` name (the kernel's check for another process's
+//!   descriptors), as the 0600 files before it; the server closes the descriptor at the first
+//!   shared-memory Step, when the client has mapped the file;
+//! - what it writes is copied out once and then validated like any action (the simulator
+//!   rejects NaN and infinity): scribbling on the file while a Step is in flight can only
+//!   corrupt its own session's numbers.
 
-use std::fs::{File, OpenOptions};
-use std::path::{Path, PathBuf};
+use std::fs::File;
 
 use uav_env_proto::v1 as pb;
 use uav_sim::{StepBuffers, StepOutputs};
@@ -70,57 +80,56 @@ impl Layout {
     }
 }
 
-/// A session's mapped file. Dropping it unmaps it and removes its name if still there.
+/// A session's mapped file. Dropping it unmaps it (and closes its descriptor if still open).
 #[derive(Debug)]
 pub struct SharedStep {
     map: memmap2::MmapMut,
-    path: PathBuf,
-    linked: bool,
+    /// The memfd, open until the client has mapped it: its `/proc` path is the file's name.
+    file: Option<File>,
     layout: Layout,
     token: [u8; TOKEN_BYTES],
 }
 
-/// Where the files go: tmpfs (`/dev/shm`) where the system has it, else the temp directory.
-fn directory() -> PathBuf {
-    let shm = Path::new("/dev/shm");
-    if shm.is_dir() {
-        shm.to_path_buf()
-    } else {
-        std::env::temp_dir()
-    }
-}
-
-fn io_error(what: &str, path: &Path, e: std::io::Error) -> ServiceError {
-    if e.raw_os_error() == Some(libc::ENOSPC) {
+fn io_error(what: &str, e: std::io::Error) -> ServiceError {
+    if matches!(e.raw_os_error(), Some(libc::ENOSPC | libc::ENOMEM)) {
         ServiceError::ResourceExhausted(format!(
-            "shared memory: no space for {} ({e}); free space there or step without shared memory",
-            path.display()
+            "shared memory: no memory for the file ({e}); step without shared memory"
         ))
     } else {
-        ServiceError::Internal(format!("shared memory: {what} {}: {e}", path.display()))
+        ServiceError::Internal(format!("shared memory: {what} the file: {e}"))
     }
 }
 
-/// Reserves the file's pages now, so that a full tmpfs fails here (RESOURCE_EXHAUSTED) instead
-/// of faulting later when a page is first written.
-fn reserve(file: &File, path: &Path, size: usize) -> Result<(), ServiceError> {
-    #[cfg(target_os = "linux")]
-    {
-        use std::os::fd::AsRawFd;
-        // SAFETY: `posix_fallocate` only reads the descriptor, which `file` keeps open for the
-        // duration of the call; it touches no memory of ours.
-        #[allow(unsafe_code)]
-        let rc = unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, size as libc::off_t) };
-        if rc != 0 {
-            return Err(io_error(
-                "reserving",
-                path,
-                std::io::Error::from_raw_os_error(rc),
-            ));
-        }
-    }
-    file.set_len(size as u64)
-        .map_err(|e| io_error("sizing", path, e))
+/// A new memfd of `size` bytes: its pages reserved now (so that a lack of memory fails here,
+/// RESOURCE_EXHAUSTED, instead of faulting later when a page is first written), then its size
+/// sealed for good.
+#[cfg(target_os = "linux")]
+fn sealed_file(size: usize) -> Result<File, ServiceError> {
+    use rustix::fs::{FallocateFlags, MemfdFlags, SealFlags};
+    let fd = rustix::fs::memfd_create(
+        "uav-env-step",
+        MemfdFlags::CLOEXEC | MemfdFlags::ALLOW_SEALING,
+    )
+    .map_err(|e| io_error("creating", e.into()))?;
+    rustix::fs::fallocate(&fd, FallocateFlags::empty(), 0, size as u64)
+        .map_err(|e| io_error("reserving", e.into()))?;
+    rustix::fs::fcntl_add_seals(&fd, SealFlags::SHRINK | SealFlags::GROW | SealFlags::SEAL)
+        .map_err(|e| io_error("sealing", e.into()))?;
+    Ok(File::from(fd))
+}
+
+/// Without memfd seals a client could truncate the file under the server's mapping.
+#[cfg(not(target_os = "linux"))]
+fn sealed_file(_size: usize) -> Result<File, ServiceError> {
+    Err(ServiceError::FailedPrecondition(
+        "shared memory needs a Linux server (sealed memfds); step without shared memory".into(),
+    ))
+}
+
+/// The name of descriptor `file` of this process, as other processes of its user open it.
+fn proc_path(file: &File) -> String {
+    use std::os::fd::AsRawFd;
+    format!("/proc/{}/fd/{}", std::process::id(), file.as_raw_fd())
 }
 
 impl SharedStep {
@@ -136,36 +145,14 @@ impl SharedStep {
         let mut token = [0u8; TOKEN_BYTES];
         getrandom::fill(&mut token)
             .map_err(|e| ServiceError::Internal(format!("getrandom: {e}")))?;
-        let mut name = [0u8; 16];
-        getrandom::fill(&mut name)
-            .map_err(|e| ServiceError::Internal(format!("getrandom: {e}")))?;
-        // The name is random and unrelated to the session id (a credential: names in /dev/shm
-        // are visible to every user).
-        let hex: String = name.iter().map(|b| format!("{b:02x}")).collect();
-        let path = directory().join(format!("uav-env-{hex}"));
-        let mut options = OpenOptions::new();
-        options.read(true).write(true).create_new(true);
-        #[cfg(unix)]
-        std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
-        let file = options
-            .open(&path)
-            .map_err(|e| io_error("creating", &path, e))?;
-        let mapped = reserve(&file, &path, layout.size).and_then(|()| {
-            // SAFETY: the file was just created (create_new) with mode 0600 under a random
-            // name, so only this server's user can open it; nothing truncates it while it is
-            // mapped (its size is fixed here). The client writing into it concurrently is the
-            // protocol's misuse, and only changes the values this session reads.
-            #[allow(unsafe_code)]
-            let map = unsafe { memmap2::MmapMut::map_mut(&file) };
-            map.map_err(|e| io_error("mapping", &path, e))
-        });
-        let mut map = match mapped {
-            Ok(map) => map,
-            Err(e) => {
-                let _ = std::fs::remove_file(&path);
-                return Err(e);
-            }
-        };
+        let file = sealed_file(layout.size)?;
+        // SAFETY: the file's size is sealed (it can neither shrink nor grow, whoever holds
+        // it), so every page of the mapping stays backed for its whole life. The client
+        // writing into it concurrently is the protocol's misuse, and only changes the values
+        // this session reads.
+        #[allow(unsafe_code)]
+        let map = unsafe { memmap2::MmapMut::map_mut(&file) };
+        let mut map = map.map_err(|e| io_error("mapping", e))?;
         map[..TOKEN_BYTES].copy_from_slice(&token);
         let region = |offset: usize, dtype: pb::DType, shape: Vec<u64>| {
             Some(pb::SharedMemoryRegion {
@@ -176,7 +163,7 @@ impl SharedStep {
         };
         let (f32, u8) = (pb::DType::DtypeFloat32, pb::DType::DtypeUint8);
         let response = pb::MapSharedMemoryResponse {
-            path: path.display().to_string(),
+            path: proc_path(&file),
             size_bytes: layout.size as u64,
             token: token.to_vec(),
             actions: region(layout.actions, f32, vec![a, u, act_dim]),
@@ -191,8 +178,7 @@ impl SharedStep {
         };
         let shared = Self {
             map,
-            path,
-            linked: true,
+            file: Some(file),
             layout,
             token,
         };
@@ -204,15 +190,11 @@ impl SharedStep {
         &self.token
     }
 
-    /// Removes the file's name: the mapping stays, and no leftover remains if the server dies.
-    /// Called at the first shared-memory Step, when the client has mapped the file.
-    pub fn unlink(&mut self) {
-        if self.linked {
-            self.linked = false;
-            if let Err(e) = std::fs::remove_file(&self.path) {
-                tracing::warn!(path = %self.path.display(), error = %e, "removing a shared-memory file");
-            }
-        }
+    /// Closes the descriptor whose `/proc` path is the file's name: the mapping stays, and no
+    /// other process can open the file any more. Called at the first shared-memory Step, when
+    /// the client has mapped the file.
+    pub fn forget_name(&mut self) {
+        self.file = None;
     }
 
     /// Copies the actions region into `actions` (`[A, U, D]` values).
@@ -275,12 +257,6 @@ fn write_bool(dst: &mut [u8], values: &[bool]) {
     }
 }
 
-impl Drop for SharedStep {
-    fn drop(&mut self) {
-        self.unlink();
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -316,19 +292,57 @@ mod tests {
         );
     }
 
+    /// The file's token as another process would read it at `path`, if it opens there (a
+    /// closed descriptor's number may already name another file of this test process).
+    fn token_at(path: &str) -> Option<Vec<u8>> {
+        let bytes = std::fs::read(path).ok()?;
+        Some(bytes.get(..TOKEN_BYTES)?.to_vec())
+    }
+
     #[test]
-    fn the_file_holds_the_token_and_loses_its_name_on_unlink() {
+    fn the_file_holds_the_token_and_loses_its_name() {
         let (mut shared, response) = SharedStep::create(2, 2, 10, 3).expect("create");
         let bytes = std::fs::read(&response.path).expect("read the file");
         assert_eq!(bytes.len() as u64, response.size_bytes);
         assert_eq!(&bytes[..TOKEN_BYTES], response.token.as_slice());
-        shared.unlink();
-        assert!(!Path::new(&response.path).exists());
+        shared.forget_name();
+        assert_ne!(token_at(&response.path), Some(response.token.clone()));
         let (shared, response) = SharedStep::create(1, 1, 4, 3).expect("create");
         drop(shared);
-        assert!(
-            !Path::new(&response.path).exists(),
-            "dropping removes the name"
+        assert_ne!(
+            token_at(&response.path),
+            Some(response.token),
+            "dropping closes the file"
         );
+    }
+
+    #[test]
+    fn the_file_cannot_be_resized_by_whoever_opens_it() {
+        let (mut shared, response) = SharedStep::create(2, 3, 10, 3).expect("create");
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(&response.path)
+            .expect("open as a client does");
+        for size in [0, 64, response.size_bytes - 1, response.size_bytes + 4096] {
+            let e = file.set_len(size).expect_err("the size is sealed");
+            assert_eq!(e.raw_os_error(), Some(libc::EPERM), "set_len({size}): {e}");
+        }
+        // Every page of the server's mapping is still there: writing all outputs touches them.
+        let slots = 2 * 3;
+        let mut flags = StepBuffers {
+            obs: vec![0.0; slots * 10],
+            reward: vec![0.0; slots],
+            terminated: vec![true; slots],
+            truncated: vec![false; slots],
+            active: vec![true; slots],
+            episode_start: vec![false; slots],
+            arena_done: vec![true; 2],
+        };
+        let out = shared.outputs(&mut flags);
+        out.obs.fill(1.5);
+        out.reward.fill(2.5);
+        shared.finish(&flags);
+        assert_eq!(file.metadata().expect("stat").len(), response.size_bytes);
     }
 }
