@@ -143,3 +143,50 @@ async fn a_client_that_vanishes_mid_stream_frees_the_session() {
         "the dead stream's last step may or may not have run: {i}"
     );
 }
+
+#[tokio::test]
+async fn a_call_whose_deadline_passed_in_the_queue_is_dropped_not_run() {
+    // One step thread and no rounds: a heavy step holds the pool while the light call waits.
+    let mut h = start(&["--threads", "1", "--step-quantum-us", "0"]).await;
+    let (heavy, heavy_spec) = session(&mut h.client, create("city-3d", 48, 1)).await;
+    let (light, light_spec) = session(&mut h.client, create("paper-crossing", 1, 2)).await;
+    h.client.reset(reset_all(&heavy)).await.expect("reset");
+    h.client.reset(reset_all(&light)).await.expect("reset");
+    let n = |s: &uav_env_proto::v1::EnvSpec| (s.num_arenas * s.uavs_per_arena * s.act_dim) as usize;
+    // How long one heavy step takes here, so the light call's deadline falls inside the next.
+    let t = std::time::Instant::now();
+    h.client
+        .step(step_req(&heavy, &heavy_spec, &actions(n(&heavy_spec), 0)))
+        .await
+        .expect("heavy step");
+    let heavy_step = t.elapsed();
+    assert!(
+        heavy_step > Duration::from_millis(20),
+        "heavy step took {heavy_step:?}"
+    );
+
+    let mut pool_holder = h.client.clone();
+    let req = step_req(&heavy, &heavy_spec, &actions(n(&heavy_spec), 1));
+    let holder = tokio::spawn(async move { pool_holder.step(req).await });
+    tokio::time::sleep(heavy_step / 4).await;
+    let mut late = tonic::Request::new(step_req(&light, &light_spec, &actions(n(&light_spec), 0)));
+    late.set_timeout(heavy_step / 8);
+    let e = h.client.clone().step(late).await.expect_err("deadline");
+    // tonic's server answers a passed deadline itself, as CANCELLED ("Timeout expired").
+    assert!(
+        matches!(
+            e.code(),
+            tonic::Code::DeadlineExceeded | tonic::Code::Cancelled
+        ),
+        "{e:?}"
+    );
+    holder.await.expect("join").expect("heavy step");
+    // The light session was not stepped by the call it gave up on: its next step is its first.
+    let r = h
+        .client
+        .step(step_req(&light, &light_spec, &actions(n(&light_spec), 1)))
+        .await
+        .expect("light step")
+        .into_inner();
+    assert_eq!(r.step_index, 1, "the expired call was run anyway");
+}

@@ -28,6 +28,9 @@ pub struct ServerConfig {
     pub session_idle_timeout: Duration,
     /// Threads of the rayon pool that steps arenas (0: one per core).
     pub threads: usize,
+    /// Wall time of one round of a long step: between two rounds the pool runs other
+    /// sessions' waiting calls (see `pacing`). Zero steps each call in one go.
+    pub step_quantum: Duration,
     /// After shutdown begins, how long in-flight calls and open streams may take to end;
     /// whatever is still open then (a health `Watch` or reflection stream without a deadline)
     /// is closed, so a drain always ends.
@@ -51,6 +54,7 @@ impl Default for ServerConfig {
             max_session_bytes: 2 << 30,
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
+            step_quantum: Duration::from_micros(500),
             shutdown_grace: Duration::from_secs(5),
             tls: None,
             auth: None,

@@ -5,8 +5,10 @@
 //! - [`config`]: [`ServerConfig`], the limits and the thread count.
 //! - [`registry`]: [`SessionRegistry`], the open sessions, each behind its own lock.
 //! - [`session`]: one session's batch and buffers; the synchronous Reset and Step.
+//! - [`pacing`]: long steps cut into rounds so that sessions share the step pool fairly.
 //! - [`service`]: the RPC handlers; short, they validate and delegate.
 //! - [`convert`]: the only module that knows both the sim's and the wire's types.
+//! - [`deadline`]: a call's `grpc-timeout`, so the pool drops work its client gave up on.
 //! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
 //! - [`robustness`]: arbitrary-request driver shared by the fuzzer and the proptest suite.
 //! - [`metrics`]: Prometheus metrics, the RPC-counting tower layer and the `/metrics` endpoint.
@@ -23,10 +25,12 @@ pub mod agents;
 pub mod auth;
 pub mod config;
 pub mod convert;
+pub mod deadline;
 pub mod doorbell;
 pub mod error;
 pub mod memory;
 pub mod metrics;
+pub mod pacing;
 pub mod probe;
 pub mod registry;
 pub mod robustness;

@@ -56,6 +56,10 @@ struct ServeArgs {
     /// Threads that step arenas (0: one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Microseconds of one round of a long step; between rounds the step threads serve other
+    /// sessions' waiting calls, so a heavy session cannot starve a light one (0: no rounds).
+    #[arg(long, default_value_t = ServerConfig::default().step_quantum.as_micros() as u64)]
+    step_quantum_us: u64,
     /// Seconds that in-flight calls and open streams get to end after SIGTERM; connections
     /// still open then (e.g. a health Watch without a deadline) are closed.
     #[arg(long, default_value_t = ServerConfig::default().shutdown_grace.as_secs_f64())]
@@ -181,6 +185,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         max_arenas_per_session: args.max_arenas_per_session,
         session_idle_timeout: Duration::from_secs(args.session_idle_timeout.max(1)),
         threads: args.threads,
+        step_quantum: Duration::from_micros(args.step_quantum_us),
         shutdown_grace: grace(args.shutdown_grace)?,
         max_message_bytes: args.max_message_bytes,
         tls,

@@ -17,6 +17,7 @@ use uav_sim::scenario;
 use crate::agents::{self, Kind, Outcome, ReadyRound, slice_uav};
 use crate::config::ServerConfig;
 use crate::convert;
+use crate::deadline::{self, Deadline};
 use crate::error::ServiceError;
 use crate::metrics::Metrics;
 use crate::registry::{Entry, SessionRegistry};
@@ -73,19 +74,36 @@ impl UavEnvService {
         entry: &Entry,
         f: impl FnOnce(&mut SessionState) -> Result<R> + Send + 'static,
     ) -> Result<R> {
+        self.on_entry_by(entry, None, f).await
+    }
+
+    /// As [`Self::on_entry`], dropped with DEADLINE_EXCEEDED instead of run if `deadline` has
+    /// passed by the time the session and a pool thread are free.
+    async fn on_entry_by<R: Send + 'static>(
+        &self,
+        entry: &Entry,
+        deadline: Option<Deadline>,
+        f: impl FnOnce(&mut SessionState) -> Result<R> + Send + 'static,
+    ) -> Result<R> {
         let mut state = Arc::clone(&entry.state).lock_owned().await;
-        let r = self.on_pool(move || f(&mut state)).await;
+        let r = self.on_pool(deadline, move || f(&mut state)).await;
         entry.info.touch();
         r
     }
 
-    /// Runs `f` on the rayon pool and awaits its result without blocking the reactor.
+    /// Runs `f` on the rayon pool and awaits its result without blocking the reactor; it is
+    /// dropped with DEADLINE_EXCEEDED if `deadline` has passed when a pool thread takes it.
     async fn on_pool<R: Send + 'static>(
         &self,
+        deadline: Option<Deadline>,
         f: impl FnOnce() -> Result<R> + Send + 'static,
     ) -> Result<R> {
         let (tx, rx) = oneshot::channel();
         self.pool.spawn(move || {
+            if let Err(e) = deadline::check(deadline) {
+                let _ = tx.send(Err(e));
+                return;
+            }
             // The sim never panics on validated input; if it ever does, the client gets
             // INTERNAL and the server keeps serving everyone else.
             let r = std::panic::catch_unwind(AssertUnwindSafe(f))
@@ -96,9 +114,13 @@ impl UavEnvService {
             .map_err(|_| ServiceError::Internal("the step pool dropped a call".into()))?
     }
 
-    /// One Step, as the Step RPC and StepStream run it.
-    async fn step(&self, req: pb::StepRequest) -> Result<pb::StepResponse> {
-        self.step_with(&req.session_id, move |s| {
+    /// One Step, as the Step RPC (with its deadline) and StepStream run it.
+    async fn step(
+        &self,
+        req: pb::StepRequest,
+        deadline: Option<Deadline>,
+    ) -> Result<pb::StepResponse> {
+        self.step_with(&req.session_id, deadline, move |s| {
             s.step(req.actions.as_ref(), req.shared_memory)
         })
         .await
@@ -142,12 +164,13 @@ impl UavEnvService {
     async fn step_with(
         &self,
         id: &str,
+        deadline: Option<Deadline>,
         f: impl FnOnce(&mut SessionState) -> Result<pb::StepResponse> + Send + 'static,
     ) -> Result<pb::StepResponse> {
         let started = std::time::Instant::now();
         let entry = self.registry.get(id)?;
         refuse_if_attached(&entry)?;
-        let r = self.on_entry(&entry, f).await?;
+        let r = self.on_entry_by(&entry, deadline, f).await?;
         count_step(&self.metrics, &entry, started);
         Ok(r)
     }
@@ -305,13 +328,16 @@ impl UavEnv for UavEnvService {
         &self,
         req: Request<pb::CreateSessionRequest>,
     ) -> std::result::Result<Response<pb::CreateSessionResponse>, Status> {
+        let deadline = deadline::of(&req);
         let req = req.into_inner();
         // Building arenas allocates and validates: CPU work, so it runs on the step pool. Keeping
         // every session allocation on those few threads (not tokio's many blocking threads)
         // also lets the allocator reuse the memory of closed sessions.
         let barrier = agents::Barrier::from_request(req.agent_barrier.as_ref())?;
         let config = Arc::clone(&self.config);
-        let (state, spec, preset) = self.on_pool(move || session::create(&config, &req)).await?;
+        let (state, spec, preset) = self
+            .on_pool(deadline, move || session::create(&config, &req))
+            .await?;
         let id = session::new_session_id()?;
         let mut info = session::new_info(id.clone(), preset, spec.clone());
         info.barrier = barrier;
@@ -337,10 +363,13 @@ impl UavEnv for UavEnvService {
         &self,
         req: Request<pb::ResetRequest>,
     ) -> std::result::Result<Response<pb::ResetResponse>, Status> {
+        let deadline = deadline::of(&req);
         let req = req.into_inner();
         let entry = self.registry.get(&req.session_id)?;
         refuse_if_attached(&entry)?;
-        let r = self.on_entry(&entry, move |s| s.reset(&req)).await?;
+        let r = self
+            .on_entry_by(&entry, deadline, move |s| s.reset(&req))
+            .await?;
         Ok(Response::new(r))
     }
 
@@ -348,8 +377,9 @@ impl UavEnv for UavEnvService {
         &self,
         req: Request<pb::StepRequest>,
     ) -> std::result::Result<Response<pb::StepResponse>, Status> {
+        let deadline = deadline::of(&req);
         Ok(Response::new(
-            UavEnvService::step(self, req.into_inner()).await?,
+            UavEnvService::step(self, req.into_inner(), deadline).await?,
         ))
     }
 
@@ -373,7 +403,7 @@ impl UavEnv for UavEnvService {
                     }
                 };
                 let reply = match next {
-                    Ok(Some(msg)) => this.step(msg).await.map_err(Status::from),
+                    Ok(Some(msg)) => this.step(msg, None).await.map_err(Status::from),
                     // The client closed its side, or the connection broke: free the stream.
                     Ok(None) | Err(_) => return,
                 };

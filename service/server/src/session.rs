@@ -79,6 +79,8 @@ pub struct SessionState {
     /// Dropping it ends the doorbell task of the current file (when the file is replaced or the
     /// session goes).
     doorbell_stop: Option<tokio::sync::oneshot::Sender<()>>,
+    /// Wall time of one round of a step ([`crate::pacing::Pacer`]).
+    quantum: std::time::Duration,
 }
 
 fn tensor_err(field: &str) -> impl Fn(uav_env_proto::TensorError) -> ServiceError + '_ {
@@ -99,7 +101,15 @@ impl SessionState {
             step_index: 0,
             shared: None,
             doorbell_stop: None,
+            quantum: std::time::Duration::ZERO,
         })
+    }
+
+    /// The same state, stepping in rounds of about `quantum` that let other sessions' calls
+    /// in between (see [`crate::pacing`]); zero steps in one round.
+    #[must_use]
+    pub fn paced(self, quantum: std::time::Duration) -> Self {
+        Self { quantum, ..self }
     }
 
     /// The batch.
@@ -225,8 +235,11 @@ impl SessionState {
         // The client has mapped the file by now: its name is no longer needed.
         shared.forget_name();
         shared.read_actions(&mut self.actions);
+        let mut pacer = crate::pacing::Pacer::new(self.quantum);
         self.batch
-            .step(&self.actions, shared.outputs(&mut self.out))?;
+            .step_in_rounds(&self.actions, shared.outputs(&mut self.out), |done| {
+                pacer.next_round(done)
+            })?;
         shared.finish(&self.out);
         let episode_ends = self.finish_step()?;
         Ok(pb::StepResponse {
@@ -296,7 +309,11 @@ impl SessionState {
     /// Steps the batch with `self.actions` into the session's own buffers and answers with
     /// them as tensors.
     fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
-        self.batch.step(&self.actions, self.out.outputs())?;
+        let mut pacer = crate::pacing::Pacer::new(self.quantum);
+        self.batch
+            .step_in_rounds(&self.actions, self.out.outputs(), |done| {
+                pacer.next_round(done)
+            })?;
         let episode_ends = self.finish_step()?;
         let (a, u) = self.dims();
         let od = self.batch.template().obs_dim() as u64;
@@ -434,7 +451,8 @@ pub fn create(
             done_mode,
             autoreset,
         },
-    )?;
+    )?
+    .paced(c.step_quantum);
     let t = state.batch().template();
     let spec = crate::convert::env_spec(t, arenas, req.seed, preset);
     Ok((state, spec, preset.to_string()))

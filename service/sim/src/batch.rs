@@ -228,6 +228,20 @@ impl ArenaBatch {
     /// Steps every arena with `actions` (`[A, U, act_dim]`, finite). Checks everything before
     /// changing anything: on error the batch is as it was.
     pub fn step(&mut self, actions: &[f32], out: StepOutputs<'_>) -> Result<(), StepError> {
+        self.step_in_rounds(actions, out, |_| usize::MAX)
+    }
+
+    /// As [`ArenaBatch::step`], with the arenas stepped in consecutive rounds (each one in
+    /// parallel): before each round `round(done)` says how many arenas it takes (at least one),
+    /// given the number already stepped. The caller can pace a long step with it, and do other
+    /// work between two rounds; the outputs are the same bytes whatever the rounds (arenas are
+    /// independent).
+    pub fn step_in_rounds(
+        &mut self,
+        actions: &[f32],
+        out: StepOutputs<'_>,
+        mut round: impl FnMut(usize) -> usize,
+    ) -> Result<(), StepError> {
         let (a, u, od, ad) = (
             self.arenas.len(),
             self.t.uavs(),
@@ -265,33 +279,49 @@ impl ArenaBatch {
                 Readiness::Ended => return Err(StepError::EpisodeEnded { arena: i }),
             }
         }
-        (
-            self.arenas.par_iter_mut(),
-            actions.par_chunks(u * ad),
-            out.obs.par_chunks_mut(u * od),
-            out.reward.par_chunks_mut(u),
-            out.terminated.par_chunks_mut(u),
-            out.truncated.par_chunks_mut(u),
-            out.active.par_chunks_mut(u),
-            out.episode_start.par_chunks_mut(u),
-            out.arena_done.par_iter_mut(),
-        )
-            .into_par_iter()
-            .for_each(
-                |(arena, act, obs, reward, terminated, truncated, active, episode_start, done)| {
-                    *done = arena.step(
+        let mut done = 0;
+        while done < a {
+            let (from, to) = (done, done + round(done).clamp(1, a - done));
+            let slots = from * u..to * u;
+            (
+                self.arenas[from..to].par_iter_mut(),
+                actions[from * u * ad..to * u * ad].par_chunks(u * ad),
+                out.obs[from * u * od..to * u * od].par_chunks_mut(u * od),
+                out.reward[slots.clone()].par_chunks_mut(u),
+                out.terminated[slots.clone()].par_chunks_mut(u),
+                out.truncated[slots.clone()].par_chunks_mut(u),
+                out.active[slots.clone()].par_chunks_mut(u),
+                out.episode_start[slots].par_chunks_mut(u),
+                out.arena_done[from..to].par_iter_mut(),
+            )
+                .into_par_iter()
+                .for_each(
+                    |(
+                        arena,
                         act,
-                        ArenaOutput {
-                            obs,
-                            reward,
-                            terminated,
-                            truncated,
-                            active,
-                            episode_start,
-                        },
-                    );
-                },
-            );
+                        obs,
+                        reward,
+                        terminated,
+                        truncated,
+                        active,
+                        episode_start,
+                        done,
+                    )| {
+                        *done = arena.step(
+                            act,
+                            ArenaOutput {
+                                obs,
+                                reward,
+                                terminated,
+                                truncated,
+                                active,
+                                episode_start,
+                            },
+                        );
+                    },
+                );
+            done = to;
+        }
         Ok(())
     }
 }

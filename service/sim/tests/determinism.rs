@@ -6,6 +6,18 @@ use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, sc
 
 /// Runs `steps` random steps and returns every output as bytes.
 fn run(preset: &str, threads: usize, seed: u64, steps: usize, done_mode: DoneMode) -> Vec<u8> {
+    run_in_rounds(preset, threads, seed, steps, done_mode, &[])
+}
+
+/// As `run`, with every step in rounds of `rounds` arenas in turn (none: one `step` call).
+fn run_in_rounds(
+    preset: &str,
+    threads: usize,
+    seed: u64,
+    steps: usize,
+    done_mode: DoneMode,
+    rounds: &[usize],
+) -> Vec<u8> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -36,7 +48,16 @@ fn run(preset: &str, threads: usize, seed: u64, steps: usize, done_mode: DoneMod
             actions
                 .iter_mut()
                 .for_each(|a| *a = rng.random_range(-1.5..1.5));
-            batch.step(&actions, out.outputs()).expect("step");
+            if rounds.is_empty() {
+                batch.step(&actions, out.outputs()).expect("step");
+            } else {
+                let mut next = rounds.iter().cycle();
+                batch
+                    .step_in_rounds(&actions, out.outputs(), |_| {
+                        next.next().copied().unwrap_or(1)
+                    })
+                    .expect("step in rounds");
+            }
             bytes.extend(out.obs.iter().flat_map(|x| x.to_le_bytes()));
             bytes.extend(out.reward.iter().flat_map(|x| x.to_le_bytes()));
             for flags in [
@@ -69,6 +90,21 @@ fn one_and_many_threads_give_identical_bytes() {
             assert!(
                 one == two && two == four,
                 "{preset} {mode:?}: outputs differ across thread counts"
+            );
+        }
+    }
+}
+
+#[test]
+fn stepping_in_rounds_gives_the_bytes_of_one_step() {
+    for preset in ["paper-crossing", "dynamic", "city-3d"] {
+        let whole = run(preset, 2, 5, 60, DoneMode::Wait);
+        // Rounds of one arena, of uneven sizes, a zero (taken as one), and over the end.
+        for rounds in [&[1][..], &[5, 0, 2], &[3, 100]] {
+            let split = run_in_rounds(preset, 2, 5, 60, DoneMode::Wait, rounds);
+            assert!(
+                split == whole,
+                "{preset}: rounds {rounds:?} change the outputs"
             );
         }
     }
