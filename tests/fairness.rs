@@ -1,0 +1,142 @@
+//! Fair stepping: a light session's latency stays close to its idle value while a heavy
+//! session keeps the step pool busy. Its own test binary, so no other test shares the machine
+//! while it measures; idle and loaded windows alternate, so drift hits both alike.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use uav_env_contract_tests::*;
+use uav_env_proto::v1 as pb;
+
+/// The heavy neighbour: steps a large session back to back, on a thread and runtime of its
+/// own (as another process would), while `run` is set; `idle` is set while it is paused.
+struct Heavy {
+    run: Arc<AtomicBool>,
+    idle: Arc<AtomicBool>,
+    quit: Arc<AtomicBool>,
+    steps: Arc<AtomicU64>,
+    nanos: Arc<AtomicU64>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Heavy {
+    fn start(addr: String, req: pb::CreateSessionRequest) -> Self {
+        let run = Arc::new(AtomicBool::new(false));
+        let idle = Arc::new(AtomicBool::new(true));
+        let quit = Arc::new(AtomicBool::new(false));
+        let steps = Arc::new(AtomicU64::new(0));
+        let nanos = Arc::new(AtomicU64::new(0));
+        let (r, i, q, s, n) = (
+            Arc::clone(&run),
+            Arc::clone(&idle),
+            Arc::clone(&quit),
+            Arc::clone(&steps),
+            Arc::clone(&nanos),
+        );
+        let thread = std::thread::spawn(move || {
+            let runtime = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime");
+            runtime.block_on(async move {
+                let mut client = connect(&addr).await;
+                let (id, spec) = session(&mut client, req).await;
+                client.reset(reset_all(&id)).await.expect("reset");
+                let len = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
+                let actions = vec![0.2; len];
+                while !q.load(Ordering::Relaxed) {
+                    if !r.load(Ordering::Relaxed) {
+                        i.store(true, Ordering::Relaxed);
+                        tokio::time::sleep(Duration::from_millis(1)).await;
+                        continue;
+                    }
+                    i.store(false, Ordering::Relaxed);
+                    let t = Instant::now();
+                    client
+                        .step(step_req(&id, &spec, &actions))
+                        .await
+                        .expect("heavy step");
+                    n.fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                    s.fetch_add(1, Ordering::Relaxed);
+                }
+            });
+        });
+        Self {
+            run,
+            idle,
+            quit,
+            steps,
+            nanos,
+            thread,
+        }
+    }
+
+    async fn set_running(&self, on: bool) {
+        self.run.store(on, Ordering::Relaxed);
+        if on {
+            let s = self.steps.load(Ordering::Relaxed);
+            while self.steps.load(Ordering::Relaxed) == s {
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        } else {
+            while !self.idle.load(Ordering::Relaxed) {
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
+    }
+}
+
+fn p99(mut took: Vec<Duration>) -> Duration {
+    took.sort_unstable();
+    took[(took.len() - 1) * 99 / 100]
+}
+
+#[tokio::test]
+async fn a_light_session_keeps_its_latency_beside_a_heavy_one() {
+    // One step thread: the heavy session alone would keep it busy all the time.
+    let mut h = start(&["--threads", "1"]).await;
+    let heavy = Heavy::start(h.server.addr().to_owned(), create("city-3d", 64, 1));
+    let (id, spec) = session(&mut h.client, create("paper-crossing", 1, 2)).await;
+    h.client.reset(reset_all(&id)).await.expect("reset");
+    let actions = vec![0.0; (spec.uavs_per_arena * spec.act_dim) as usize];
+    let (mut idle, mut loaded) = (Vec::new(), Vec::new());
+    for _cycle in 0..4 {
+        for on in [false, true] {
+            heavy.set_running(on).await;
+            let samples = if on { &mut loaded } else { &mut idle };
+            let end = Instant::now() + Duration::from_millis(750);
+            while Instant::now() < end {
+                let t = Instant::now();
+                h.client
+                    .step(step_req(&id, &spec, &actions))
+                    .await
+                    .expect("light step");
+                samples.push(t.elapsed());
+            }
+        }
+    }
+    heavy.set_running(false).await;
+    heavy.quit.store(true, Ordering::Relaxed);
+    let (steps, nanos) = (
+        heavy.steps.load(Ordering::Relaxed),
+        heavy.nanos.load(Ordering::Relaxed),
+    );
+    heavy.thread.join().expect("heavy thread");
+    let heavy_step = Duration::from_nanos(nanos / steps.max(1));
+    let (idle_n, loaded_n) = (idle.len(), loaded.len());
+    let (idle, loaded) = (p99(idle), p99(loaded));
+    eprintln!(
+        "light p99: {idle:?} alone ({idle_n} steps), {loaded:?} beside the heavy session \
+         ({loaded_n} steps; {steps} heavy steps of {heavy_step:?})"
+    );
+    // The neighbour really held the pool: its steps are much longer than the light p99.
+    assert!(
+        heavy_step > idle * 10,
+        "heavy step {heavy_step:?} vs light p99 {idle:?}: not a heavy neighbour"
+    );
+    assert!(
+        loaded <= idle * 2,
+        "light p99 {loaded:?} beside a heavy session, {idle:?} alone: more than 2x"
+    );
+}
