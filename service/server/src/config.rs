@@ -9,7 +9,8 @@ use crate::tls::TlsSettings;
 /// What a server allows and uses.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ServerConfig {
-    /// Open sessions at most.
+    /// Open sessions at most. `usize::MAX` is no limit (the binary's `--max-sessions 0`), and
+    /// so for the other limits that `ServerLimits` reports.
     pub max_sessions: usize,
     /// Arenas per session at most.
     pub max_arenas_per_session: usize,
@@ -32,6 +33,14 @@ pub struct ServerConfig {
     /// whatever is still open then (a health `Watch` or reflection stream without a deadline)
     /// is closed, so a drain always ends.
     pub shutdown_grace: Duration,
+    /// Connections open at once on the gRPC port, at most; more wait in the listen backlog.
+    pub max_connections: usize,
+    /// Time a new connection gets for its TLS handshake and (plaintext) its HTTP/2 preface
+    /// before it is closed.
+    pub handshake_timeout: Duration,
+    /// HTTP/2 keepalive ping interval and TCP keepalive idle time: a peer that stops answering
+    /// pings for `min(interval, 20 s)` is disconnected.
+    pub keepalive_interval: Duration,
     /// TLS on the gRPC port; `None` serves plaintext.
     pub tls: Option<TlsSettings>,
     /// Bearer tokens the API and reflection require; `None` lets every call in. Health is
@@ -52,6 +61,9 @@ impl Default for ServerConfig {
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
             shutdown_grace: Duration::from_secs(5),
+            max_connections: 1024,
+            handshake_timeout: Duration::from_secs(5),
+            keepalive_interval: Duration::from_secs(60),
             tls: None,
             auth: None,
         }

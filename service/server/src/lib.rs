@@ -10,8 +10,10 @@
 //! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
 //! - [`robustness`]: arbitrary-request driver shared by the fuzzer and the proptest suite.
 //! - [`metrics`]: Prometheus metrics, the RPC-counting tower layer and the `/metrics` endpoint.
+//! - [`connections`]: admission on the gRPC port (connection limit, handshake timeout).
 //! - [`auth`]: bearer tokens and the interceptor that checks them.
 //! - [`tls`]: rustls settings of the gRPC port (and mutual TLS).
+//! - [`redact`]: bounded echoes of client input in messages; redacted session ids in logs.
 //! - [`probe`]: the health probe behind `uav-env-server probe`.
 //!
 //! [`run`] serves on a listener the caller bound, until `shutdown` completes: the binary and the
@@ -22,12 +24,14 @@
 pub mod agents;
 pub mod auth;
 pub mod config;
+pub mod connections;
 pub mod convert;
 pub mod doorbell;
 pub mod error;
 pub mod memory;
 pub mod metrics;
 pub mod probe;
+pub mod redact;
 pub mod registry;
 pub mod robustness;
 pub mod service;
@@ -42,7 +46,6 @@ use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Server;
-use tonic::transport::server::TcpIncoming;
 use uav_env_proto::v1::uav_env_server::UavEnvServer;
 
 pub use auth::AuthTokens;
@@ -95,7 +98,7 @@ pub async fn serve(
     let mut builder = Server::builder();
     if let Some(tls) = &config.tls {
         builder = builder
-            .tls_config(tls.server_config())
+            .tls_config(tls.server_config().timeout(config.handshake_timeout))
             .map_err(RunError::Tls)?;
     }
     let pool = Arc::new(
@@ -152,7 +155,15 @@ pub async fn serve(
     let api = InterceptedService::new(api, auth.clone());
     let reflection = InterceptedService::new(reflection, auth.clone());
     let reflection_v1alpha = InterceptedService::new(reflection_v1alpha, auth);
-    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let incoming = connections::incoming(
+        listener,
+        connections::Admission {
+            max_connections: config.max_connections,
+            // Over TLS the handshake timeout is tonic's; after it the bytes are ciphertext.
+            preface_timeout: config.tls.is_none().then_some(config.handshake_timeout),
+            tcp_keepalive: Some(config.keepalive_interval),
+        },
+    );
     // Fires when the drain begins; the grace period counts from then.
     let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
     let signal = async move {
@@ -176,7 +187,13 @@ pub async fn serve(
     // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
     // Clients may send frames of up to 1 MiB (the Rust client accepts as much, so it gets a
     // batched response in one DATA frame and one write).
+    // Keepalive pings reap peers that vanished without closing (a pulled cable, a frozen VM).
+    let ping_timeout = config
+        .keepalive_interval
+        .min(std::time::Duration::from_secs(20));
     let served = builder
+        .http2_keepalive_interval(Some(config.keepalive_interval))
+        .http2_keepalive_timeout(Some(ping_timeout))
         .initial_stream_window_size(Some(8 << 20))
         .initial_connection_window_size(Some(16 << 20))
         .max_frame_size(Some(1 << 20))

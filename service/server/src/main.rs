@@ -44,10 +44,10 @@ struct ServeArgs {
     /// Port to bind; 0 picks a free one (read it from the first stdout line).
     #[arg(long, default_value_t = 50051)]
     port: u16,
-    /// Open sessions at most.
+    /// Open sessions at most (0: no limit).
     #[arg(long, default_value_t = ServerConfig::default().max_sessions)]
     max_sessions: usize,
-    /// Arenas per session at most.
+    /// Arenas per session at most (0: no limit).
     #[arg(long, default_value_t = ServerConfig::default().max_arenas_per_session)]
     max_arenas_per_session: usize,
     /// Seconds after which an unused session is closed.
@@ -60,9 +60,22 @@ struct ServeArgs {
     /// still open then (e.g. a health Watch without a deadline) are closed.
     #[arg(long, default_value_t = ServerConfig::default().shutdown_grace.as_secs_f64())]
     shutdown_grace: f64,
-    /// Largest request or response message in bytes.
+    /// Largest request or response message in bytes (0: no limit).
     #[arg(long, default_value_t = ServerConfig::default().max_message_bytes)]
     max_message_bytes: usize,
+    /// Connections open at once at most; more wait in the listen backlog until one closes.
+    /// Default: 1024, or less where the open-files limit (raised to its hard limit at start)
+    /// leaves less room after 256 descriptors kept for sessions.
+    #[arg(long)]
+    max_connections: Option<usize>,
+    /// Seconds a new connection gets for its TLS handshake and HTTP/2 preface; a socket that
+    /// sends nothing in that time is closed.
+    #[arg(long, default_value_t = ServerConfig::default().handshake_timeout.as_secs_f64())]
+    handshake_timeout: f64,
+    /// Seconds between HTTP/2 keepalive pings (and the TCP keepalive idle time): a peer that
+    /// answers no ping for min(this, 20) seconds is disconnected.
+    #[arg(long, default_value_t = ServerConfig::default().keepalive_interval.as_secs_f64())]
+    keepalive_interval: f64,
     /// Serve Prometheus metrics at http://<metrics-host>:<port>/metrics (0 picks a free port,
     /// announced as "metrics" on the first stdout line). Off unless given.
     #[arg(long)]
@@ -177,12 +190,25 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         .map(AuthTokens::from_file)
         .transpose()?;
     let config = ServerConfig {
-        max_sessions: args.max_sessions,
-        max_arenas_per_session: args.max_arenas_per_session,
+        max_sessions: no_limit_if_zero(args.max_sessions),
+        max_arenas_per_session: no_limit_if_zero(args.max_arenas_per_session),
         session_idle_timeout: Duration::from_secs(args.session_idle_timeout.max(1)),
         threads: args.threads,
-        shutdown_grace: grace(args.shutdown_grace)?,
-        max_message_bytes: args.max_message_bytes,
+        shutdown_grace: seconds("--shutdown-grace", args.shutdown_grace, 0.0, 86_400.0)?,
+        max_message_bytes: no_limit_if_zero(args.max_message_bytes),
+        max_connections: max_connections(args.max_connections)?,
+        handshake_timeout: seconds(
+            "--handshake-timeout",
+            args.handshake_timeout,
+            0.001,
+            3_600.0,
+        )?,
+        keepalive_interval: seconds(
+            "--keepalive-interval",
+            args.keepalive_interval,
+            0.01,
+            86_400.0,
+        )?,
         tls,
         auth,
         ..ServerConfig::default()
@@ -226,6 +252,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         tls = config.tls.is_some(),
         mutual_tls = config.tls.as_ref().is_some_and(TlsSettings::is_mutual),
         auth = config.auth.is_some(),
+        max_connections = config.max_connections,
         "serving uav_env.v1"
     );
     let shutdown = shutdown_signal(args.exit_on_stdin_eof);
@@ -233,12 +260,38 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `--shutdown-grace` as a duration: finite, from 0 to a day.
-fn grace(seconds: f64) -> anyhow::Result<Duration> {
-    if !(seconds.is_finite() && (0.0..=86_400.0).contains(&seconds)) {
-        anyhow::bail!("--shutdown-grace must be a number of seconds from 0 to 86400");
+/// A flag's seconds as a duration, checked to be finite and in `[min, max]`.
+fn seconds(flag: &str, value: f64, min: f64, max: f64) -> anyhow::Result<Duration> {
+    if !(value.is_finite() && (min..=max).contains(&value)) {
+        anyhow::bail!("{flag} must be a number of seconds from {min} to {max}, got {value}");
     }
-    Ok(Duration::from_secs_f64(seconds))
+    Ok(Duration::from_secs_f64(value))
+}
+
+/// A limit flag's value: 0 means no limit (as `ServerLimits` reports it).
+fn no_limit_if_zero(value: usize) -> usize {
+    if value == 0 { usize::MAX } else { value }
+}
+
+/// `--max-connections`, checked against the open-files limit (raised to the hard limit first),
+/// or the default that limit allows.
+fn max_connections(flag: Option<usize>) -> anyhow::Result<usize> {
+    use uav_env_server::connections;
+    let open_files = connections::raise_open_files_limit();
+    let capacity = open_files.map_or(usize::MAX, connections::connection_capacity);
+    let default = ServerConfig::default().max_connections;
+    match flag {
+        None => Ok(default.min(capacity)),
+        Some(0) => anyhow::bail!("--max-connections must be at least 1"),
+        Some(n) if n > capacity => anyhow::bail!(
+            "--max-connections {n} exceeds what the open-files limit allows: RLIMIT_NOFILE is {}, \
+             of which {} are kept for sessions and logs, so at most {capacity}; raise `ulimit -n` \
+             or lower --max-connections",
+            open_files.unwrap_or(0),
+            open_files.unwrap_or(0).saturating_sub(capacity as u64),
+        ),
+        Some(n) => Ok(n),
+    }
 }
 
 async fn run_probe(args: ProbeArgs) -> anyhow::Result<ExitCode> {
