@@ -11,6 +11,7 @@ use uav_env_client::{
     Client, ClientError, ClientOptions, LocalServer, LocalServerOptions, SessionOptions,
 };
 use uav_env_contract_tests::*;
+use uav_env_proto::v1 as pb;
 
 /// A temporary directory removed on drop.
 struct TempDir(PathBuf);
@@ -329,4 +330,62 @@ fn bad_security_flags_fail_the_start() {
     let out = run(&["--auth-token-file", &empty_arg]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no token"));
+}
+
+#[tokio::test]
+async fn full_session_ids_never_reach_the_log() {
+    let log = std::env::temp_dir().join(format!("uav-env-log-{}.txt", std::process::id()));
+    let file = std::fs::File::create(&log).expect("log file");
+    let mut child = std::process::Command::new(server_binary())
+        .args(["--port", "0", "--host", "127.0.0.1"])
+        .env("RUST_LOG", "debug")
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(file)
+        .spawn()
+        .expect("spawn");
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().expect("stdout")),
+        &mut line,
+    )
+    .expect("announcement");
+    let v: serde_json::Value = serde_json::from_str(&line).expect("json");
+    let addr = v["listening"].as_str().expect("listening").to_string();
+    let mut client = connect(&addr).await;
+    let (id, spec) = session(&mut client, create("open", 2, 0)).await;
+    client.reset(reset_all(&id)).await.expect("reset");
+    let n = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
+    client
+        .step(step_req(&id, &spec, &vec![0.5; n]))
+        .await
+        .expect("step");
+    let attach = pb::AttachAgentRequest {
+        session_id: id.clone(),
+        uav: 0,
+    };
+    client.attach_agent(attach).await.expect("attach");
+    let close = pb::CloseSessionRequest {
+        session_id: id.clone(),
+    };
+    client.close_session(close.clone()).await.expect("close");
+    // A call on the closed session fails; its id must not be logged either.
+    let _ = client
+        .get_spec(pb::GetSpecRequest {
+            session_id: id.clone(),
+        })
+        .await;
+    let _ = child.kill();
+    let _ = child.wait();
+    let text = std::fs::read_to_string(&log).expect("read log");
+    let _ = std::fs::remove_file(&log);
+    assert!(
+        text.contains("session created"),
+        "no session log lines: {text}"
+    );
+    assert!(text.contains(&id[..8]), "the redacted id is logged");
+    assert!(
+        !text.contains(&id),
+        "the full session id {id} is in the log"
+    );
 }

@@ -102,6 +102,7 @@ impl From<ServiceError> for Status {
             tracing::error!(%detail, "internal error");
             return Status::internal("internal error; see the server log");
         }
-        Status::new(code, e.to_string())
+        // Client strings in the message (ids, keys, names) are echoed only as bounded prefixes.
+        Status::new(code, crate::redact::bounded(&e.to_string()))
     }
 }

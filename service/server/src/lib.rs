@@ -9,6 +9,7 @@
 //! - [`convert`]: the only module that knows both the sim's and the wire's types.
 //! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
 //! - [`robustness`]: arbitrary-request driver shared by the fuzzer and the proptest suite.
+//! - [`status_codes`]: RESOURCE_EXHAUSTED for oversize requests, as documented (tonic: OUT_OF_RANGE).
 //! - [`metrics`]: Prometheus metrics, the RPC-counting tower layer and the `/metrics` endpoint.
 //! - [`connections`]: admission on the gRPC port (connection limit, handshake timeout).
 //! - [`auth`]: bearer tokens and the interceptor that checks them.
@@ -37,6 +38,7 @@ pub mod robustness;
 pub mod service;
 pub mod session;
 pub mod shm;
+pub mod status_codes;
 pub mod tls;
 
 use std::future::Future;
@@ -198,6 +200,8 @@ pub async fn serve(
         .initial_connection_window_size(Some(16 << 20))
         .max_frame_size(Some(1 << 20))
         .layer(metrics::RpcMetricsLayer::new(Arc::clone(&metrics)))
+        // Inside the metrics layer, so that metrics count the documented codes.
+        .layer(status_codes::StatusCodesLayer)
         .add_service(health)
         .add_service(reflection)
         .add_service(reflection_v1alpha)

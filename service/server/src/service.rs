@@ -19,6 +19,7 @@ use crate::config::ServerConfig;
 use crate::convert;
 use crate::error::ServiceError;
 use crate::metrics::Metrics;
+use crate::redact;
 use crate::registry::{Entry, SessionRegistry};
 use crate::session::{self, SessionState};
 
@@ -218,6 +219,14 @@ impl UavEnvService {
     }
 }
 
+/// A limit as `ServerLimits` reports it: 0 for none (`usize::MAX`, or more than the field holds).
+fn wire_limit<T: TryFrom<usize> + Default>(limit: usize) -> T {
+    if limit == usize::MAX {
+        return T::default();
+    }
+    T::try_from(limit).unwrap_or_default()
+}
+
 /// Counts a completed step of `entry` (session statistics and metrics).
 fn count_step(metrics: &Metrics, entry: &Entry, started: std::time::Instant) {
     entry.info.steps.fetch_add(1, Ordering::Relaxed);
@@ -274,12 +283,12 @@ impl UavEnv for UavEnvService {
             protocol_version: uav_env_proto::PROTOCOL_VERSION.to_string(),
             protocol_minor: uav_env_proto::PROTOCOL_MINOR,
             limits: Some(pb::ServerLimits {
-                max_sessions: c.max_sessions as u32,
-                max_arenas_per_session: c.max_arenas_per_session as u32,
+                max_sessions: wire_limit(c.max_sessions),
+                max_arenas_per_session: wire_limit(c.max_arenas_per_session),
                 max_uavs_per_arena: c.max_uavs_per_arena as u32,
                 max_lidar_rays: c.max_lidar_rays as u32,
                 max_obstacles: c.max_obstacles as u32,
-                max_message_bytes: c.max_message_bytes as u64,
+                max_message_bytes: wire_limit(c.max_message_bytes),
                 session_idle_timeout_s: c.session_idle_timeout.as_secs(),
             }),
             capabilities: [
@@ -316,7 +325,7 @@ impl UavEnv for UavEnvService {
         let mut info = session::new_info(id.clone(), preset, spec.clone());
         info.barrier = barrier;
         self.registry.insert(info, state)?;
-        tracing::info!(session = %id, arenas = spec.num_arenas, uavs = spec.uavs_per_arena, "session created");
+        tracing::info!(session = %redact::session_id(&id), arenas = spec.num_arenas, uavs = spec.uavs_per_arena, "session created");
         Ok(Response::new(pb::CreateSessionResponse {
             session_id: id,
             spec: Some(spec),
@@ -374,8 +383,11 @@ impl UavEnv for UavEnvService {
                 };
                 let reply = match next {
                     Ok(Some(msg)) => this.step(msg).await.map_err(Status::from),
-                    // The client closed its side, or the connection broke: free the stream.
-                    Ok(None) | Err(_) => return,
+                    // The client closed its side: free the stream.
+                    Ok(None) => return,
+                    // A message that could not be read (too large, undecodable) ends the stream
+                    // with its status; a broken connection has nobody to tell.
+                    Err(status) => Err(crate::status_codes::documented(status)),
                 };
                 let failed = reply.is_err();
                 if tx.send(reply).await.is_err() || failed {
@@ -425,7 +437,7 @@ impl UavEnv for UavEnvService {
     ) -> std::result::Result<Response<pb::CloseSessionResponse>, Status> {
         let id = &req.get_ref().session_id;
         self.registry.close(id)?;
-        tracing::info!(session = %id, "session closed");
+        tracing::info!(session = %redact::session_id(id), "session closed");
         Ok(Response::new(pb::CloseSessionResponse {}))
     }
 
@@ -446,7 +458,7 @@ impl UavEnv for UavEnvService {
         let entry = self.registry.get(&req.session_id)?;
         let token = entry.agents.attach(req.uav, session::new_session_id()?)?;
         entry.info.touch();
-        tracing::info!(session = %entry.info.id, uav = req.uav, "learner attached");
+        tracing::info!(session = %redact::session_id(&entry.info.id), uav = req.uav, "learner attached");
         Ok(Response::new(pb::AttachAgentResponse {
             attachment_id: token,
             spec: Some(entry.info.spec.clone()),

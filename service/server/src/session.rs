@@ -135,14 +135,34 @@ impl SessionState {
             }
         };
         let mut seeds = Vec::with_capacity(req.seeds.len());
+        // Where each arena was first listed, to refuse duplicates in linear time.
+        let mut listed: Vec<Option<usize>> = if req.seeds.is_empty() {
+            Vec::new()
+        } else {
+            vec![None; a]
+        };
         for (k, s) in req.seeds.iter().enumerate() {
-            if s.arena as usize >= a {
+            let i = s.arena as usize;
+            if i >= a {
                 return Err(ServiceError::invalid(
                     format!("seeds[{k}].arena"),
                     format!("is {}, must be < num_arenas = {a}", s.arena),
                 ));
             }
-            seeds.push((s.arena as usize, s.seed));
+            if let Some(first) = listed[i] {
+                return Err(ServiceError::invalid(
+                    format!("seeds[{k}].arena"),
+                    format!("is {i} again (seeds[{first}]); each arena may be listed once"),
+                ));
+            }
+            listed[i] = Some(k);
+            if mask.is_some_and(|m| !m[i]) {
+                return Err(ServiceError::invalid(
+                    format!("seeds[{k}].arena"),
+                    format!("is {i}, but arena_mask[{i}] is false: only reset arenas take seeds"),
+                ));
+            }
+            seeds.push((i, s.seed));
         }
         self.batch
             .reset(mask, &seeds, &mut self.out.obs, &mut self.out.active)?;

@@ -22,6 +22,15 @@ pub const MAX_OBSTACLES: u32 = 1024;
 pub const MAX_HISTORY: u32 = 16;
 /// Largest number of neighbours in the cooperative observation segment.
 pub const MAX_NEIGHBORS: u32 = 16;
+/// Largest world box side, metres.
+pub const MAX_WORLD_SIZE: f64 = 10_000.0;
+/// Largest distance of any other kind (coordinates, ranges, radii, noise), metres: ten world
+/// boxes, so that every squared distance and sum stays far from overflow.
+pub const MAX_LENGTH: f64 = 100_000.0;
+/// Largest speed (UAVs, obstacles), m/s.
+pub const MAX_SPEED: f64 = 1_000.0;
+/// Largest acceleration bound, m/s².
+pub const MAX_ACCEL: f64 = 100_000.0;
 
 /// Everything that defines an arena. Serialized as JSON or TOML.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -418,6 +427,18 @@ impl Check {
             Err(ConfigError::new(path, format!("must be >= 0, got {v}")))
         }
     }
+    /// Finite and `|v| <= max` (a physical bound, so that no valid config overflows).
+    fn bounded(path: &str, v: f64, max: f64) -> Result<(), ConfigError> {
+        Self::finite(path, v)?;
+        if v.abs() <= max {
+            Ok(())
+        } else {
+            Err(ConfigError::new(
+                path,
+                format!("must be within ±{max}, got {v}"),
+            ))
+        }
+    }
     fn range(path: &str, v: [f64; 2], min: f64) -> Result<(), ConfigError> {
         Self::finite(&format!("{path}[0]"), v[0])?;
         Self::finite(&format!("{path}[1]"), v[1])?;
@@ -456,12 +477,7 @@ impl ScenarioConfig {
         let [sx, sy, sz] = self.world.size;
         for (i, s) in [sx, sy, sz].into_iter().enumerate() {
             Check::positive(&format!("world.size[{i}]"), s)?;
-            if s > 10_000.0 {
-                return Err(ConfigError::new(
-                    format!("world.size[{i}]"),
-                    format!("must be <= 10000 m, got {s}"),
-                ));
-            }
+            Check::bounded(&format!("world.size[{i}]"), s, MAX_WORLD_SIZE)?;
         }
         Check::positive("dt", self.dt)?;
         if self.dt > 10.0 {
@@ -475,9 +491,12 @@ impl ScenarioConfig {
         let u = &self.uav;
         Check::count("uav.count", u.count, 1, MAX_UAVS)?;
         Check::positive("uav.radius", u.radius)?;
+        Check::bounded("uav.radius", u.radius, MAX_LENGTH)?;
         Check::positive("uav.speed", u.speed)?;
+        Check::bounded("uav.speed", u.speed, MAX_SPEED)?;
         if let Some(a) = u.max_accel {
             Check::positive("uav.max_accel", a)?;
+            Check::bounded("uav.max_accel", a, MAX_ACCEL)?;
         }
         Check::range("uav.altitude", u.altitude, 0.0)?;
         let need = self.collision.d_limit.max(u.radius);
@@ -494,7 +513,9 @@ impl ScenarioConfig {
         }
 
         Check::non_negative("collision.d_limit", self.collision.d_limit)?;
+        Check::bounded("collision.d_limit", self.collision.d_limit, MAX_LENGTH)?;
         Check::positive("goal_radius", self.goal_radius)?;
+        Check::bounded("goal_radius", self.goal_radius, MAX_LENGTH)?;
         self.validate_layout()?;
         self.validate_obstacles()?;
         self.validate_lidar()?;
@@ -536,6 +557,7 @@ impl ScenarioConfig {
             } => {
                 Check::positive("layout.radius", radius)?;
                 Check::non_negative("layout.jitter", jitter)?;
+                Check::bounded("layout.jitter", jitter, std::f64::consts::TAU)?;
                 let fits = sx.min(sy) / 2.0 - wall;
                 if radius > fits {
                     return Err(ConfigError::new(
@@ -622,12 +644,13 @@ impl ScenarioConfig {
             let p = format!("obstacles.fixed[{i}]");
             validate_shape(&format!("{p}.shape"), &spec.shape)?;
             for (k, c) in spec.center.iter().enumerate() {
-                Check::finite(&format!("{p}.center[{k}]"), *c)?;
+                Check::bounded(&format!("{p}.center[{k}]"), *c, MAX_LENGTH)?;
             }
             match &spec.motion {
                 MotionSpec::Static => {}
                 MotionSpec::Patrol { waypoints, speed } => {
                     Check::positive(&format!("{p}.motion.speed"), *speed)?;
+                    Check::bounded(&format!("{p}.motion.speed"), *speed, MAX_SPEED)?;
                     if waypoints.is_empty() || waypoints.len() > 64 {
                         return Err(ConfigError::new(
                             format!("{p}.motion.waypoints"),
@@ -636,13 +659,17 @@ impl ScenarioConfig {
                     }
                     for (w, pt) in waypoints.iter().enumerate() {
                         for (k, c) in pt.iter().enumerate() {
-                            Check::finite(&format!("{p}.motion.waypoints[{w}][{k}]"), *c)?;
+                            Check::bounded(
+                                &format!("{p}.motion.waypoints[{w}][{k}]"),
+                                *c,
+                                MAX_LENGTH,
+                            )?;
                         }
                     }
                 }
                 MotionSpec::Bounce { velocity } => {
                     for (k, c) in velocity.iter().enumerate() {
-                        Check::finite(&format!("{p}.motion.velocity[{k}]"), *c)?;
+                        Check::bounded(&format!("{p}.motion.velocity[{k}]"), *c, MAX_SPEED)?;
                     }
                 }
             }
@@ -659,7 +686,10 @@ impl ScenarioConfig {
         Check::range("obstacles.random.height", r.height, 0.0)?;
         Check::positive("obstacles.random.height[0]", r.height[0])?;
         Check::range("obstacles.random.speed", r.speed, 0.0)?;
+        Check::bounded("obstacles.random.speed[1]", r.speed[1], MAX_SPEED)?;
+        Check::bounded("obstacles.random.height[1]", r.height[1], MAX_LENGTH)?;
         Check::non_negative("obstacles.random.clearance", r.clearance)?;
+        Check::bounded("obstacles.random.clearance", r.clearance, MAX_LENGTH)?;
         let [sx, sy, _] = self.world.size;
         if 2.0 * r.size[1] >= sx.min(sy) {
             return Err(ConfigError::new(
@@ -702,8 +732,10 @@ impl ScenarioConfig {
             }
         }
         Check::positive("lidar.max_range", l.max_range)?;
+        Check::bounded("lidar.max_range", l.max_range, MAX_LENGTH)?;
         Check::non_negative("lidar.noise_std", l.noise_std)?;
-        Check::finite("lidar.bias", l.bias)?;
+        Check::bounded("lidar.noise_std", l.noise_std, MAX_LENGTH)?;
+        Check::bounded("lidar.bias", l.bias, MAX_LENGTH)?;
         Check::finite("lidar.dropout", l.dropout)?;
         if !(0.0..=1.0).contains(&l.dropout) {
             return Err(ConfigError::new(
@@ -720,6 +752,7 @@ fn validate_shape(path: &str, shape: &ShapeSpec) -> Result<(), ConfigError> {
         ShapeSpec::Box { half_extents } => {
             for (k, h) in half_extents.iter().enumerate() {
                 Check::positive(&format!("{path}.half_extents[{k}]"), *h)?;
+                Check::bounded(&format!("{path}.half_extents[{k}]"), *h, MAX_LENGTH)?;
             }
         }
         ShapeSpec::Cylinder {
@@ -727,9 +760,14 @@ fn validate_shape(path: &str, shape: &ShapeSpec) -> Result<(), ConfigError> {
             half_height,
         } => {
             Check::positive(&format!("{path}.radius"), radius)?;
+            Check::bounded(&format!("{path}.radius"), radius, MAX_LENGTH)?;
             Check::positive(&format!("{path}.half_height"), half_height)?;
+            Check::bounded(&format!("{path}.half_height"), half_height, MAX_LENGTH)?;
         }
-        ShapeSpec::Sphere { radius } => Check::positive(&format!("{path}.radius"), radius)?,
+        ShapeSpec::Sphere { radius } => {
+            Check::positive(&format!("{path}.radius"), radius)?;
+            Check::bounded(&format!("{path}.radius"), radius, MAX_LENGTH)?;
+        }
     }
     Ok(())
 }

@@ -150,10 +150,14 @@ impl RewardConfig {
                 ));
             }
         }
-        if !(self.proximity_radius.is_finite() && self.proximity_radius > 0.0) {
+        let r = self.proximity_radius;
+        if !(r.is_finite() && r > 0.0 && r <= crate::config::MAX_LENGTH) {
             return Err(ConfigError::new(
                 "reward.proximity_radius",
-                format!("must be finite and > 0, got {}", self.proximity_radius),
+                format!(
+                    "must be finite, > 0 and <= {}, got {r}",
+                    crate::config::MAX_LENGTH
+                ),
             ));
         }
         Ok(())

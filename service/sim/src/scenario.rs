@@ -1,8 +1,9 @@
 //! Named scenario presets, and loading a scenario from a preset plus JSON or TOML overrides.
 //!
-//! Overrides are merged onto the preset's full JSON form: objects merge key by key, anything
-//! else replaces. Setting `reward.preset` first swaps in that preset's weights, then the other
-//! `reward` keys of the override apply. Unknown keys are errors, with their path.
+//! Overrides are merged onto the preset's full JSON form: objects merge key by key (but an
+//! object naming another `type` of a tagged enum replaces it), anything else replaces. Setting
+//! `reward.preset` first swaps in that preset's weights, then the other `reward` keys of the
+//! override apply. Unknown keys are errors, with their path.
 
 use serde_json::Value;
 
@@ -169,6 +170,13 @@ pub fn benchmark_scenario() -> ScenarioConfig {
 
 fn merge(base: &mut Value, patch: Value) {
     match (base, patch) {
+        // A tagged enum (`layout`, `lidar.pattern`, shapes, motions) switching to another
+        // variant: the other variant's fields do not apply, so the patch replaces it.
+        (slot @ Value::Object(_), Value::Object(p))
+            if p.get("type").is_some_and(|t| slot.get("type") != Some(t)) =>
+        {
+            *slot = Value::Object(p);
+        }
         (Value::Object(b), Value::Object(p)) => {
             for (k, v) in p {
                 match b.get_mut(&k) {
