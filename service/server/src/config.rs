@@ -24,6 +24,13 @@ pub struct ServerConfig {
     pub max_message_bytes: usize,
     /// Heap memory one session may hold, bytes (estimated before it is allocated).
     pub max_session_bytes: usize,
+    /// Bytes every session and shared-memory file together may hold (estimated and charged
+    /// before they are allocated; see [`crate::budget`]); 0 means no limit. The default derives
+    /// from the cgroup's memory limit or the machine's memory.
+    pub memory_budget: u64,
+    /// Work one Step of a session may take, in [`uav_sim::arena::step_work`] units summed over
+    /// its arenas (refused at CreateSession); 0 means no limit.
+    pub max_step_work: u64,
     /// Sessions unused for this long are closed.
     pub session_idle_timeout: Duration,
     /// Threads of the rayon pool that steps arenas (0: one per core).
@@ -49,6 +56,8 @@ impl Default for ServerConfig {
             max_obstacles: uav_sim::config::MAX_OBSTACLES as usize,
             max_message_bytes: 64 << 20,
             max_session_bytes: 2 << 30,
+            memory_budget: crate::budget::default_memory_budget(),
+            max_step_work: uav_sim::arena::DEFAULT_MAX_STEP_WORK,
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
             shutdown_grace: Duration::from_secs(5),

@@ -4,6 +4,7 @@
 //! # A tour
 //! - [`config`]: [`ServerConfig`], the limits and the thread count.
 //! - [`registry`]: [`SessionRegistry`], the open sessions, each behind its own lock.
+//! - [`budget`]: the server-wide memory budget sessions are charged against before they allocate.
 //! - [`session`]: one session's batch and buffers; the synchronous Reset and Step.
 //! - [`service`]: the RPC handlers; short, they validate and delegate.
 //! - [`convert`]: the only module that knows both the sim's and the wire's types.
@@ -21,6 +22,7 @@
 
 pub mod agents;
 pub mod auth;
+pub mod budget;
 pub mod config;
 pub mod convert;
 pub mod doorbell;
@@ -104,7 +106,10 @@ pub async fn serve(
             .thread_name(|i| format!("uav-step-{i}"))
             .build()?,
     );
-    let registry = Arc::new(SessionRegistry::new(config.max_sessions));
+    let registry = Arc::new(SessionRegistry::with_budget(
+        config.max_sessions,
+        budget::MemoryBudget::new(config.memory_budget),
+    ));
     let (stop_tx, stop_rx) = watch::channel(false);
     let service = UavEnvService::new(
         Arc::clone(&config),

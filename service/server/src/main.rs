@@ -63,6 +63,17 @@ struct ServeArgs {
     /// Largest request or response message in bytes.
     #[arg(long, default_value_t = ServerConfig::default().max_message_bytes)]
     max_message_bytes: usize,
+    /// Memory every session and shared-memory file together may hold, charged before each is
+    /// allocated (CreateSession, MapSharedMemory): bytes or with a unit (2GiB, 512MiB); 0 means
+    /// no limit. Default: 75% of the cgroup's memory limit (or of the machine's memory) less
+    /// 64 MiB.
+    #[arg(long, value_parser = uav_env_server::budget::parse_bytes)]
+    memory_budget: Option<u64>,
+    /// Work one Step of a session may cost, in work units summed over its arenas (about 1 ns of
+    /// one core each; see BENCHMARKS.md); a session over it is refused at CreateSession. 0
+    /// means no limit.
+    #[arg(long, default_value_t = ServerConfig::default().max_step_work)]
+    max_step_work: u64,
     /// Serve Prometheus metrics at http://<metrics-host>:<port>/metrics (0 picks a free port,
     /// announced as "metrics" on the first stdout line). Off unless given.
     #[arg(long)]
@@ -183,6 +194,10 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         threads: args.threads,
         shutdown_grace: grace(args.shutdown_grace)?,
         max_message_bytes: args.max_message_bytes,
+        memory_budget: args
+            .memory_budget
+            .unwrap_or_else(uav_env_server::budget::default_memory_budget),
+        max_step_work: args.max_step_work,
         tls,
         auth,
         ..ServerConfig::default()
@@ -226,6 +241,8 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         tls = config.tls.is_some(),
         mutual_tls = config.tls.as_ref().is_some_and(TlsSettings::is_mutual),
         auth = config.auth.is_some(),
+        memory_budget_mib = config.memory_budget >> 20,
+        max_step_work = config.max_step_work,
         "serving uav_env.v1"
     );
     let shutdown = shutdown_signal(args.exit_on_stdin_eof);

@@ -4,13 +4,15 @@
 //! |---|---|---|
 //! | `uav_env_sessions` | gauge | open sessions |
 //! | `uav_env_arenas` | gauge | arenas in the open sessions |
+//! | `uav_env_memory_budget_bytes` | gauge | `--memory-budget` (0: no limit) |
+//! | `uav_env_memory_charged_bytes` | gauge | bytes the open sessions and shared-memory files are charged against it |
 //! | `uav_env_steps_total` | counter | Step calls, StepStream messages and doorbell rings that stepped a session; `rate()` of it is steps per second |
 //! | `uav_env_arena_steps_total` | counter | arenas stepped by them (one Step of an A-arena session adds A) |
 //! | `uav_env_step_duration_seconds` | histogram | server-side time of one successful step: the wait for the session's lock, the step on the pool, and the encoding of its outputs (on the doorbell the outputs are written into the shared file during the step, and the time ends before the reply frame is written) |
 //! | `uav_env_rpcs_total` | counter | finished RPCs by `method` and `code` (OK included) |
 //! | `uav_env_rpc_errors_total` | counter | failed RPCs by `method` and `code` (every code but OK) |
 //!
-//! The two gauges are read from the session registry when scraped; the step metrics are counted
+//! The gauges are read from the session registry when scraped; the step metrics are counted
 //! by the Step handler (the only place that sees every StepStream message); the RPC counters by
 //! [`RpcMetricsLayer`], a tower layer in front of every service that reads the `grpc-status` of
 //! each response from its headers (an error answered at once) or its trailers (everything else),
@@ -52,6 +54,8 @@ pub struct Metrics {
     registry: Registry,
     sessions: IntGauge,
     arenas: IntGauge,
+    budget: IntGauge,
+    charged: IntGauge,
     steps: IntCounter,
     arena_steps: IntCounter,
     step_seconds: Histogram,
@@ -85,6 +89,16 @@ impl Metrics {
         let sessions = IntGauge::new("uav_env_sessions", "Open sessions.").expect("valid metric");
         let arenas =
             IntGauge::new("uav_env_arenas", "Arenas in open sessions.").expect("valid metric");
+        let budget = IntGauge::new(
+            "uav_env_memory_budget_bytes",
+            "The server's memory budget (--memory-budget; 0: no limit).",
+        )
+        .expect("valid metric");
+        let charged = IntGauge::new(
+            "uav_env_memory_charged_bytes",
+            "Bytes open sessions and shared-memory files are charged against the budget.",
+        )
+        .expect("valid metric");
         let steps = IntCounter::new(
             "uav_env_steps_total",
             "Step calls and StepStream messages that stepped a session.",
@@ -122,6 +136,8 @@ impl Metrics {
         for c in [
             Box::new(sessions.clone()) as Box<dyn prometheus::core::Collector>,
             Box::new(arenas.clone()),
+            Box::new(budget.clone()),
+            Box::new(charged.clone()),
             Box::new(steps.clone()),
             Box::new(arena_steps.clone()),
             Box::new(step_seconds.clone()),
@@ -134,6 +150,8 @@ impl Metrics {
             registry,
             sessions,
             arenas,
+            budget,
+            charged,
             steps,
             arena_steps,
             step_seconds,
@@ -171,6 +189,11 @@ impl Metrics {
         self.sessions.set(open.len() as i64);
         self.arenas
             .set(open.iter().map(|s| i64::from(s.num_arenas)).sum::<i64>());
+        let b = sessions.budget();
+        self.budget
+            .set(i64::try_from(b.total()).unwrap_or(i64::MAX));
+        self.charged
+            .set(i64::try_from(b.used()).unwrap_or(i64::MAX));
         let mut out = Vec::new();
         // Encoding into a Vec only fails for metric families prometheus itself would not build.
         if let Err(e) = TextEncoder::new().encode(&self.registry.gather(), &mut out) {
@@ -483,6 +506,8 @@ mod tests {
         for line in [
             "uav_env_sessions 0",
             "uav_env_arenas 0",
+            "uav_env_memory_budget_bytes 0",
+            "uav_env_memory_charged_bytes 0",
             "uav_env_steps_total 2",
             "uav_env_arena_steps_total 16",
             "uav_env_step_duration_seconds_count 2",

@@ -15,6 +15,7 @@ use tokio::time::Instant;
 use uav_env_proto::v1 as pb;
 
 use crate::agents::AgentHub;
+use crate::budget::MemoryBudget;
 use crate::error::ServiceError;
 use crate::session::{SessionInfo, SessionState};
 
@@ -44,18 +45,33 @@ struct Inner {
 pub struct SessionRegistry {
     inner: Mutex<Inner>,
     max_sessions: usize,
+    /// What the sessions' charges are counted against.
+    budget: Arc<MemoryBudget>,
     /// A session was closed since the last [`SessionRegistry::take_freed`].
     freed: AtomicBool,
 }
 
 impl SessionRegistry {
-    /// An empty registry holding at most `max_sessions`.
+    /// An empty registry holding at most `max_sessions`, with no memory limit.
     pub fn new(max_sessions: usize) -> Self {
+        Self::with_budget(max_sessions, MemoryBudget::new(0))
+    }
+
+    /// An empty registry holding at most `max_sessions`, whose sessions are charged against
+    /// `budget` (each session's [`crate::budget::Charge`] lives in its state, so a closed or
+    /// reaped session gives its bytes back when its memory is freed, not before).
+    pub fn with_budget(max_sessions: usize, budget: Arc<MemoryBudget>) -> Self {
         Self {
             inner: Mutex::new(Inner::default()),
             max_sessions,
+            budget,
             freed: AtomicBool::new(false),
         }
+    }
+
+    /// The memory budget new sessions are charged against.
+    pub fn budget(&self) -> &Arc<MemoryBudget> {
+        &self.budget
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
@@ -199,6 +215,7 @@ mod tests {
                 done_mode: DoneMode::Wait,
                 autoreset: AutoresetMode::SameStep,
             },
+            MemoryBudget::new(0).charge(0, "test").expect("no limit"),
         )
         .expect("state")
     }
@@ -255,6 +272,40 @@ mod tests {
         r.close(&a).expect("close");
         add(&r);
         assert_eq!(r.len(), 2);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn closing_or_reaping_a_session_gives_its_charge_back() {
+        let budget = MemoryBudget::new(1 << 30);
+        let r = SessionRegistry::with_budget(4, Arc::clone(&budget));
+        let config = crate::ServerConfig::default();
+        let req = pb::CreateSessionRequest {
+            preset: "paper-crossing".into(),
+            num_arenas: 4,
+            autoreset_mode: pb::AutoresetMode::SameStep as i32,
+            agent_done_mode: pb::AgentDoneMode::Wait as i32,
+            ..Default::default()
+        };
+        let mut ids = Vec::new();
+        for _ in 0..2 {
+            let (state, spec, preset) =
+                crate::session::create(&config, r.budget(), &req).expect("create");
+            let id = new_session_id().expect("id");
+            r.insert(new_info(id.clone(), preset, spec), state)
+                .expect("insert");
+            ids.push(id);
+        }
+        let one = crate::session::session_memory_bytes(
+            &scenario::load(Some("paper-crossing"), None).expect("preset"),
+            4,
+        );
+        assert!(one > 0);
+        assert_eq!(budget.used(), 2 * one);
+        r.close(&ids[0]).expect("close");
+        assert_eq!(budget.used(), one, "closed: charge given back");
+        tokio::time::advance(Duration::from_secs(120)).await;
+        r.reap_idle(Instant::now() - Duration::from_secs(60));
+        assert_eq!(budget.used(), 0, "reaped: charge given back");
     }
 
     #[test]

@@ -266,7 +266,8 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
         agent_done_mode: [1, 2, 1, 2, 0, 3][case.done_mode as u8 as usize % 6],
         agent_barrier: None,
     };
-    let mut state = match session::create(limits, &req) {
+    let budget = crate::budget::MemoryBudget::new(limits.memory_budget);
+    let mut state = match session::create(limits, &budget, &req) {
         Ok((state, spec, _)) => {
             if spec.obs_low.len() != spec.obs_dim as usize {
                 return Err("spec bounds disagree with obs_dim".into());

@@ -311,7 +311,10 @@ impl UavEnv for UavEnvService {
         // also lets the allocator reuse the memory of closed sessions.
         let barrier = agents::Barrier::from_request(req.agent_barrier.as_ref())?;
         let config = Arc::clone(&self.config);
-        let (state, spec, preset) = self.on_pool(move || session::create(&config, &req)).await?;
+        let budget = Arc::clone(self.registry.budget());
+        let (state, spec, preset) = self
+            .on_pool(move || session::create(&config, &budget, &req))
+            .await?;
         let id = session::new_session_id()?;
         let mut info = session::new_info(id.clone(), preset, spec.clone());
         info.barrier = barrier;

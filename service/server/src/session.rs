@@ -1,12 +1,14 @@
 //! One session: a batch of arenas plus its reusable buffers, and the synchronous Reset and Step
 //! that the service runs on the rayon pool.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use tokio::time::Instant;
 use uav_env_proto::v1 as pb;
 use uav_sim::{ArenaBatch, BatchOptions, ScenarioConfig, StepBuffers, scenario};
 
+use crate::budget::{Charge, MemoryBudget};
 use crate::config::ServerConfig;
 
 use crate::convert;
@@ -79,6 +81,11 @@ pub struct SessionState {
     /// Dropping it ends the doorbell task of the current file (when the file is replaced or the
     /// session goes).
     doorbell_stop: Option<tokio::sync::oneshot::Sender<()>>,
+    /// The shared-memory file's bytes, charged against the server's budget while it exists.
+    shared_charge: Option<Charge>,
+    /// The session's bytes, charged against the server's budget before they were allocated;
+    /// given back when the state (its memory) is dropped.
+    charge: Charge,
 }
 
 fn tensor_err(field: &str) -> impl Fn(uav_env_proto::TensorError) -> ServiceError + '_ {
@@ -86,8 +93,12 @@ fn tensor_err(field: &str) -> impl Fn(uav_env_proto::TensorError) -> ServiceErro
 }
 
 impl SessionState {
-    /// Builds the batch of a validated scenario.
-    pub fn new(cfg: ScenarioConfig, options: BatchOptions) -> Result<Self, ServiceError> {
+    /// Builds the batch of a validated scenario, whose bytes `charge` paid for.
+    pub fn new(
+        cfg: ScenarioConfig,
+        options: BatchOptions,
+        charge: Charge,
+    ) -> Result<Self, ServiceError> {
         let batch = ArenaBatch::new(cfg, options)?;
         let out = StepBuffers::new(&batch);
         let t = batch.template();
@@ -99,7 +110,19 @@ impl SessionState {
             step_index: 0,
             shared: None,
             doorbell_stop: None,
+            shared_charge: None,
+            charge,
         })
+    }
+
+    /// The budget this session is charged against.
+    pub fn budget(&self) -> &Arc<MemoryBudget> {
+        self.charge.budget()
+    }
+
+    /// The bytes charged for this session and for its shared-memory file.
+    pub fn charged_bytes(&self) -> u64 {
+        self.charge.bytes() + self.shared_charge.as_ref().map_or(0, Charge::bytes)
     }
 
     /// The batch.
@@ -257,10 +280,17 @@ impl SessionState {
         let (a, u) = self.dims();
         let t = self.batch.template();
         let (od, ad) = (t.obs_dim() as u64, t.act_dim() as u64);
+        // The old file goes first: its charge is given back before the new one is made.
         self.shared = None;
         self.doorbell_stop = None;
+        self.shared_charge = None;
+        let charge = self.budget().charge(
+            crate::shm::file_bytes(a, u, od, ad),
+            "this session's shared-memory file",
+        )?;
         let (shared, response) = crate::shm::SharedStep::create(a, u, od, ad)?;
         self.shared = Some(shared);
+        self.shared_charge = Some(charge);
         let (stop, stopped) = tokio::sync::oneshot::channel();
         self.doorbell_stop = Some(stop);
         Ok((response, stopped))
@@ -346,10 +376,61 @@ pub fn max_step_response_bytes(arenas: u64, uavs: u64, obs_dim: u64) -> u64 {
     tensors + ends + 1024
 }
 
+/// Bytes a session of `arenas` arenas of `cfg` holds at most, besides a shared-memory file
+/// (charged on its own by MapSharedMemory): the batch
+/// ([`uav_sim::arena::batch_memory_bytes`]), the step output and action buffers, an agent
+/// round's action buffer, and one Step response in flight at its largest (every tensor and
+/// every UAV's episode ending on that step, as all do at `max_steps`), counted twice for the
+/// message and its encoding. Checked against the allocator in `tests/memory_estimate.rs`.
+pub fn session_memory_bytes(cfg: &ScenarioConfig, arenas: u64) -> u64 {
+    let u = u64::from(cfg.uav.count);
+    let od = uav_sim::ObsLayout::new(cfg).dim as u64;
+    let ad = cfg.action.dims() as u64;
+    let slots = arenas.saturating_mul(u);
+    let per_slot_outputs = 4 * od + 4 + 4; // observation, reward, four flags
+    let outputs = slots * per_slot_outputs + arenas + 7 * uav_sim::arena::ALLOCATION_OVERHEAD;
+    let actions = slots * ad * 4;
+    // Session, agent round, response: one actions tensor each at most.
+    let action_buffers = 2 * actions + u;
+    // The Step response at its largest, and the request's actions tensor.
+    let response = max_step_response_bytes(arenas, u, od) + actions;
+    // The spec, twice (the session's and CreateSession's response): the scenario as JSON and
+    // the observation bounds.
+    let spec = 2 * (json_len(cfg) + 2 * 4 * od + 4096);
+    // The info, the agent hub, the registry's entry and the doorbell: a few KiB.
+    let bookkeeping = 16 << 10;
+    let bytes = uav_sim::arena::batch_memory_bytes(cfg, arenas)
+        .saturating_add(outputs + action_buffers)
+        .saturating_add(2 * response)
+        .saturating_add(spec + bookkeeping);
+    // What no term models (the libraries' scratch: parry's queries, rayon's deques): 3 %.
+    bytes.saturating_add(bytes / 32)
+}
+
+/// The length of `cfg` as JSON, counted without building the string.
+fn json_len(cfg: &ScenarioConfig) -> u64 {
+    struct Count(u64);
+    impl std::io::Write for Count {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0 += buf.len() as u64;
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let mut count = Count(0);
+    // Serializing a validated config cannot fail; were it to, the spec would carry "" instead.
+    let _ = serde_json::to_writer(&mut count, cfg);
+    count.0
+}
+
 /// Validates a CreateSession request against the server's limits and builds the session's
-/// state, its spec and the name of its preset. Everything a client sends is checked here.
+/// state, its spec and the name of its preset. Everything a client sends is checked here,
+/// and the session's estimated bytes are charged against `budget` before it is allocated.
 pub fn create(
     c: &ServerConfig,
+    budget: &Arc<MemoryBudget>,
     req: &pb::CreateSessionRequest,
 ) -> Result<(SessionState, pb::EnvSpec, String), ServiceError> {
     let autoreset = crate::convert::autoreset(req.autoreset_mode)?;
@@ -417,15 +498,28 @@ pub fn create(
             c.max_message_bytes
         )));
     }
-    let memory = arenas as u64 * uav_sim::arena::arena_memory_bytes(&cfg);
+    let memory = session_memory_bytes(&cfg, arenas as u64);
     if memory > c.max_session_bytes as u64 {
         return Err(ServiceError::ResourceExhausted(format!(
             "this session would hold about {} MiB ({arenas} arenas), over this server's \
-             max_session_bytes = {} MiB; use fewer arenas, UAVs or rays",
-            memory >> 20,
+             max_session_bytes = {} MiB; use fewer arenas, UAVs, rays or obstacles",
+            memory.div_ceil(1 << 20),
             c.max_session_bytes >> 20
         )));
     }
+    let work = (arenas as u64).saturating_mul(uav_sim::arena::step_work(&cfg));
+    if c.max_step_work != 0 && work > c.max_step_work {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "one Step of this session would cost {work} work units ({arenas} arenas x {}), over \
+             this server's --max-step-work = {} (about {} ms of one core); use fewer arenas per \
+             session (split them over sessions or servers), or fewer UAVs, LiDAR rays or obstacles",
+            uav_sim::arena::step_work(&cfg),
+            c.max_step_work,
+            c.max_step_work / uav_sim::arena::STEP_WORK_PER_MS,
+        )));
+    }
+    // Charged before anything is allocated; the charge lives in the state it pays for.
+    let charge = budget.charge(memory, "this session")?;
     let state = SessionState::new(
         cfg,
         BatchOptions {
@@ -434,6 +528,7 @@ pub fn create(
             done_mode,
             autoreset,
         },
+        charge,
     )?;
     let t = state.batch().template();
     let spec = crate::convert::env_spec(t, arenas, req.seed, preset);

@@ -70,6 +70,12 @@ impl Layout {
     }
 }
 
+/// The size in bytes of the file of a session of `a` arenas × `u` UAVs (tmpfs pages, which
+/// count against the server's memory: the budget charges them before the file is made).
+pub fn file_bytes(a: u64, u: u64, obs_dim: u64, act_dim: u64) -> u64 {
+    Layout::new(a, u, obs_dim, act_dim).size as u64
+}
+
 /// A session's mapped file. Dropping it unmaps it and removes its name if still there.
 #[derive(Debug)]
 pub struct SharedStep {

@@ -31,22 +31,165 @@ use crate::spawn::{Occupancy, place_all_uavs, place_obstacles, place_uav};
 /// Positions kept per UAV for drawing trails.
 pub const TRAIL_CAPACITY: usize = 512;
 
-/// Heap bytes one arena of `cfg` holds (within a few percent): what a server multiplies by the
-/// arena count to refuse a session before allocating it.
+/// What the allocator adds to each live allocation, on average: glibc's 8-byte chunk header and
+/// the rounding of sizes up to 16 bytes. The memory estimates count it once per buffer.
+pub const ALLOCATION_OVERHEAD: u64 = 16;
+
+/// Bytes of the parry BVH over one static obstacle: its wide node (two 64-byte children), its
+/// parent index, its leaf slot, the build workspace a rebuild reuses, and the vectors' growth
+/// slack. Calibrated with an allocation-counting allocator on 1 to 1024 static obstacles
+/// (`service/server/tests/memory_estimate.rs`).
+const BVH_BYTES_PER_LEAF: u64 = 256;
+
+/// Heap bytes of a buffer of `len` values of `T` (0 when empty: nothing is allocated).
+fn buffer<T>(len: u64) -> u64 {
+    let bytes = len * std::mem::size_of::<T>() as u64;
+    if bytes == 0 {
+        0
+    } else {
+        bytes + ALLOCATION_OVERHEAD
+    }
+}
+
+/// Obstacles per arena at most (the capacity of its obstacle buffers).
+fn obstacle_capacity(cfg: &ScenarioConfig) -> u64 {
+    cfg.obstacles.fixed.len() as u64
+        + u64::from(cfg.obstacles.random.static_count)
+        + u64::from(cfg.obstacles.random.moving_count)
+}
+
+/// Bytes one arena of `cfg` holds once it has been reset, within a few percent: its slot in
+/// the batch, every buffer of its state (sized at construction or at the first reset, never
+/// grown by a step), its obstacles with their patrol polylines, and the BVH over the static
+/// ones. A server multiplies it by the arena count to refuse a session before allocating it;
+/// `service/server/tests/memory_estimate.rs` checks it against the allocator.
 pub fn arena_memory_bytes(cfg: &ScenarioConfig) -> u64 {
-    let u = cfg.uav.count as u64;
+    use std::mem::size_of;
+    let u = u64::from(cfg.uav.count);
     let rays = cfg.lidar.pattern.num_rays() as u64;
     let od = ObsLayout::new(cfg).dim as u64;
-    let obstacles = cfg.obstacles.fixed.len() as u64
-        + (cfg.obstacles.random.static_count + cfg.obstacles.random.moving_count) as u64;
-    let per_uav = 5 * 24 // position, velocity, target, action, last action
-        + 2 * std::mem::size_of::<EpisodeMetrics>() as u64
-        + 8 * rays // measured ranges
-        + 2 * 4 * od // observation and final observation
-        + 24 * TRAIL_CAPACITY as u64
-        + 64; // flags, counters, neighbour scratch
-    let per_obstacle = std::mem::size_of::<Obstacle>() as u64 + 2 * 24 + 128; // + BVH, sections
-    u * per_uav + obstacles * per_obstacle + 8 * rays + 1024
+    let cap = obstacle_capacity(cfg);
+    let r = &cfg.obstacles.random;
+    // Random moving obstacles alternate patrol (2 points) and bounce, patrol first; a fixed
+    // patrol holds its centre and up to 64 waypoints.
+    let random_patrols = u64::from(r.moving_count).div_ceil(2);
+    let fixed_patrol_bytes: u64 = cfg
+        .obstacles
+        .fixed
+        .iter()
+        .map(|spec| match &spec.motion {
+            crate::config::MotionSpec::Patrol { waypoints, .. } => {
+                buffer::<Vec3>(waypoints.len().min(64) as u64 + 1)
+            }
+            _ => 0,
+        })
+        .sum();
+    let statics = u64::from(r.static_count)
+        + cfg
+            .obstacles
+            .fixed
+            .iter()
+            .filter(|s| matches!(s.motion, crate::config::MotionSpec::Static))
+            .count() as u64;
+    let per_uav_vectors = 4 * buffer::<Vec3>(u) // position, velocity, target, action
+        + 2 * buffer::<f64>(u) // previous distance, action change
+        + 3 * buffer::<bool>(u) // present, pending, respawned
+        + 2 * buffer::<EpisodeMetrics>(u) // metrics, final metrics
+        + buffer::<Option<EpisodeEnd>>(u)
+        + buffer::<Vec3>(u * TRAIL_CAPACITY as u64)
+        + 2 * buffer::<usize>(u) // trail length, head
+        + buffer::<(f64, usize)>(u); // neighbours
+    let sensor = buffer::<f64>(u * rays) + buffer::<f64>(rays) + 2 * buffer::<f32>(u * od);
+    let obstacles = buffer::<Obstacle>(cap)
+        + buffer::<Aabb>(cap)
+        + 2 * buffer::<u32>(cap)
+        + buffer::<PlanarSolid>(cap + u)
+        + random_patrols * buffer::<Vec3>(2)
+        + fixed_patrol_bytes
+        + statics * BVH_BYTES_PER_LEAF;
+    size_of::<Arena>() as u64 + per_uav_vectors + sensor + obstacles
+}
+
+/// Bytes a batch of `cfg` shares by all its arenas: the template (ray directions and tables,
+/// observation layout, the scenario with its fixed obstacles) and the arenas' vector.
+pub fn template_memory_bytes(cfg: &ScenarioConfig) -> u64 {
+    let rays = cfg.lidar.pattern.num_rays() as u64;
+    let planar = matches!(
+        cfg.lidar.pattern,
+        crate::config::LidarPattern::Planar { .. }
+    );
+    let tables = if planar {
+        3 * buffer::<[f64; 2]>(rays)
+    } else {
+        0
+    };
+    let fixed: u64 = buffer::<crate::config::ObstacleSpec>(cfg.obstacles.fixed.len() as u64)
+        + cfg
+            .obstacles
+            .fixed
+            .iter()
+            .map(|spec| match &spec.motion {
+                crate::config::MotionSpec::Patrol { waypoints, .. } => {
+                    buffer::<[f64; 3]>(waypoints.len() as u64)
+                }
+                _ => 0,
+            })
+            .sum::<u64>();
+    // The Arc's counters, the layout's segments, names and small vectors: a few KiB at most.
+    let small = 4096;
+    std::mem::size_of::<Template>() as u64 + buffer::<Vec3>(rays) + tables + fixed + small
+}
+
+/// Bytes a batch of `arenas` arenas of `cfg` holds once reset: [`template_memory_bytes`] plus
+/// `arenas` × [`arena_memory_bytes`]. Saturates instead of overflowing.
+pub fn batch_memory_bytes(cfg: &ScenarioConfig, arenas: u64) -> u64 {
+    arenas
+        .saturating_mul(arena_memory_bytes(cfg))
+        .saturating_add(template_memory_bytes(cfg))
+        .saturating_add(ALLOCATION_OVERHEAD)
+}
+
+/// Work units one millisecond of one core does (of this project's 2-vCPU development VM), as
+/// calibrated by `cargo run --release -p uav-sim --example step_cost` (BENCHMARKS.md,
+/// Reliability).
+pub const STEP_WORK_PER_MS: u64 = 1_000_000;
+
+/// The default cap of a session's step work (`--max-step-work`): about 200 ms of one core.
+pub const DEFAULT_MAX_STEP_WORK: u64 = 200 * STEP_WORK_PER_MS;
+
+/// The cost of one step of one arena of `cfg`, in work units of about a nanosecond of one core
+/// ([`STEP_WORK_PER_MS`]). Per UAV:
+/// - its scan: planar LiDAR costs 10 per ray plus 100 per solid (obstacle or other UAV: its
+///   cross-section and the rays in its shadow); volumetric LiDAR casts every ray through the BVH
+///   of the static obstacles and against every moving one and every other UAV, 160 + 2 per
+///   static obstacle + 16 per moving obstacle or UAV, per ray;
+/// - its motion, collision checks and respawns: 2.5 per obstacle squared (the denser the
+///   obstacles, the more UAVs collide and respawn, each respawn a rejection sampling against
+///   every obstacle).
+///
+/// The constants were fitted to the single-thread step times of 15 scenarios (presets, 1024
+/// rays, 64 × 64 volumetric rays, 256 UAVs, 1000 obstacles, 64 moving ones; BENCHMARKS.md,
+/// Reliability) so that the model is at or above every measured time.
+pub fn step_work(cfg: &ScenarioConfig) -> u64 {
+    let u = u64::from(cfg.uav.count);
+    let rays = cfg.lidar.pattern.num_rays() as u64;
+    let obstacles = obstacle_capacity(cfg);
+    let r = &cfg.obstacles.random;
+    let statics = u64::from(r.static_count)
+        + cfg
+            .obstacles
+            .fixed
+            .iter()
+            .filter(|s| matches!(s.motion, crate::config::MotionSpec::Static))
+            .count() as u64;
+    let moving = obstacles - statics;
+    let scan = match cfg.lidar.pattern {
+        crate::config::LidarPattern::Planar { .. } => 10 * rays + 100 * (obstacles + u),
+        crate::config::LidarPattern::Volumetric { .. } => {
+            rays * (160 + 2 * statics + 16 * (moving + u)) + 100 * (obstacles + u)
+        }
+    };
+    u * (scan + obstacles * obstacles * 5 / 2)
 }
 
 /// What happens to a UAV whose episode ends before its arena's.
