@@ -1,6 +1,11 @@
 //! Fair stepping: a light session's latency stays close to its idle value while a heavy
 //! session keeps the step pool busy. Its own test binary, so no other test shares the machine
 //! while it measures; idle and loaded windows alternate, so drift hits both alike.
+//!
+//! The heavy client rings its session's doorbell and reads nothing of the outputs: what is
+//! measured is the sharing of the step pool. Encoding or copying its large outputs would take
+//! the machine's other core from the light client for milliseconds at a time on a 2-core VM
+//! (the OS scheduler's time slice), which no server can share out.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -39,28 +44,38 @@ impl Heavy {
                 .enable_all()
                 .build()
                 .expect("runtime");
-            runtime.block_on(async move {
+            let doorbell = runtime.block_on(async move {
                 let mut client = connect(&addr).await;
-                let (id, spec) = session(&mut client, req).await;
+                let (id, _) = session(&mut client, req).await;
                 client.reset(reset_all(&id)).await.expect("reset");
-                let len = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
-                let actions = vec![0.2; len];
-                while !q.load(Ordering::Relaxed) {
-                    if !r.load(Ordering::Relaxed) {
-                        i.store(true, Ordering::Relaxed);
-                        tokio::time::sleep(Duration::from_millis(1)).await;
-                        continue;
-                    }
-                    i.store(false, Ordering::Relaxed);
-                    let t = Instant::now();
-                    client
-                        .step(step_req(&id, &spec, &actions))
-                        .await
-                        .expect("heavy step");
-                    n.fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                    s.fetch_add(1, Ordering::Relaxed);
-                }
+                let m = client
+                    .map_shared_memory(pb::MapSharedMemoryRequest {
+                        session_id: id,
+                        doorbell: true,
+                    })
+                    .await
+                    .expect("map")
+                    .into_inner();
+                (client, m.doorbell_path)
             });
+            // The zeroed actions region is a valid hover; the client never touches the file.
+            let mut socket = connect_doorbell(&doorbell.1).expect("connect the doorbell");
+            while !q.load(Ordering::Relaxed) {
+                if !r.load(Ordering::Relaxed) {
+                    i.store(true, Ordering::Relaxed);
+                    std::thread::sleep(Duration::from_millis(1));
+                    continue;
+                }
+                i.store(false, Ordering::Relaxed);
+                let t = Instant::now();
+                match ring(&mut socket) {
+                    pb::doorbell_reply::Reply::Response(_) => {}
+                    pb::doorbell_reply::Reply::Error(e) => panic!("heavy step: {e:?}"),
+                }
+                n.fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                s.fetch_add(1, Ordering::Relaxed);
+            }
+            drop(doorbell);
         });
         Self {
             run,
@@ -89,7 +104,15 @@ impl Heavy {
 
 fn p99(mut took: Vec<Duration>) -> Duration {
     took.sort_unstable();
-    took[(took.len() - 1) * 99 / 100]
+    let q = |p: usize| took[(took.len() - 1) * p / 1000];
+    eprintln!(
+        "p50 {:?} p90 {:?} p99 {:?} p99.9 {:?}",
+        q(500),
+        q(900),
+        q(990),
+        q(999)
+    );
+    q(990)
 }
 
 #[tokio::test]

@@ -297,34 +297,6 @@ async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() 
     assert!(ok.shared_memory);
 }
 
-/// The abstract address of `doorbell_path` ("@name").
-fn doorbell_addr(doorbell_path: &str) -> std::os::unix::net::SocketAddr {
-    use std::os::linux::net::SocketAddrExt;
-    let name = doorbell_path
-        .strip_prefix('@')
-        .unwrap_or_else(|| panic!("{doorbell_path:?} is not an abstract socket"));
-    std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes()).expect("address")
-}
-
-fn connect_doorbell(doorbell_path: &str) -> std::io::Result<std::os::unix::net::UnixStream> {
-    std::os::unix::net::UnixStream::connect_addr(&doorbell_addr(doorbell_path))
-}
-
-/// One doorbell Step: a byte in, a length-prefixed DoorbellReply out.
-fn ring(socket: &mut std::os::unix::net::UnixStream) -> pb::doorbell_reply::Reply {
-    use prost::Message;
-    use std::io::{Read, Write};
-    socket.write_all(&[1]).expect("ring");
-    let mut len = [0u8; 4];
-    socket.read_exact(&mut len).expect("reply length");
-    let mut body = vec![0u8; u32::from_le_bytes(len) as usize];
-    socket.read_exact(&mut body).expect("reply");
-    pb::DoorbellReply::decode(body.as_slice())
-        .expect("a DoorbellReply")
-        .reply
-        .expect("a reply")
-}
-
 #[tokio::test]
 async fn the_doorbell_steps_through_shared_memory_without_grpc_calls() {
     let mut h = start(&[]).await;

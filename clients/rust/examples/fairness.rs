@@ -39,6 +39,10 @@ struct Args {
     /// Heavy sessions, each on its own connection.
     #[arg(long, default_value_t = 1)]
     heavy_clients: usize,
+    /// The heavy clients step through shared memory and its doorbell (no message encoding,
+    /// so only the step pool is shared, not the CPU the messages would take).
+    #[arg(long)]
+    heavy_doorbell: bool,
     /// Seconds of each measurement.
     #[arg(long, default_value_t = 5.0)]
     seconds: f64,
@@ -104,7 +108,11 @@ async fn main() -> anyhow::Result<()> {
     let mut heavy = Vec::new();
     for k in 0..args.heavy_clients {
         let (addr, stop, steps) = (addr.clone(), Arc::clone(&stop), Arc::clone(&heavy_steps));
-        let (preset, arenas) = (args.heavy_preset.clone(), args.heavy_arenas);
+        let (preset, arenas, doorbell) = (
+            args.heavy_preset.clone(),
+            args.heavy_arenas,
+            args.heavy_doorbell,
+        );
         // Each heavy client on a thread and runtime of its own, as another process would be:
         // decoding its large responses must not delay the light client's tasks.
         heavy.push(std::thread::spawn(move || {
@@ -119,9 +127,20 @@ async fn main() -> anyhow::Result<()> {
                 session.reset(None, &[]).await?;
                 let n = session.num_arenas() * session.uavs_per_arena() * session.act_dim();
                 let actions = vec![0.1f32; n];
+                let mut stream = if doorbell {
+                    Some(session.stream_shared().await?)
+                } else {
+                    None
+                };
                 while !stop.load(Ordering::Relaxed) {
-                    session.step(&actions).await?;
+                    match &mut stream {
+                        Some(s) => s.step(&actions).await.map(drop)?,
+                        None => session.step(&actions).await.map(drop)?,
+                    }
                     steps.fetch_add(1, Ordering::Relaxed);
+                }
+                if let Some(s) = stream {
+                    s.close().await?;
                 }
                 session.close().await?;
                 anyhow::Ok(())
@@ -143,13 +162,18 @@ async fn main() -> anyhow::Result<()> {
             .map_err(|_| anyhow::anyhow!("a heavy client panicked"))??;
     }
     println!(
-        "server threads {}, step quantum {}, heavy: {} x {} arenas of {} ({heavy_rate:.1} steps/s together)",
+        "server threads {}, step quantum {}, heavy: {} x {} arenas of {}{} ({heavy_rate:.1} steps/s together)",
         args.threads,
         args.step_quantum_us
             .map_or_else(|| "default".to_owned(), |q| format!("{q} us")),
         args.heavy_clients,
         args.heavy_arenas,
-        args.heavy_preset
+        args.heavy_preset,
+        if args.heavy_doorbell {
+            " on doorbells"
+        } else {
+            ""
+        }
     );
     row("light, alone", &idle);
     row("light, heavy beside", &loaded);

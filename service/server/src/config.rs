@@ -72,7 +72,7 @@ impl Default for ServerConfig {
             max_step_work: uav_sim::arena::DEFAULT_MAX_STEP_WORK,
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
-            step_quantum: Duration::from_micros(500),
+            step_quantum: Duration::from_micros(100),
             shutdown_grace: Duration::from_secs(5),
             max_connections: 1024,
             handshake_timeout: Duration::from_secs(5),
