@@ -17,6 +17,9 @@ cargo run --release -q -p uav-env-client --example loadtest -- --clients 64 --se
 
 echo "==> fuzzing request decoding, validation and step (60 s)"
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
+# The committed fuzz/Cargo.lock must already be right: a stale one fails here, loudly, instead
+# of being rewritten by the fuzz build (which would leave the tree dirty).
+(cd fuzz && cargo fetch --locked -q)
 fuzz_new=$(mktemp -d)
 (cd fuzz && cargo fuzz run --sanitizer none requests "$fuzz_new" corpus/requests -- \
    -max_total_time="${FUZZ_SECONDS:-60}" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 2>&1 | tail -n 15)

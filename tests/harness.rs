@@ -209,3 +209,28 @@ pub fn ring(socket: &mut std::os::unix::net::UnixStream) -> pb::doorbell_reply::
         .reply
         .expect("a reply")
 }
+
+/// Every output of a client-side Step as bytes (tensors, flags, episode ends, step index), to
+/// compare two runs bytewise.
+pub fn output_bytes(out: &uav_env_client::StepOutput) -> Vec<u8> {
+    let mut b: Vec<u8> = out
+        .observations
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    b.extend(out.rewards.iter().flat_map(|v| v.to_le_bytes()));
+    for flags in [
+        &out.terminated,
+        &out.truncated,
+        &out.active,
+        &out.episode_start,
+        &out.arena_done,
+    ] {
+        b.extend(flags.iter().map(|&f| u8::from(f)));
+    }
+    for end in &out.episode_ends {
+        b.extend(format!("{end:?}").into_bytes());
+    }
+    b.extend(out.step_index.to_le_bytes());
+    b
+}

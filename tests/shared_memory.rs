@@ -3,32 +3,9 @@
 //! hostile same-host client (truncating its file, squatting names) harming nobody else.
 
 use tonic::Code;
-use uav_env_client::{AgentDoneMode, AutoresetMode, Client, SessionOptions, StepOutput};
+use uav_env_client::{AgentDoneMode, AutoresetMode, Client, SessionOptions};
 use uav_env_contract_tests::*;
 use uav_env_proto::v1 as pb;
-
-fn bytes(out: &StepOutput) -> Vec<u8> {
-    let mut b: Vec<u8> = out
-        .observations
-        .iter()
-        .flat_map(|v| v.to_le_bytes())
-        .collect();
-    b.extend(out.rewards.iter().flat_map(|v| v.to_le_bytes()));
-    for flags in [
-        &out.terminated,
-        &out.truncated,
-        &out.active,
-        &out.episode_start,
-        &out.arena_done,
-    ] {
-        b.extend(flags.iter().map(|&f| u8::from(f)));
-    }
-    for end in &out.episode_ends {
-        b.extend(format!("{end:?}").into_bytes());
-    }
-    b.extend(out.step_index.to_le_bytes());
-    b
-}
 
 /// How a trajectory is stepped.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -93,7 +70,7 @@ async fn run(
             .iter()
             .filter_map(|e| e.final_observation.as_ref());
         most_final_bytes = most_final_bytes.max(final_bytes.map(|t| t.data.len()).sum());
-        all.extend(bytes(&out));
+        all.extend(output_bytes(&out));
     }
     assert!(ends > 0, "the trajectory must include episode ends");
     stream.close().await.expect("close stream");

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use uav_env_client::{AgentDoneMode, AutoresetMode, Client, SessionOptions, StepOutput};
+use uav_env_client::{AgentDoneMode, AutoresetMode, Client, SessionOptions};
 use uav_env_contract_tests::*;
 use uav_env_proto::v1 as pb;
 
@@ -17,24 +17,6 @@ enum Path {
     Unary,
     Stream,
     Doorbell,
-}
-
-fn bytes(out: &StepOutput, into: &mut Vec<u8>) {
-    into.extend(out.observations.iter().flat_map(|v| v.to_le_bytes()));
-    into.extend(out.rewards.iter().flat_map(|v| v.to_le_bytes()));
-    for flags in [
-        &out.terminated,
-        &out.truncated,
-        &out.active,
-        &out.episode_start,
-        &out.arena_done,
-    ] {
-        into.extend(flags.iter().map(|&f| u8::from(f)));
-    }
-    for end in &out.episode_ends {
-        into.extend(format!("{end:?}").into_bytes());
-    }
-    into.extend(out.step_index.to_le_bytes());
 }
 
 fn options(preset: &str, arenas: u32, seed: u64) -> SessionOptions {
@@ -81,7 +63,7 @@ async fn well_behaved(
             None => session.step(&actions).await,
         };
         let out = out.unwrap_or_else(|e| panic!("{path:?} step {k}: {e}"));
-        bytes(&out, &mut all);
+        all.extend(output_bytes(&out));
         k += 1;
     }
     if let Some(s) = stream {

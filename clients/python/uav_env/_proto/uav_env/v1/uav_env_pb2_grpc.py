@@ -59,7 +59,10 @@ class UavEnvStub:
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
     AUTORESET_MODE_DISABLED.
-    - INTERNAL: a server bug; the session should be considered broken.
+    - INTERNAL: a request message that cannot be decoded (as gRPC specifies),
+    or a server bug; after a bug the session should be considered broken.
+    Messages quote at most a bounded prefix (64 characters) of any client
+    string: session ids, preset names, unknown keys.
     """
 
     def __init__(self, channel):
@@ -174,7 +177,10 @@ class UavEnvServicer:
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
     AUTORESET_MODE_DISABLED.
-    - INTERNAL: a server bug; the session should be considered broken.
+    - INTERNAL: a request message that cannot be decoded (as gRPC specifies),
+    or a server bug; after a bug the session should be considered broken.
+    Messages quote at most a bounded prefix (64 characters) of any client
+    string: session ids, preset names, unknown keys.
     """
 
     def GetServerInfo(self, request, context):
@@ -417,7 +423,10 @@ class UavEnv:
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
     AUTORESET_MODE_DISABLED.
-    - INTERNAL: a server bug; the session should be considered broken.
+    - INTERNAL: a request message that cannot be decoded (as gRPC specifies),
+    or a server bug; after a bug the session should be considered broken.
+    Messages quote at most a bounded prefix (64 characters) of any client
+    string: session ids, preset names, unknown keys.
     """
 
     @staticmethod
