@@ -30,7 +30,7 @@ def test_shared_memory_gives_the_bytes_of_in_message_tensors(address, stream, do
         _, expected = rollout(plain, actions)
     with uav_env.VectorClient(address, stream=stream, doorbell=doorbell, **kw) as shared:
         assert shared.shared_memory_servers == [address]
-        assert all((p.doorbell is not None) == doorbell for p in shared._parts)
+        assert shared.transports == ["doorbell" if doorbell else "stream" if stream else "unary"]
         _, got = rollout(shared, actions)
     assert sum(len(r.episode_ends) for r in got) > 0
     for x, y in zip(expected, got, strict=True):
@@ -48,7 +48,7 @@ def test_a_doorbell_reply_larger_than_the_receive_buffer_arrives_whole(address):
     with uav_env.VectorClient(address, shared_memory=False, **kw) as plain:
         _, expected = rollout(plain, actions)
     with uav_env.VectorClient(address, doorbell=True, **kw) as rung:
-        assert all(p.doorbell is not None for p in rung._parts)
+        assert rung.transports == ["doorbell"]
         _, got = rollout(rung, actions)
     assert max(len(r.episode_ends) for r in got) == 512
     for x, y in zip(expected, got, strict=True):
@@ -169,12 +169,12 @@ def test_the_file_loses_its_name_at_the_first_shared_step(connection):
 
 
 def test_only_loopback_addresses_try_shared_memory():
-    from uav_env.vector import _is_loopback
+    from uav_env.transport import is_loopback
 
     for local in ("localhost:50051", "127.0.0.1:1", "127.3.4.5:9", "[::1]:50051", "LOCALHOST:2"):
-        assert _is_loopback(local), local
+        assert is_loopback(local), local
     for remote in ("10.0.0.7:50051", "uav-env:50051", "[2001:db8::1]:1", "example.org:443"):
-        assert not _is_loopback(remote), remote
+        assert not is_loopback(remote), remote
 
 
 def test_a_server_that_cannot_map_leaves_in_message_tensors(address, monkeypatch):

@@ -31,8 +31,8 @@ from gymnasium import spaces
 from . import tensors
 from ._proto import spec_pb2, tensor_pb2, uav_env_pb2
 from .connection import Connection
+from .results import EpisodeEnd, episode_end
 from .spaces import action_space, observation_space
-from .vector import EpisodeEnd, episode_end
 
 ON_MISSING = {
     "fail": uav_env_pb2.MISSING_AGENT_POLICY_FAIL,
