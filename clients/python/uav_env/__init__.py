@@ -29,6 +29,7 @@ from .errors import (
     Unauthenticated,
     from_rpc_error,
 )
+from .options import ClientOptions
 from .server import LocalServer, find_server_binary
 from .spaces import ObservationLayout, Segment, action_space, observation_space
 from .vector import EpisodeEnd, StepResult, VectorClient, load_config
@@ -36,6 +37,7 @@ from .vector import EpisodeEnd, StepResult, VectorClient, load_config
 __version__ = "0.1.0"
 
 __all__ = [
+    "ClientOptions",
     "Connection",
     "Credentials",
     "DeadlineExceeded",

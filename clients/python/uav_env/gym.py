@@ -17,10 +17,13 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from .config import Config, load_config
 from .connection import DEFAULT_TIMEOUT
 from .errors import InvalidArgument
+from .infos import end_infos
+from .options import ClientOptions
 from .render import render as render_arena_of
-from .vector import Address, Config, VectorClient, load_config
+from .vector import Address, VectorClient
 
 _RENDER_MODES = ["rgb_array"]
 
@@ -36,6 +39,10 @@ class UavEnv(gymnasium.Env):
     is set to 1. Episodes end with terminated (target reached or fatal collision) or truncated
     (step limit); `step` after the end needs `reset`. `info["metrics"]` holds the episode's
     EpisodeMetrics on the step that ends it.
+
+    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
+        memory, doorbell, credentials, ...); a keyword argument given a value other than its
+        default overrides the same option in it.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": _RENDER_MODES, "render_fps": 10}
@@ -51,24 +58,31 @@ class UavEnv(gymnasium.Env):
         render_width: int = 512,
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
+        options: ClientOptions | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in _RENDER_MODES:
             raise ValueError(f"render_mode must be one of {_RENDER_MODES} or None")
-        config_preset, overrides = load_config(config)
+        opts = ClientOptions.merge(
+            options,
+            address=address,
+            preset=preset,
+            config=config,
+            seed=seed,
+            stream=stream,
+            timeout=timeout,
+        )
+        if opts.num_arenas != 1:
+            raise ValueError(f"UavEnv runs one arena, options ask for {opts.num_arenas}")
+        config_preset, overrides = load_config(opts.config)
         overrides = copy.deepcopy(overrides)
         uav = overrides.setdefault("uav", {})
         if isinstance(uav, dict):
             uav.setdefault("count", 1)
-        self.client = VectorClient(
-            address,
-            preset=config_preset or preset,
+        self.client = opts.client(
+            preset=config_preset or opts.preset,
             config=overrides,
-            num_arenas=1,
-            seed=seed,
             autoreset="disabled",
             done_mode="wait",
-            stream=stream,
-            timeout=timeout,
         )
         if self.client.uavs_per_arena != 1:
             count = self.client.uavs_per_arena
@@ -102,9 +116,7 @@ class UavEnv(gymnasium.Env):
                 message=f"action.shape: expected {self.action_space.shape}, got {action.shape}"
             )
         result = self.client.step(action.reshape(1, 1, -1))
-        info: dict[str, Any] = {}
-        if result.episode_ends:
-            info["metrics"] = result.episode_ends[0].metrics
+        info = end_infos(result.episode_ends, lambda e: 0, "metrics").get(0, {})
         return (
             np.array(result.obs[0, 0]),
             float(result.reward[0, 0]),
@@ -140,6 +152,10 @@ class UavVectorEnv(VectorEnv):
 
     Seeds: ``reset(seed=s)`` seeds arena a with s + a; a list gives one seed per arena.
     `render()` returns one frame per arena.
+
+    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
+        memory, doorbell, credentials, ...); a keyword argument given a value other than its
+        default overrides the same option in it.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -161,6 +177,7 @@ class UavVectorEnv(VectorEnv):
         render_width: int = 512,
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
+        options: ClientOptions | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in _RENDER_MODES:
             raise ValueError(f"render_mode must be one of {_RENDER_MODES} or None")
@@ -170,20 +187,23 @@ class UavVectorEnv(VectorEnv):
             else AutoresetMode(autoreset_mode)
         )
         self.autoreset_mode = mode
-        self.client = VectorClient(
-            address,
+        opts = ClientOptions.merge(
+            options,
+            address=address,
             preset=preset,
             config=config,
             num_arenas=num_arenas,
             seed=seed,
+            stream=stream,
+            timeout=timeout,
+        )
+        self.client = opts.client(
             autoreset={
                 AutoresetMode.NEXT_STEP: "next_step",
                 AutoresetMode.SAME_STEP: "same_step",
                 AutoresetMode.DISABLED: "disabled",
             }[mode],
             done_mode="wait" if mode == AutoresetMode.DISABLED else "respawn",
-            stream=stream,
-            timeout=timeout,
         )
         self.num_arenas = self.client.num_arenas
         self.uavs_per_arena = self.client.uavs_per_arena
@@ -241,16 +261,9 @@ class UavVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED:
             infos["arena_done"] = np.repeat(r.arena_done, self.uavs_per_arena)
             infos["_arena_done"] = np.ones(n, dtype=bool)
-        same_step = self.autoreset_mode == AutoresetMode.SAME_STEP
-        for end in r.episode_ends:
-            slot = end.arena * self.uavs_per_arena + end.uav
-            info: dict[str, Any] = {"metrics": end.metrics}
-            if same_step:
-                info = {
-                    "final_obs": np.array(end.final_observation),
-                    "final_info": {"metrics": end.metrics},
-                    **info,
-                }
+        style = "final" if self.autoreset_mode == AutoresetMode.SAME_STEP else "metrics"
+        u = self.uavs_per_arena
+        for slot, info in end_infos(r.episode_ends, lambda e: e.arena * u + e.uav, style).items():
             infos = self._add_info(infos, info, slot)
         return (
             r.obs.reshape(n, -1).copy(),

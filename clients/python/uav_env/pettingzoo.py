@@ -15,13 +15,21 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from .config import Config
 from .connection import DEFAULT_TIMEOUT
+from .infos import end_infos
+from .options import ClientOptions
 from .render import render as render_arena_of
-from .vector import Address, Config, VectorClient
+from .vector import Address
 
 
 class UavParallelEnv(ParallelEnv):
-    """The UAVs of one arena as a PettingZoo `ParallelEnv` (see the module docstring)."""
+    """The UAVs of one arena as a PettingZoo `ParallelEnv` (see the module docstring).
+
+    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
+        memory, doorbell, credentials, ...); a keyword argument given a value other than its
+        default overrides the same option in it.
+    """
 
     metadata: ClassVar[dict[str, Any]] = {
         "name": "uav_env_v0",
@@ -41,20 +49,22 @@ class UavParallelEnv(ParallelEnv):
         render_width: int = 512,
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
+        options: ClientOptions | None = None,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError("render_mode must be 'rgb_array' or None")
-        self.client = VectorClient(
-            address,
+        opts = ClientOptions.merge(
+            options,
+            address=address,
             preset=preset,
             config=config,
-            num_arenas=1,
             seed=seed,
-            autoreset="disabled",
-            done_mode="wait",
             stream=stream,
             timeout=timeout,
         )
+        if opts.num_arenas != 1:
+            raise ValueError(f"UavParallelEnv runs one arena, options ask for {opts.num_arenas}")
+        self.client = opts.client(autoreset="disabled", done_mode="wait")
         u = self.client.uavs_per_arena
         self.possible_agents = [f"uav_{i}" for i in range(u)]
         self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
@@ -112,10 +122,10 @@ class UavParallelEnv(ParallelEnv):
             terminations[agent] = bool(r.terminated[0, i])
             truncations[agent] = bool(r.truncated[0, i])
             infos[agent] = {}
-        for end in r.episode_ends:
-            agent = self.possible_agents[end.uav]
+        for uav, info in end_infos(r.episode_ends, lambda e: e.uav, "metrics").items():
+            agent = self.possible_agents[uav]
             if agent in infos:
-                infos[agent]["metrics"] = end.metrics
+                infos[agent].update(info)
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return obs, rewards, terminations, truncations, infos
 

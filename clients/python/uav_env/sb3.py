@@ -20,9 +20,12 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from .agents import AgentView
+from .config import Config
 from .connection import DEFAULT_TIMEOUT
+from .infos import end_infos
+from .options import ClientOptions
 from .render import render as render_arena_of
-from .vector import Address, Config, VectorClient
+from .vector import Address
 
 
 class UavSlot:
@@ -52,6 +55,10 @@ class UavVecEnv(VecEnv):
 
     `seed(s)` gives slot i the seed s + i for the next reset, as SB3 does; an arena takes the
     seed of its first slot.
+
+    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
+        memory, doorbell, credentials, ...); a keyword argument given a value other than its
+        default overrides the same option in it.
     """
 
     def __init__(
@@ -67,21 +74,22 @@ class UavVecEnv(VecEnv):
         stream: bool = False,
         timeout: float = DEFAULT_TIMEOUT,
         failover: bool = False,
+        options: ClientOptions | None = None,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError("render_mode must be 'rgb_array' or None")
-        self.client = VectorClient(
-            address,
+        opts = ClientOptions.merge(
+            options,
+            address=address,
             preset=preset,
             config=config,
             num_arenas=num_arenas,
             seed=seed,
-            autoreset="same_step",
-            done_mode="respawn",
             stream=stream,
             timeout=timeout,
             failover=failover,
         )
+        self.client = opts.client(autoreset="same_step", done_mode="respawn")
         self.num_arenas = self.client.num_arenas
         self.uavs_per_arena = self.client.uavs_per_arena
         self.render_mode_requested = render_mode
@@ -120,12 +128,9 @@ class UavVecEnv(VecEnv):
         n = self.num_envs
         dones = (r.terminated | r.truncated).reshape(n)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
-        for end in r.episode_ends:
-            infos[end.arena * self.uavs_per_arena + end.uav] = {
-                "terminal_observation": np.array(end.final_observation),
-                "TimeLimit.truncated": end.truncated and not end.terminated,
-                "metrics": end.metrics,
-            }
+        u = self.uavs_per_arena
+        for slot, info in end_infos(r.episode_ends, lambda e: e.arena * u + e.uav, "sb3").items():
+            infos[slot] = info
         return np.array(r.obs.reshape(n, -1)), r.reward.reshape(n).copy(), dones, infos
 
     def close(self) -> None:
@@ -193,12 +198,8 @@ class AgentVecEnv(VecEnv):
         r = self.view.step(self._actions)
         self._actions = None
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for end in r.episode_ends:
-            infos[end.arena] = {
-                "terminal_observation": np.array(end.final_observation),
-                "TimeLimit.truncated": end.truncated and not end.terminated,
-                "metrics": end.metrics,
-            }
+        for slot, info in end_infos(r.episode_ends, lambda e: e.arena, "sb3").items():
+            infos[slot] = info
         return np.array(r.obs), r.reward.copy(), r.terminated | r.truncated, infos
 
     def close(self) -> None:

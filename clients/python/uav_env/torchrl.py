@@ -30,13 +30,20 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .config import Config
 from .connection import DEFAULT_TIMEOUT
+from .options import ClientOptions
 from .restarts import ArenaRestarts
-from .vector import Address, Config, VectorClient
+from .vector import Address
 
 
 class UavTorchRLEnv(EnvBase):
-    """A arenas × U UAVs as a TorchRL environment (see the module docstring)."""
+    """A arenas × U UAVs as a TorchRL environment (see the module docstring).
+
+    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
+        memory, doorbell, credentials, ...); a keyword argument given a value other than its
+        default overrides the same option in it.
+    """
 
     def __init__(
         self,
@@ -52,19 +59,20 @@ class UavTorchRLEnv(EnvBase):
         device: torch.device | str = "cpu",
         failover: bool = False,
         sync_arenas: bool = False,
+        options: ClientOptions | None = None,
     ) -> None:
-        self.client = VectorClient(
-            address,
+        opts = ClientOptions.merge(
+            options,
+            address=address,
             preset=preset,
             config=config,
             num_arenas=num_arenas,
             seed=seed,
-            autoreset="same_step",
-            done_mode="respawn",
             stream=stream,
             timeout=timeout,
             failover=failover,
         )
+        self.client = opts.client(autoreset="same_step", done_mode="respawn")
         super().__init__(batch_size=torch.Size([self.client.num_arenas]), device=device)
         self.group = group
         a, u = self.client.num_arenas, self.client.uavs_per_arena
@@ -79,7 +87,7 @@ class UavTorchRLEnv(EnvBase):
         self.restarts: ArenaRestarts | None = None
         if sync_arenas:
             limit = self.client.spec.max_episode_steps
-            self.restarts = ArenaRestarts(a, u, limit, seed)
+            self.restarts = ArenaRestarts(a, u, limit, opts.seed)
 
     def _make_specs(self) -> None:
         a, u = self.num_arenas, self.uavs_per_arena

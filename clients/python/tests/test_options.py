@@ -1,0 +1,89 @@
+"""`ClientOptions`: every VectorClient option reaches the servers through every adapter, and
+the adapters' own keyword arguments still work next to it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_env.gym import UavEnv, UavVectorEnv
+from uav_env.infos import end_info
+from uav_env.options import ClientOptions
+from uav_env.pettingzoo import UavParallelEnv
+from uav_env.results import EpisodeEnd
+from uav_env.sb3 import UavVecEnv
+from uav_env.torchrl import UavTorchRLEnv
+
+ONE_UAV = {"uav": {"count": 1}}
+
+
+def test_merge_keeps_options_where_an_argument_is_left_at_its_default():
+    base = ClientOptions(address="a:1", seed=5, doorbell=False, num_arenas=3)
+    merged = ClientOptions.merge(base, address=None, seed=0, num_arenas=4, stream=True)
+    assert merged == ClientOptions(address="a:1", seed=5, doorbell=False, num_arenas=4, stream=True)
+    assert ClientOptions.merge(None, seed=2) == ClientOptions(seed=2)
+
+
+ADAPTERS = [
+    lambda o: UavVecEnv(options=o),
+    lambda o: UavVectorEnv(options=o),
+    lambda o: UavParallelEnv(options=o),
+    lambda o: UavTorchRLEnv(options=o),
+]
+
+
+@pytest.mark.parametrize("make", ADAPTERS, ids=["sb3", "gym-vector", "pettingzoo", "torchrl"])
+@pytest.mark.parametrize(
+    ("shared_memory", "doorbell", "stream", "expected"),
+    [(False, True, False, "unary"), (True, False, True, "stream"), (True, True, False, "doorbell")],
+)
+def test_every_adapter_passes_the_whole_options_to_the_client(
+    address, make, shared_memory, doorbell, stream, expected
+):
+    options = ClientOptions(
+        address=address, shared_memory=shared_memory, doorbell=doorbell, stream=stream, seed=3
+    )
+    env = make(options)
+    try:
+        assert env.client.transports == [expected]
+        assert env.client.shared_memory_servers == ([address] if shared_memory else [])
+        assert env.client.seed == 3
+    finally:
+        env.close()
+
+
+def test_the_one_uav_env_takes_options_and_keeps_its_one_arena(address):
+    env = UavEnv(options=ClientOptions(address=address, config=ONE_UAV, shared_memory=False))
+    try:
+        assert env.client.transports == ["unary"] and env.client.shared_memory_servers == []
+        obs, _ = env.reset(seed=1)
+        assert obs.shape == env.observation_space.shape
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="one arena"):
+        UavEnv(options=ClientOptions(address=address, num_arenas=2))
+
+
+def test_keyword_arguments_override_options(address):
+    env = UavVecEnv(num_arenas=2, options=ClientOptions(address=address, num_arenas=5))
+    try:
+        assert env.client.num_arenas == 2
+    finally:
+        env.close()
+
+
+def test_end_info_styles():
+    end = EpisodeEnd(
+        arena=1,
+        uav=2,
+        terminated=False,
+        truncated=True,
+        final_observation=np.ones(3, np.float32),
+        metrics={"length": 4},
+    )
+    sb3 = end_info(end, "sb3")
+    assert sb3["TimeLimit.truncated"] is True and sb3["metrics"] == {"length": 4}
+    assert np.array_equal(sb3["terminal_observation"], end.final_observation)
+    final = end_info(end, "final")
+    assert final["final_info"] == {"metrics": {"length": 4}} and "final_obs" in final
+    assert end_info(end, "metrics") == {"metrics": {"length": 4}}
