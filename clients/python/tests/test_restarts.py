@@ -55,16 +55,21 @@ def test_schedule_is_reproducible_and_spread_over_the_episode():
 
 
 class ServerRecorder:
-    """Wraps a VectorClient's step and reset to keep what the server answered."""
+    """Wraps a VectorClient's step (step, or step_async + step_wait) and reset to keep what the
+    server answered."""
 
     def __init__(self, client):
         self.client = client
         self.step_result = None
         self.reset_obs = None
-        step, reset = client.step, client.reset
+        step, step_wait, reset = client.step, client.step_wait, client.reset
 
         def recording_step(actions):
             self.step_result = step(actions)
+            return self.step_result
+
+        def recording_step_wait():
+            self.step_result = step_wait()
             return self.step_result
 
         def recording_reset(*args, **kwargs):
@@ -72,7 +77,8 @@ class ServerRecorder:
             self.reset_obs = np.array(obs)
             return obs, active
 
-        client.step, client.reset = recording_step, recording_reset
+        client.step, client.step_wait = recording_step, recording_step_wait
+        client.reset = recording_reset
 
     def restarted(self) -> np.ndarray:
         """Arenas the server reset on this step (episode_step 0 after stepping)."""

@@ -79,3 +79,25 @@ def test_ppo_learns_under_vec_monitor_and_vec_check_nan(address):
         assert actions.shape == (8, 2)
     finally:
         env.close()
+
+
+def test_step_async_overlaps_two_envs_and_matches_step(address):
+    rng = np.random.default_rng(4)
+    actions = rng.uniform(-1, 1, (12, 8, 2)).astype(np.float32)
+    kw = dict(num_arenas=2, config=SHORT_EPISODES, seed=6)
+    with_step, split = UavVecEnv(address, **kw), [UavVecEnv(address, **kw) for _ in range(2)]
+    try:
+        with_step.reset(), [e.reset() for e in split]
+        for a in actions:
+            expected = with_step.step(a)
+            for e in split:  # both in flight at once
+                e.step_async(a)
+            for e in split:
+                got = e.step_wait()
+                for x, y in zip(expected[:3], got[:3], strict=True):
+                    np.testing.assert_array_equal(x, y)
+                assert [i.keys() for i in expected[3]] == [i.keys() for i in got[3]]
+        with pytest.raises(RuntimeError, match="without step_async"):
+            split[0].step_wait()
+    finally:
+        with_step.close(), [e.close() for e in split]

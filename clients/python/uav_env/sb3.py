@@ -25,6 +25,7 @@ from .connection import DEFAULT_TIMEOUT
 from .infos import end_infos
 from .options import ClientOptions
 from .render import render as render_arena_of
+from .results import StepResult
 from .vector import Address
 
 
@@ -100,7 +101,7 @@ class UavVecEnv(VecEnv):
         self.action_space = self.client.action_space
         self.slots = [UavSlot(self, i) for i in range(n)]
         super().__init__(n, self.client.observation_space, self.client.action_space)
-        self._actions: np.ndarray | None = None
+        self._waiting = False
 
     @property
     def layout(self):
@@ -115,16 +116,33 @@ class UavVecEnv(VecEnv):
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return np.array(obs.reshape(self.num_envs, -1))
 
+    def step(self, actions: np.ndarray):
+        """`step_async` then `step_wait`, as one `VectorClient.step` (whose last server's
+        unary call runs on this thread rather than the pool)."""
+        if self._waiting:
+            raise RuntimeError("step() while a step_async() is pending")
+        return self._result(self.client.step(self._batch(actions)))
+
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float32).reshape(
+        """Sends the actions to the servers (`VectorClient.step_async`) and returns at once:
+        the caller may work until `step_wait`."""
+        self.client.step_async(self._batch(actions))
+        self._waiting = True
+
+    def step_wait(self):
+        if not self._waiting:
+            raise RuntimeError("step_wait() without step_async()")
+        self._waiting = False
+        return self._result(self.client.step_wait())
+
+    def _batch(self, actions: np.ndarray) -> np.ndarray:
+        """Slot actions [A·U, D] as the client's [A, U, D]."""
+        return np.asarray(actions, dtype=np.float32).reshape(
             self.num_arenas, self.uavs_per_arena, -1
         )
 
-    def step_wait(self):
-        if self._actions is None:
-            raise RuntimeError("step_wait() without step_async()")
-        r = self.client.step(self._actions)
-        self._actions = None
+    def _result(self, r: StepResult):
+        """SB3's (obs, rewards, dones, infos) of the batch's step."""
         n = self.num_envs
         dones = (r.terminated | r.truncated).reshape(n)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
