@@ -5,7 +5,7 @@
 //! HTTP/2 framing and, in Python, grpcio's threads (~350–450 µs of client CPU per message on
 //! this project's VM, against ~5 µs for a byte over a pipe). On the doorbell a Step is one byte
 //! in and a length-prefixed `DoorbellReply` out, served by the same step path as a gRPC Step
-//! (`UavEnvService::doorbell_step`: same session lock, validation, metrics and errors).
+//! (`UavEnvService::step_session`: same session lock, validation, metrics and errors).
 //!
 //! The reactor reads the bytes, and the pool thread that ran the step writes its reply itself
 //! (on a second descriptor of the socket, non-blocking; the reactor sends whatever the socket's
@@ -24,6 +24,7 @@ use uav_env_proto::v1 as pb;
 
 use crate::error::ServiceError;
 use crate::service::UavEnvService;
+use crate::session::StepInput;
 
 /// How long a doorbell waits for its client to connect.
 pub const ACCEPT_TIMEOUT: Duration = Duration::from_secs(60);
@@ -138,8 +139,12 @@ async fn serve(
             return; // the client closed the socket (or it broke)
         }
         let w = Arc::clone(&writer);
+        let input = StepInput::SharedMemory {
+            token: Some(token.clone()),
+            stray_actions: false,
+        };
         let unsent = match service
-            .doorbell_step(&id, token.clone(), move |r| send_now(&w, frame(r)))
+            .step_session(&id, input, None, move |r| send_now(&w, frame(r)))
             .await
         {
             Ok(unsent) => unsent,

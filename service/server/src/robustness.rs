@@ -297,7 +297,9 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
                     shape: shape.iter().take(6).map(|d| u64::from(*d)).collect(),
                     data: data.clone(),
                 };
-                state.step(Some(&t), false).map(|_| ())
+                state
+                    .step(&session::StepInput::Message(Some(t)))
+                    .map(|_| ())
             }
             Op::Steps { count, values } => {
                 let n = a * u * ad;
@@ -310,7 +312,9 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
                     };
                     let t = pb::Tensor::from_f32(vec![a as u64, u as u64, ad as u64], &v)
                         .map_err(|e| format!("tensor: {e}"))?;
-                    r = state.step(Some(&t), false).map(|_| ());
+                    r = state
+                        .step(&session::StepInput::Message(Some(t)))
+                        .map(|_| ());
                     if r.is_err() {
                         break;
                     }
@@ -339,13 +343,12 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
                 } else {
                     Ok(())
                 };
-                let t = pb::Tensor::from_f32(
-                    vec![a as u64, u as u64, ad as u64],
-                    &vec![0.0; a * u * ad],
-                )
-                .map_err(|e| format!("tensor: {e}"))?;
                 mapped.and_then(|()| {
-                    state.step(with_actions.then_some(&t), true).and_then(|r| {
+                    let input = session::StepInput::SharedMemory {
+                        token: None,
+                        stray_actions: *with_actions,
+                    };
+                    state.step(&input).and_then(|r| {
                         if r.shared_memory && r.observations.is_none() {
                             Ok(())
                         } else {

@@ -22,7 +22,7 @@ use crate::error::ServiceError;
 use crate::metrics::Metrics;
 use crate::redact;
 use crate::registry::{Entry, SessionRegistry};
-use crate::session::{self, SessionState};
+use crate::session::{self, SessionState, StepInput};
 
 /// The service state shared by every connection.
 #[derive(Debug, Clone)]
@@ -115,44 +115,24 @@ impl UavEnvService {
             .map_err(|_| ServiceError::Internal("the step pool dropped a call".into()))?
     }
 
-    /// One Step, as the Step RPC (with its deadline) and StepStream run it.
-    async fn step(
-        &self,
-        req: pb::StepRequest,
-        deadline: Option<Deadline>,
-    ) -> Result<pb::StepResponse> {
-        self.step_with(&req.session_id, deadline, move |s| {
-            s.step(req.actions.as_ref(), req.shared_memory)
-        })
-        .await
-    }
-
-    /// One Step through the shared-memory file whose token is `token` (a doorbell's), refused
-    /// if the session's file has been replaced since. `answer` gets the outcome on the pool
-    /// thread that stepped, so the reply leaves without a hand-off back to the reactor; what
-    /// it returns comes back as `Ok`. An error before the step ran (an unknown session) is the
-    /// `Err`, with `answer` never called.
-    pub(crate) async fn doorbell_step<T: Send + 'static>(
+    /// One Step of session `id` with `input`: the one step path of the Step RPC (with its
+    /// deadline), StepStream and the doorbell. `answer` gets the outcome on the pool thread
+    /// that stepped, counted already, so that a reply can leave without a hand-off back to the
+    /// reactor; what it returns comes back as `Ok`. An error before the step ran (an unknown
+    /// session, learners attached, a passed deadline) is the `Err`, with `answer` never called.
+    pub(crate) async fn step_session<T: Send + 'static>(
         &self,
         id: &str,
-        token: Vec<u8>,
+        input: StepInput,
+        deadline: Option<Deadline>,
         answer: impl FnOnce(Result<pb::StepResponse>) -> T + Send + 'static,
     ) -> Result<T> {
         let started = std::time::Instant::now();
         let entry = self.registry.get(id)?;
         refuse_if_attached(&entry)?;
         let (metrics, counted) = (Arc::clone(&self.metrics), Arc::clone(&entry));
-        self.on_entry(&entry, move |s| {
-            let r = if s.shared_token() == Some(token.as_slice()) {
-                s.step(None, true)
-            } else {
-                Err(ServiceError::FailedPrecondition(
-                    "this doorbell's shared memory was replaced by a later MapSharedMemory: \
-                     use the new file and its doorbell"
-                        .into(),
-                ))
-            };
-            // Counted before the reply leaves, as the other step paths count before answering.
+        self.on_entry_by(&entry, deadline, move |s| {
+            let r = s.step(&input);
             if r.is_ok() {
                 count_step(&metrics, &counted, started);
             }
@@ -161,19 +141,15 @@ impl UavEnvService {
         .await
     }
 
-    /// Runs the step `f` on session `id` and counts it.
-    async fn step_with(
+    /// One Step of a Step RPC or StepStream message, answered on the reactor.
+    async fn step_request(
         &self,
-        id: &str,
+        req: pb::StepRequest,
         deadline: Option<Deadline>,
-        f: impl FnOnce(&mut SessionState) -> Result<pb::StepResponse> + Send + 'static,
     ) -> Result<pb::StepResponse> {
-        let started = std::time::Instant::now();
-        let entry = self.registry.get(id)?;
-        refuse_if_attached(&entry)?;
-        let r = self.on_entry_by(&entry, deadline, f).await?;
-        count_step(&self.metrics, &entry, started);
-        Ok(r)
+        let input = StepInput::from_request(req.actions, req.shared_memory);
+        self.step_session(&req.session_id, input, deadline, |r| r)
+            .await?
     }
 
     /// Applies a complete agent round to the session, on a task of its own (so that no
@@ -389,7 +365,7 @@ impl UavEnv for UavEnvService {
     ) -> std::result::Result<Response<pb::StepResponse>, Status> {
         let deadline = deadline::of(&req);
         Ok(Response::new(
-            UavEnvService::step(self, req.into_inner(), deadline).await?,
+            self.step_request(req.into_inner(), deadline).await?,
         ))
     }
 
@@ -413,7 +389,7 @@ impl UavEnv for UavEnvService {
                     }
                 };
                 let reply = match next {
-                    Ok(Some(msg)) => this.step(msg, None).await.map_err(Status::from),
+                    Ok(Some(msg)) => this.step_request(msg, None).await.map_err(Status::from),
                     // The client closed its side: free the stream.
                     Ok(None) => return,
                     // A message that could not be read (too large, undecodable) ends the stream

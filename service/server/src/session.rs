@@ -214,16 +214,34 @@ impl SessionState {
         })
     }
 
-    /// Steps every arena with the request's actions: from `actions`, or from the session's
-    /// shared memory when `shared_memory` is set (the outputs then go there too).
-    pub fn step(
+    /// Steps every arena with the actions `input` names: a message's tensor, or the session's
+    /// shared memory (the outputs then go there too).
+    pub fn step(&mut self, input: &StepInput) -> Result<pb::StepResponse, ServiceError> {
+        match input {
+            StepInput::Message(actions) => self.step_message(actions.as_ref()),
+            StepInput::SharedMemory {
+                token,
+                stray_actions,
+            } => {
+                if let Some(token) = token
+                    && self.shared_token() != Some(token.as_slice())
+                {
+                    return Err(ServiceError::FailedPrecondition(
+                        "this doorbell's shared memory was replaced by a later MapSharedMemory: \
+                         use the new file and its doorbell"
+                            .into(),
+                    ));
+                }
+                self.step_shared(*stray_actions)
+            }
+        }
+    }
+
+    /// A Step with the actions of a message.
+    fn step_message(
         &mut self,
         actions: Option<&pb::Tensor>,
-        shared_memory: bool,
     ) -> Result<pb::StepResponse, ServiceError> {
-        if shared_memory {
-            return self.step_shared(actions.is_some());
-        }
         let (a, u) = self.dims();
         let t = self.batch.template();
         let ad = t.act_dim() as u64;
@@ -383,6 +401,36 @@ impl SessionState {
             ),
             shared_memory: false,
         })
+    }
+}
+
+/// What a Step steps with.
+#[derive(Debug, Clone)]
+pub enum StepInput {
+    /// The `[A, U, D]` actions tensor of a message (`StepRequest.actions`; missing is
+    /// INVALID_ARGUMENT).
+    Message(Option<pb::Tensor>),
+    /// The actions region of the session's shared-memory file.
+    SharedMemory {
+        /// The file's token (a doorbell's): the step is refused if the session's file has been
+        /// replaced since. `None` steps whatever file is mapped now.
+        token: Option<Vec<u8>>,
+        /// The request carried an actions tensor too: INVALID_ARGUMENT.
+        stray_actions: bool,
+    },
+}
+
+impl StepInput {
+    /// What a `StepRequest` with these `actions` and `shared_memory` fields steps with.
+    pub fn from_request(actions: Option<pb::Tensor>, shared_memory: bool) -> Self {
+        if shared_memory {
+            Self::SharedMemory {
+                token: None,
+                stray_actions: actions.is_some(),
+            }
+        } else {
+            Self::Message(actions)
+        }
     }
 }
 

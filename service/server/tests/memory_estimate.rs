@@ -197,6 +197,7 @@ fn measure(case: &Case) -> Result<Measured, ServiceError> {
     );
     let actions = pb::Tensor::from_f32(vec![a, u, d], &vec![0.5; (a * u * d) as usize])
         .map_err(|e| ServiceError::Internal(e.to_string()))?;
+    let actions = session::StepInput::Message(Some(actions));
     {
         let mut state = entry.state.blocking_lock();
         for _ in 0..2 {
@@ -213,7 +214,7 @@ fn measure(case: &Case) -> Result<Measured, ServiceError> {
                 );
             }
             for _ in 0..3 {
-                let response = state.step(Some(&actions), false)?;
+                let response = state.step(&actions)?;
                 let encoded = response.encode_to_vec();
                 drop((response, encoded));
             }
