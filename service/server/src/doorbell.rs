@@ -5,7 +5,7 @@
 //! HTTP/2 framing and, in Python, grpcio's threads (~350–450 µs of client CPU per message on
 //! this project's VM, against ~5 µs for a byte over a pipe). On the doorbell a Step is one byte
 //! in and a length-prefixed `DoorbellReply` out, served by the same step path as a gRPC Step
-//! (`UavEnvService::step_session`: same session lock, validation, metrics and errors).
+//! (a [`Stepper`], the server's `UavEnvService`: same session lock, validation, metrics and errors).
 //!
 //! The reactor reads the bytes, and the pool thread that ran the step writes its reply itself
 //! (on a second descriptor of the socket, non-blocking; the reactor sends whatever the socket's
@@ -23,8 +23,21 @@ use tonic::Status;
 use uav_env_proto::v1 as pb;
 
 use crate::error::ServiceError;
-use crate::service::UavEnvService;
-use crate::session::StepInput;
+
+/// What a doorbell rings: the server's step path.
+pub trait Stepper: Send + Sync + 'static {
+    /// One Step of session `id` through the shared-memory file whose token is `token`, refused
+    /// if the session's file has been replaced since. `answer` gets the outcome on the pool
+    /// thread that stepped, so the reply leaves without a hand-off back to the reactor; what
+    /// it returns comes back as `Ok`. An error before the step ran (an unknown session) is the
+    /// `Err`, with `answer` never called.
+    fn step_shared<T: Send + 'static>(
+        &self,
+        id: &str,
+        token: Vec<u8>,
+        answer: impl FnOnce(Result<pb::StepResponse, ServiceError>) -> T + Send + 'static,
+    ) -> impl Future<Output = Result<T, ServiceError>> + Send;
+}
 
 /// How long a doorbell waits for its client to connect.
 pub const ACCEPT_TIMEOUT: Duration = Duration::from_secs(60);
@@ -43,7 +56,7 @@ pub const ACCEPT_TIMEOUT: Duration = Duration::from_secs(60);
 /// Once connected it serves until the client closes the socket or the server stops: a Step
 /// of a closed session answers NOT_FOUND, one whose file was replaced FAILED_PRECONDITION.
 pub fn open(
-    service: UavEnvService,
+    service: impl Stepper,
     id: String,
     file: &pb::MapSharedMemoryResponse,
     shutdown: watch::Receiver<bool>,
@@ -106,7 +119,7 @@ async fn accept_own(listener: &UnixListener) -> std::io::Result<UnixStream> {
 }
 
 async fn serve(
-    service: UavEnvService,
+    service: impl Stepper,
     id: String,
     token: Vec<u8>,
     listener: UnixListener,
@@ -139,12 +152,8 @@ async fn serve(
             return; // the client closed the socket (or it broke)
         }
         let w = Arc::clone(&writer);
-        let input = StepInput::SharedMemory {
-            token: Some(token.clone()),
-            stray_actions: false,
-        };
         let unsent = match service
-            .step_session(&id, input, None, move |r| send_now(&w, frame(r)))
+            .step_shared(&id, token.clone(), move |r| send_now(&w, frame(r)))
             .await
         {
             Ok(unsent) => unsent,

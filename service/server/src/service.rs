@@ -18,6 +18,7 @@ use crate::agents::{self, Kind, Outcome, ReadyRound, slice_uav};
 use crate::config::ServerConfig;
 use crate::convert;
 use crate::deadline::{self, Deadline};
+use crate::doorbell;
 use crate::error::ServiceError;
 use crate::metrics::Metrics;
 use crate::redact;
@@ -120,7 +121,7 @@ impl UavEnvService {
     /// that stepped, counted already, so that a reply can leave without a hand-off back to the
     /// reactor; what it returns comes back as `Ok`. An error before the step ran (an unknown
     /// session, learners attached, a passed deadline) is the `Err`, with `answer` never called.
-    pub(crate) async fn step_session<T: Send + 'static>(
+    async fn step_session<T: Send + 'static>(
         &self,
         id: &str,
         input: StepInput,
@@ -215,6 +216,21 @@ impl UavEnvService {
             _ = crate::stopped(&mut shutdown) => return Err(ServiceError::ShuttingDown),
         };
         Ok((uav, outcome))
+    }
+}
+
+impl doorbell::Stepper for UavEnvService {
+    fn step_shared<T: Send + 'static>(
+        &self,
+        id: &str,
+        token: Vec<u8>,
+        answer: impl FnOnce(Result<pb::StepResponse>) -> T + Send + 'static,
+    ) -> impl Future<Output = Result<T>> + Send {
+        let input = StepInput::SharedMemory {
+            token: Some(token),
+            stray_actions: false,
+        };
+        self.step_session(id, input, None, answer)
     }
 }
 
@@ -545,7 +561,7 @@ impl UavEnv for UavEnvService {
         let entry = self.registry.get(&req.session_id)?;
         let (mut r, replaced) = self.on_entry(&entry, |s| s.map_shared_memory()).await?;
         if req.doorbell {
-            r.doorbell_path = crate::doorbell::open(
+            r.doorbell_path = doorbell::open(
                 self.clone(),
                 req.session_id,
                 &r,
