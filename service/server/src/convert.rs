@@ -5,8 +5,10 @@ use uav_env_proto::v1 as pb;
 use uav_sim::arena::{Arena, Template};
 use uav_sim::config::{LidarPattern, ScenarioConfig};
 use uav_sim::geometry::{Shape, Vec3};
+use uav_sim::scenario;
 use uav_sim::{AutoresetMode, CollisionKind, DoneMode, EpisodeEnd, Finished};
 
+use crate::config::ServerConfig;
 use crate::error::ServiceError;
 
 /// The wire vector of a sim vector.
@@ -271,4 +273,46 @@ pub fn arena_state(
         step_index,
         arena_done: arena.awaiting_reset(),
     }
+}
+
+/// What GetServerInfo answers on a server of `c`.
+pub fn server_info(c: &ServerConfig) -> pb::GetServerInfoResponse {
+    pb::GetServerInfoResponse {
+        server_version: env!("CARGO_PKG_VERSION").to_string(),
+        protocol_version: uav_env_proto::PROTOCOL_VERSION.to_string(),
+        protocol_minor: uav_env_proto::PROTOCOL_MINOR,
+        limits: Some(pb::ServerLimits {
+            max_sessions: wire_limit(c.max_sessions),
+            max_arenas_per_session: wire_limit(c.max_arenas_per_session),
+            max_uavs_per_arena: c.max_uavs_per_arena as u32,
+            max_lidar_rays: c.max_lidar_rays as u32,
+            max_obstacles: c.max_obstacles as u32,
+            max_message_bytes: wire_limit(c.max_message_bytes),
+            session_idle_timeout_s: c.session_idle_timeout.as_secs(),
+        }),
+        capabilities: [
+            uav_env_proto::capabilities::STEP_STREAM,
+            uav_env_proto::capabilities::LIDAR_3D,
+            uav_env_proto::capabilities::MOVING_OBSTACLES,
+            uav_env_proto::capabilities::AGENT_VIEW,
+            uav_env_proto::capabilities::SHARED_MEMORY,
+        ]
+        .map(str::to_string)
+        .to_vec(),
+        presets: scenario::PRESETS
+            .iter()
+            .map(|p| pb::PresetInfo {
+                name: p.name.to_string(),
+                description: p.description.to_string(),
+            })
+            .collect(),
+    }
+}
+
+/// A limit as `ServerLimits` reports it: 0 for none (`usize::MAX`, or more than the field holds).
+fn wire_limit<T: TryFrom<usize> + Default>(limit: usize) -> T {
+    if limit == usize::MAX {
+        return T::default();
+    }
+    T::try_from(limit).unwrap_or_default()
 }

@@ -25,6 +25,7 @@
 //! reflection are served beside the API; with tokens configured, the API and reflection require
 //! one and health stays open to probes.
 
+pub mod agent_rounds;
 pub mod agents;
 pub mod auth;
 pub mod budget;
@@ -37,6 +38,7 @@ pub mod error;
 pub mod memory;
 pub mod metrics;
 pub mod pacing;
+pub mod pool;
 pub mod probe;
 pub mod redact;
 pub mod registry;

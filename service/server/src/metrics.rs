@@ -39,7 +39,7 @@ use tokio::sync::watch;
 use tokio::task::JoinSet;
 use tonic::Code;
 
-use crate::registry::SessionRegistry;
+use crate::registry::{Entry, SessionRegistry};
 
 /// Upper bounds of the Step latency buckets, seconds: 50 µs (a small session on loopback) to
 /// 2.5 s (thousands of arenas on a busy host).
@@ -165,6 +165,16 @@ impl Metrics {
         self.steps.inc();
         self.arena_steps.inc_by(arenas);
         self.step_seconds.observe(elapsed.as_secs_f64());
+    }
+
+    /// Counts a completed step of `entry` that started at `started` (its session's statistics
+    /// and these metrics).
+    pub fn count_step(&self, entry: &Entry, started: std::time::Instant) {
+        entry
+            .info
+            .steps
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.step_done(u64::from(entry.info.spec.num_arenas), started.elapsed());
     }
 
     /// Steps counted so far.

@@ -311,6 +311,33 @@ impl SessionState {
         })
     }
 
+    /// What GetArenaState answers for `req` (its session id already resolved to this one).
+    pub fn arena_state(
+        &self,
+        req: &pb::GetArenaStateRequest,
+    ) -> Result<pb::GetArenaStateResponse, ServiceError> {
+        let n = self.batch().num_arenas();
+        let arena = self.batch().arena(req.arena as usize).ok_or_else(|| {
+            ServiceError::invalid(
+                "arena",
+                format!("is {}, must be < num_arenas = {n}", req.arena),
+            )
+        })?;
+        if arena.readiness() == uav_sim::arena::Readiness::NotReset {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "arena {} has never been reset; call Reset first",
+                req.arena
+            )));
+        }
+        Ok(convert::arena_state(
+            req.arena as usize,
+            arena,
+            req.include_trails,
+            req.max_trail_points as usize,
+            self.step_index(),
+        ))
+    }
+
     /// The token of the session's shared-memory file, if it has one.
     pub fn shared_token(&self) -> Option<&[u8]> {
         self.shared.as_ref().map(crate::shm::SharedStep::token)
