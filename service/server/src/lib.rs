@@ -42,6 +42,7 @@ pub mod pool;
 pub mod probe;
 pub mod redact;
 pub mod registry;
+#[cfg(feature = "fuzzing")]
 pub mod robustness;
 pub mod service;
 pub mod session;
