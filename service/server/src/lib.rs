@@ -3,22 +3,29 @@
 //!
 //! # A tour
 //! - [`config`]: [`ServerConfig`], the limits and the thread count.
-//! - [`registry`]: [`SessionRegistry`], the open sessions, each behind its own lock.
-//! - [`budget`]: the server-wide memory budget sessions are charged against before they allocate.
-//! - [`session`]: one session's batch and buffers; the synchronous Reset and Step.
-//! - [`pacing`]: long steps cut into rounds so that sessions share the step pool fairly.
-//! - [`service`]: the RPC handlers; short, they validate and delegate.
-//! - [`convert`]: the only module that knows both the sim's and the wire's types.
-//! - [`deadline`]: a call's `grpc-timeout`, so the pool drops work its client gave up on.
-//! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
-//! - [`robustness`]: arbitrary-request driver shared by the fuzzer and the proptest suite.
-//! - [`status_codes`]: RESOURCE_EXHAUSTED for oversize requests, as documented (tonic: OUT_OF_RANGE).
-//! - [`metrics`]: Prometheus metrics, the RPC-counting tower layer and the `/metrics` endpoint.
 //! - [`connections`]: admission on the gRPC port (connection limit, handshake timeout).
 //! - [`auth`]: bearer tokens and the interceptor that checks them.
 //! - [`tls`]: rustls settings of the gRPC port (and mutual TLS).
+//! - [`service`]: the RPC handlers; short, they decode, delegate and encode.
+//! - [`pool`]: [`pool::StepPool`], where session work runs (the rayon pool, off the reactor).
+//! - [`deadline`]: a call's `grpc-timeout`, so the pool drops work its client gave up on.
+//! - [`registry`]: [`SessionRegistry`], the open sessions, each behind its own lock.
+//! - [`budget`]: the server-wide memory budget sessions are charged against before they allocate.
+//! - [`memory`]: giving freed memory back to the operating system.
+//! - [`session`]: one session's batch and buffers; the synchronous Reset and Step.
+//! - [`pacing`]: long steps cut into rounds so that sessions share the step pool fairly.
+//! - [`shm`]: a session's same-host shared-memory file for the Step tensors.
+//! - [`doorbell`]: Steps through that file rung over a Unix socket instead of a gRPC call.
+//! - [`agents`]: learners attached to one UAV slot each; the round they gather.
+//! - [`agent_rounds`]: running a gathered round and each learner's view of its outcome.
+//! - [`convert`]: conversions between the sim's types and the wire's (the sim never sees proto).
+//! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
+//! - [`status_codes`]: RESOURCE_EXHAUSTED for oversize requests, as documented (tonic: OUT_OF_RANGE).
 //! - [`redact`]: bounded echoes of client input in messages; redacted session ids in logs.
+//! - [`metrics`]: Prometheus metrics, the RPC-counting tower layer and the `/metrics` endpoint.
 //! - [`probe`]: the health probe behind `uav-env-server probe`.
+//! - `robustness` (feature `fuzzing`): the arbitrary-request driver of the fuzzer and the
+//!   proptest suite, outside the normal build.
 //!
 //! [`run`] serves on a listener the caller bound, until `shutdown` completes: the binary and the
 //! tests share it ([`serve`] also serves metrics). Health (`grpc.health.v1.Health`) and
