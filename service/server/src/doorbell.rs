@@ -98,7 +98,8 @@ fn bind() -> Result<(UnixListener, String), ServiceError> {
     ))
 }
 
-/// The first connection from this server's own user; others are closed as they come.
+/// The first connection from this server's own user; others are closed as they come (logged
+/// at debug level only: another user looping on connects must not flood the log).
 async fn accept_own(listener: &UnixListener) -> std::io::Result<UnixStream> {
     let own = rustix::process::geteuid().as_raw();
     loop {
@@ -106,13 +107,13 @@ async fn accept_own(listener: &UnixListener) -> std::io::Result<UnixStream> {
         match socket.peer_cred() {
             Ok(cred) if cred.uid() == own => return Ok(socket),
             Ok(cred) => {
-                tracing::warn!(
+                tracing::debug!(
                     uid = cred.uid(),
                     "doorbell: refused a connection from another user"
                 );
             }
             Err(e) => {
-                tracing::warn!(error = %e, "doorbell: refused a connection without credentials")
+                tracing::debug!(error = %e, "doorbell: refused a connection without credentials")
             }
         }
     }

@@ -12,6 +12,7 @@
 //! - [`registry`]: [`SessionRegistry`], the open sessions, each behind its own lock.
 //! - [`budget`]: the server-wide memory budget sessions are charged against before they allocate.
 //! - [`memory`]: giving freed memory back to the operating system.
+//! - [`admission`]: a CreateSession validated, estimated and charged before it is built.
 //! - [`session`]: one session's batch and buffers; the synchronous Reset and Step.
 //! - [`pacing`]: long steps cut into rounds so that sessions share the step pool fairly.
 //! - [`shm`]: a session's same-host shared-memory file for the Step tensors.
@@ -32,6 +33,7 @@
 //! reflection are served beside the API; with tokens configured, the API and reflection require
 //! one and health stays open to probes.
 
+pub mod admission;
 pub mod agent_rounds;
 pub mod agents;
 pub mod auth;

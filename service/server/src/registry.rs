@@ -289,13 +289,13 @@ mod tests {
         let mut ids = Vec::new();
         for _ in 0..2 {
             let (state, spec, preset) =
-                crate::session::create(&config, r.budget(), &req).expect("create");
+                crate::admission::create(&config, r.budget(), &req).expect("create");
             let id = new_session_id().expect("id");
             r.insert(new_info(id.clone(), preset, spec), state)
                 .expect("insert");
             ids.push(id);
         }
-        let one = crate::session::session_memory_bytes(
+        let one = crate::admission::session_memory_bytes(
             &scenario::load(Some("paper-crossing"), None).expect("preset"),
             4,
         );

@@ -267,7 +267,7 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
         agent_barrier: None,
     };
     let budget = crate::budget::MemoryBudget::new(limits.memory_budget);
-    let mut state = match session::create(limits, &budget, &req) {
+    let mut state = match crate::admission::create(limits, &budget, &req) {
         Ok((state, spec, _)) => {
             if spec.obs_low.len() != spec.obs_dim as usize {
                 return Err("spec bounds disagree with obs_dim".into());

@@ -11,6 +11,7 @@ use tonic::{Request, Response, Status, Streaming};
 use uav_env_proto::v1 as pb;
 use uav_env_proto::v1::uav_env_server::UavEnv;
 
+use crate::admission;
 use crate::agent_rounds::{self, AgentRounds};
 use crate::agents::{self, Kind};
 use crate::config::ServerConfig;
@@ -182,7 +183,7 @@ impl UavEnv for UavEnvService {
         let budget = Arc::clone(self.registry.budget());
         let (state, spec, preset) = self
             .pool
-            .run(deadline, move || session::create(&config, &budget, &req))
+            .run(deadline, move || admission::create(&config, &budget, &req))
             .await?;
         let id = session::new_session_id()?;
         let mut info = session::new_info(id.clone(), preset, spec.clone());

@@ -15,8 +15,8 @@ use prost::Message;
 use uav_env_proto::v1 as pb;
 use uav_env_server::budget::MemoryBudget;
 use uav_env_server::registry::SessionRegistry;
-use uav_env_server::session;
 use uav_env_server::{ServerConfig, ServiceError};
+use uav_env_server::{admission, session};
 use uav_sim::arena::ALLOCATION_OVERHEAD;
 
 /// Live bytes as glibc holds them: each allocation's size plus [`ALLOCATION_OVERHEAD`].
@@ -185,7 +185,7 @@ fn measure(case: &Case) -> Result<Measured, ServiceError> {
     let registry = SessionRegistry::new(4);
     let before = live();
     reset_peak();
-    let (state, spec, preset) = session::create(&config, &budget, &req)?;
+    let (state, spec, preset) = admission::create(&config, &budget, &req)?;
     let charged = budget.used();
     let after_create = live() - before;
     let id = session::new_session_id()?;
@@ -225,7 +225,7 @@ fn measure(case: &Case) -> Result<Measured, ServiceError> {
     let peak = peak() - before;
     drop(entry);
     registry.close(&id)?;
-    let estimate = session::session_memory_bytes(
+    let estimate = admission::session_memory_bytes(
         // Parsed from the request's text, as the server does (floats may round-trip differently).
         &uav_sim::scenario::load(
             Some(case.preset),
@@ -286,7 +286,7 @@ fn the_estimate_bounds_the_measured_memory_of_every_preset_and_heavy_config() {
         agent_done_mode: pb::AgentDoneMode::Wait as i32,
         ..Default::default()
     };
-    let (mut state, _, _) = session::create(&config, &budget, &req).expect("create");
+    let (mut state, _, _) = admission::create(&config, &budget, &req).expect("create");
     let session_bytes = budget.used();
     let (response, _stop) = state.map_shared_memory().expect("map");
     let file = std::fs::metadata(&response.path).expect("file").len();

@@ -52,6 +52,18 @@ fn buffer<T>(len: u64) -> u64 {
 }
 
 /// Obstacles per arena at most (the capacity of its obstacle buffers).
+/// Static obstacles of every arena of `cfg`: the random static ones and the fixed ones
+/// without motion.
+fn static_obstacle_count(cfg: &ScenarioConfig) -> u64 {
+    u64::from(cfg.obstacles.random.static_count)
+        + cfg
+            .obstacles
+            .fixed
+            .iter()
+            .filter(|s| matches!(s.motion, crate::config::MotionSpec::Static))
+            .count() as u64
+}
+
 fn obstacle_capacity(cfg: &ScenarioConfig) -> u64 {
     cfg.obstacles.fixed.len() as u64
         + u64::from(cfg.obstacles.random.static_count)
@@ -84,13 +96,7 @@ pub fn arena_memory_bytes(cfg: &ScenarioConfig) -> u64 {
             _ => 0,
         })
         .sum();
-    let statics = u64::from(r.static_count)
-        + cfg
-            .obstacles
-            .fixed
-            .iter()
-            .filter(|s| matches!(s.motion, crate::config::MotionSpec::Static))
-            .count() as u64;
+    let statics = static_obstacle_count(cfg);
     let per_uav_vectors = 4 * buffer::<Vec3>(u) // position, velocity, target, action
         + 2 * buffer::<f64>(u) // previous distance, action change
         + 3 * buffer::<bool>(u) // present, pending, respawned
@@ -174,14 +180,7 @@ pub fn step_work(cfg: &ScenarioConfig) -> u64 {
     let u = u64::from(cfg.uav.count);
     let rays = cfg.lidar.pattern.num_rays() as u64;
     let obstacles = obstacle_capacity(cfg);
-    let r = &cfg.obstacles.random;
-    let statics = u64::from(r.static_count)
-        + cfg
-            .obstacles
-            .fixed
-            .iter()
-            .filter(|s| matches!(s.motion, crate::config::MotionSpec::Static))
-            .count() as u64;
+    let statics = static_obstacle_count(cfg);
     let moving = obstacles - statics;
     let scan = match cfg.lidar.pattern {
         crate::config::LidarPattern::Planar { .. } => 10 * rays + 100 * (obstacles + u),

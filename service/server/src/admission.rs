@@ -1,0 +1,182 @@
+//! Admitting a CreateSession: the request validated against the server's limits, the
+//! session's memory and step work estimated and checked against its budgets *before* anything
+//! is allocated, then the session's state built.
+
+use std::sync::Arc;
+
+use uav_env_proto::v1 as pb;
+use uav_sim::{BatchOptions, ScenarioConfig, scenario};
+
+use crate::budget::MemoryBudget;
+use crate::config::ServerConfig;
+use crate::error::ServiceError;
+use crate::session::SessionState;
+
+/// Upper bound of a Step response's encoded size, in bytes: every tensor, plus the worst case
+/// where every UAV's episode ends on the same step.
+pub fn max_step_response_bytes(arenas: u64, uavs: u64, obs_dim: u64) -> u64 {
+    let slots = arenas * uavs;
+    let tensors = slots * obs_dim * 4 + slots * 4 + 4 * slots + arenas + 6 * 32;
+    let ends = slots * (obs_dim * 4 + 160);
+    tensors + ends + 1024
+}
+
+/// Bytes a session of `arenas` arenas of `cfg` holds at most, besides a shared-memory file
+/// (charged on its own by MapSharedMemory): the batch
+/// ([`uav_sim::arena::batch_memory_bytes`]), the step output and action buffers, an agent
+/// round's action buffer, and one Step response in flight at its largest (every tensor and
+/// every UAV's episode ending on that step, as all do at `max_steps`), counted twice for the
+/// message and its encoding. Checked against the allocator in `tests/memory_estimate.rs`.
+pub fn session_memory_bytes(cfg: &ScenarioConfig, arenas: u64) -> u64 {
+    let u = u64::from(cfg.uav.count);
+    let od = uav_sim::ObsLayout::new(cfg).dim as u64;
+    let ad = cfg.action.dims() as u64;
+    let slots = arenas.saturating_mul(u);
+    let per_slot_outputs = 4 * od + 4 + 4; // observation, reward, four flags
+    let outputs = slots * per_slot_outputs + arenas + 7 * uav_sim::arena::ALLOCATION_OVERHEAD;
+    let actions = slots * ad * 4;
+    // Session, agent round, response: one actions tensor each at most.
+    let action_buffers = 2 * actions + u;
+    // The Step response at its largest, and the request's actions tensor.
+    let response = max_step_response_bytes(arenas, u, od) + actions;
+    // The spec, twice (the session's and CreateSession's response): the scenario as JSON and
+    // the observation bounds.
+    let spec = 2 * (json_len(cfg) + 2 * 4 * od + 4096);
+    // The info, the agent hub, the registry's entry and the doorbell: a few KiB.
+    let bookkeeping = 16 << 10;
+    let bytes = uav_sim::arena::batch_memory_bytes(cfg, arenas)
+        .saturating_add(outputs + action_buffers)
+        .saturating_add(2 * response)
+        .saturating_add(spec + bookkeeping);
+    // What no term models (the libraries' scratch: parry's queries, rayon's deques): 3 %.
+    bytes.saturating_add(bytes / 32)
+}
+
+/// The length of `cfg` as JSON, counted without building the string.
+fn json_len(cfg: &ScenarioConfig) -> u64 {
+    struct Count(u64);
+    impl std::io::Write for Count {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0 += buf.len() as u64;
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let mut count = Count(0);
+    // Serializing a validated config cannot fail; were it to, the spec would carry "" instead.
+    let _ = serde_json::to_writer(&mut count, cfg);
+    count.0
+}
+
+/// Validates a CreateSession request against the server's limits and builds the session's
+/// state, its spec and the name of its preset. Everything a client sends is checked here,
+/// and the session's estimated bytes are charged against `budget` before it is allocated.
+pub fn create(
+    c: &ServerConfig,
+    budget: &Arc<MemoryBudget>,
+    req: &pb::CreateSessionRequest,
+) -> Result<(SessionState, pb::EnvSpec, String), ServiceError> {
+    let autoreset = crate::convert::autoreset(req.autoreset_mode)?;
+    let done_mode = crate::convert::done_mode(req.agent_done_mode)?;
+    let arenas = req.num_arenas as usize;
+    if arenas == 0 {
+        return Err(ServiceError::invalid("num_arenas", "must be >= 1, got 0"));
+    }
+    if arenas > c.max_arenas_per_session {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "num_arenas = {arenas} exceeds this server's max_arenas_per_session = {}",
+            c.max_arenas_per_session
+        )));
+    }
+    let overrides =
+        if req.config_json.trim().is_empty() {
+            None
+        } else {
+            Some(serde_json::from_str(&req.config_json).map_err(|e| {
+                ServiceError::invalid("config_json", format!("is not valid JSON: {e}"))
+            })?)
+        };
+    let preset = if req.preset.is_empty() {
+        "paper-crossing"
+    } else {
+        &req.preset
+    };
+    let cfg = scenario::load(Some(preset), overrides)?;
+    let limits = [
+        (
+            "uav.count",
+            cfg.uav.count as usize,
+            c.max_uavs_per_arena,
+            "UAVs per arena",
+        ),
+        (
+            "lidar.pattern",
+            cfg.lidar.pattern.num_rays(),
+            c.max_lidar_rays,
+            "LiDAR rays",
+        ),
+        (
+            "obstacles",
+            cfg.obstacles.fixed.len()
+                + (cfg.obstacles.random.static_count + cfg.obstacles.random.moving_count) as usize,
+            c.max_obstacles,
+            "obstacles per arena",
+        ),
+    ];
+    for (path, value, max, what) in limits {
+        if value > max {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "scenario config `{path}`: {value} {what} exceeds this server's limit of {max}"
+            )));
+        }
+    }
+    // Refuse what would not fit before allocating anything.
+    let uavs = cfg.uav.count as u64;
+    let obs_dim = uav_sim::ObsLayout::new(&cfg).dim as u64;
+    let bytes = max_step_response_bytes(arenas as u64, uavs, obs_dim);
+    if bytes > c.max_message_bytes as u64 {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "a Step response of this session can reach {bytes} bytes ({arenas} arenas x {uavs} UAVs x obs_dim {obs_dim}), \
+             over this server's max_message_bytes = {}; use fewer arenas per session",
+            c.max_message_bytes
+        )));
+    }
+    let memory = session_memory_bytes(&cfg, arenas as u64);
+    if memory > c.max_session_bytes as u64 {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "this session would hold about {} MiB ({arenas} arenas), over this server's \
+             max_session_bytes = {} MiB; use fewer arenas, UAVs, rays or obstacles",
+            memory.div_ceil(1 << 20),
+            c.max_session_bytes >> 20
+        )));
+    }
+    let work = (arenas as u64).saturating_mul(uav_sim::arena::step_work(&cfg));
+    if c.max_step_work != 0 && work > c.max_step_work {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "one Step of this session would cost {work} work units ({arenas} arenas x {}), over \
+             this server's --max-step-work = {} (about {} ms of one core); use fewer arenas per \
+             session (split them over sessions or servers), or fewer UAVs, LiDAR rays or obstacles",
+            uav_sim::arena::step_work(&cfg),
+            c.max_step_work,
+            c.max_step_work / uav_sim::arena::STEP_WORK_PER_MS,
+        )));
+    }
+    // Charged before anything is allocated; the charge lives in the state it pays for.
+    let charge = budget.charge(memory, "this session")?;
+    let state = SessionState::new(
+        cfg,
+        BatchOptions {
+            num_arenas: arenas,
+            seed: req.seed,
+            done_mode,
+            autoreset,
+        },
+        charge,
+    )?
+    .paced(c.step_quantum);
+    let t = state.batch().template();
+    let spec = crate::convert::env_spec(t, arenas, req.seed, preset);
+    Ok((state, spec, preset.to_string()))
+}
