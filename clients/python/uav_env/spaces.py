@@ -129,3 +129,10 @@ class ObservationLayout:
     def __repr__(self) -> str:
         parts = ", ".join(f"{s.name}[{s.offset}:{s.offset + s.length}]" for s in self.segments)
         return f"ObservationLayout({parts})"
+
+
+def layout_signature(spec: spec_pb2.EnvSpec) -> str:
+    """The observation layout of `spec` as one line, ``name:offset:length`` per segment in order,
+    joined by ``;``: what an exported policy records (``uav_env.obs_layout``) and what a runtime
+    compares with its session's spec (the Rust client's `layout_signature` writes the same)."""
+    return ";".join(f"{s.name}:{s.offset}:{s.length}" for s in spec.obs_layout)

@@ -80,6 +80,8 @@ pub mod client;
 pub mod error;
 pub mod local_server;
 pub mod output;
+#[cfg(feature = "onnx")]
+pub mod policy;
 pub mod session;
 pub mod sharded;
 pub mod shm;
@@ -90,6 +92,8 @@ pub use client::{BearerToken, Client, ClientOptions, RawClient, SessionOptions};
 pub use error::{ClientError, Result};
 pub use local_server::{LocalServer, LocalServerOptions};
 pub use output::{BatchShape, ResetOutput, StepOutput};
+#[cfg(feature = "onnx")]
+pub use policy::{Policy, PolicyError, PolicyMetadata};
 pub use session::Session;
 pub use sharded::{Shard, ShardedSession};
 pub use stream::StepStream;

@@ -309,7 +309,14 @@ def eval_main(argv: Sequence[str] | None = None) -> int:
     return eval_cli(argv)
 
 
+def export_main(argv: Sequence[str] | None = None) -> int:
+    """``uav-env-export``: a trained policy as ONNX (see `uav_env.train.export`)."""
+    from .export import export_cli
+
+    return export_cli(argv)
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(train_main())
 
-__all__ = ["eval_main", "train_main", "train_parser"]
+__all__ = ["eval_main", "export_main", "train_main", "train_parser"]

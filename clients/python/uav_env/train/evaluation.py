@@ -308,7 +308,12 @@ def eval_parser() -> argparse.ArgumentParser:
         "and print a table with 95% confidence intervals.",
         formatter_class=HelpFormatter,
     )
-    p.add_argument("--model", type=Path, default=None, help="final_model.zip (SB3) or .pt")
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="final_model.zip (SB3), .pt (TorchRL), independent.json or an exported .onnx",
+    )
     p.add_argument("--episodes", type=int, default=100, help="arena episodes per policy")
     p.add_argument(
         "--scenario",

@@ -1,4 +1,5 @@
-"""Saved policies as `Controller`s: SB3 ``.zip`` models and TorchRL ``.pt`` actors.
+"""Saved policies as `Controller`s: SB3 ``.zip`` models, TorchRL ``.pt`` actors and exported
+``.onnx`` policies.
 
 Both act deterministically (the mean action) on each UAV's own observation, normalized with the
 statistics saved beside the model when training normalized observations.
@@ -102,12 +103,44 @@ class IndependentController:
         return np.concatenate(columns, axis=1)
 
 
+class OnnxController:
+    """A policy exported by ``uav-env-export`` (``.onnx``), run with onnxruntime on each UAV's
+    own observation; a scenario whose layout or action bounds differ from the metadata's is
+    refused."""
+
+    uses_state = False
+
+    def __init__(self, path: Path, name: str = "ppo-onnx") -> None:
+        import onnxruntime
+
+        from .export import INPUT, OUTPUT
+
+        self.name = name
+        self.path = path
+        self.session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        self.metadata = self.session.get_modelmeta().custom_metadata_map
+        self.io = (INPUT, OUTPUT)
+
+    def bind(self, client: VectorClient) -> None:
+        from .export import check_metadata
+
+        check_metadata(self.metadata, client.spec, source=str(self.path))
+
+    def act(self, obs: np.ndarray, active: np.ndarray, client: VectorClient) -> np.ndarray:
+        a, u, o = obs.shape
+        flat = np.ascontiguousarray(obs, dtype=np.float32).reshape(a * u, o)
+        (actions,) = self.session.run([self.io[1]], {self.io[0]: flat})
+        return np.asarray(actions, dtype=np.float32).reshape(a, u, -1)
+
+
 def load_controller(path: Path, name: str | None = None):
     """The controller for a saved model: ``.zip`` → SB3, ``.pt`` → TorchRL, an independent
-    run's ``independent.json`` → one SB3 model per UAV."""
+    run's ``independent.json`` → one SB3 model per UAV, ``.onnx`` → an exported policy."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no model at {path}")
+    if path.suffix == ".onnx":
+        return OnnxController(path, name or "ppo-onnx")
     if path.suffix == ".json":
         return IndependentController(path, name or "ppo-independent")
     if path.suffix == ".pt":
