@@ -22,14 +22,16 @@ RUN --mount=type=cache,target=/usr/local/cargo/registry \
     cargo build --release --locked -p uav-env-server --bin uav-env-server \
  && install -D -m 0755 target/release/uav-env-server /out/uav-env-server
 
-# ---- trainer: the Python client with the training extras (deploy/compose.yaml) --------------
+# ---- trainer: the Python client and the training package (deploy/compose.yaml) --------------
 # SB3 and TorchRL (the data-parallel trainer, started by `torchrun`, which torch installs). The
 # default torch wheel carries its CUDA libraries (a few GB): the same image trains on a GPU node.
 FROM python:${PYTHON_VERSION}-slim-bookworm AS trainer
 RUN useradd --create-home --uid 10001 trainer \
  && mkdir /runs && chown trainer:trainer /runs
 COPY clients/python /opt/uav-env/clients/python
-RUN pip install --no-cache-dir "/opt/uav-env/clients/python[sb3,torchrl]"
+COPY clients/python-train /opt/uav-env/clients/python-train
+RUN pip install --no-cache-dir "/opt/uav-env/clients/python[sb3,torchrl]" \
+    "/opt/uav-env/clients/python-train[torchrl]"
 USER 10001:10001
 WORKDIR /runs
 ENTRYPOINT ["uav-env-train"]

@@ -38,7 +38,7 @@ x-ddp-rank: &ddp-rank
     - --rdzv-id=compose
     - --max-restarts=2
     - -m
-    - uav_env.train.cli
+    - uav_env_train.cli
     - --framework
     - torchrl
     - --distributed

@@ -1,29 +1,52 @@
 #!/usr/bin/env bash
-# Sets up everything a fresh machine needs: the Rust workspace (release server binary and all
-# test targets) and, when the Python client is present, a virtual environment at .venv with the
-# package and its extras installed in editable mode. Safe to run again: it only does what is
-# missing or out of date.
+# Sets up a machine for uav-env, doing only what is missing or out of date (safe to run again):
+#
+#   scripts/setup.sh          what the test suite (scripts/test.sh) needs: the release server and
+#                             a virtual environment at .venv holding the client (clients/python)
+#                             and the training package (clients/python-train), editable, with
+#                             every extra and the dev tools
+#   scripts/setup.sh --main   only what the main job (scripts/quickstart.sh) runs: the release
+#                             server, the client and the training package with its default (SB3)
+#                             dependencies
+#
+# Neither builds the rest of the Rust workspace: the test command's cargo test and clippy do.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# A clean clone grows to ~14 GiB (target/ ~8, .venv ~6 with torch): say so before a build
-# that would stop on a full disk minutes in.
+mode=full
+case "${1:-}" in
+  "") ;;
+  --main) mode=main ;;
+  *) echo "usage: scripts/setup.sh [--main]" >&2; exit 2 ;;
+esac
+
+# shellcheck source=phase.sh
+source scripts/phase.sh
+
+# A fresh clone with everything grows to ~14 GiB (target/ ~8, .venv ~6 with torch): say so
+# before a build that would stop on a full disk minutes in.
 free_kib=$(df -Pk . 2>/dev/null | awk 'NR == 2 { print $4 }') || true
 if [ -n "$free_kib" ] && [ "$free_kib" -lt $((16 * 1048576)) ]; then
-  echo "warning: $((free_kib / 1048576)) GiB free on this disk; setup needs about 14 GiB" \
+  echo "warning: $((free_kib / 1048576)) GiB free on this disk; setup needs up to 14 GiB" \
     "(target/ and .venv)" >&2
 fi
 
-echo "==> building the Rust workspace (release server binary)"
-cargo build --release -p uav-env-server --bins
-cargo build --workspace --bins
-
-if [ -f clients/python/pyproject.toml ]; then
-  echo "==> Python environment (.venv)"
+python_env() {
   if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
   fi
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e "clients/python[dev,sb3,torchrl]"
+  if [ "$mode" = main ]; then
+    .venv/bin/python -m pip install -q -e clients/python -e clients/python-train
+  else
+    .venv/bin/python -m pip install -q -e "clients/python[dev,sb3,torchrl,pettingzoo]" \
+      -e "clients/python-train[dev,torchrl]"
+  fi
+}
+
+phase "release server (cargo build --release -p uav-env-server)" \
+  cargo build --release -p uav-env-server --bins
+if [ -f clients/python/pyproject.toml ]; then
+  phase "Python environment (.venv: $mode)" python_env
 fi
-echo "==> setup done"
+echo "==> setup done ($mode) in $SECONDS s"

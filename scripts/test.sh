@@ -26,10 +26,14 @@ fuzz_new=$(mktemp -d)
 rm -rf "$fuzz_new"
 
 if [ -f clients/python/pyproject.toml ]; then
-  echo "==> ruff"
-  .venv/bin/ruff check clients/python
-  .venv/bin/ruff format --check clients/python
-  echo "==> pytest"
-  UAV_ENV_SERVER="$PWD/target/release/uav-env-server" .venv/bin/python -m pytest clients/python/tests -q
+  echo "==> ruff (client and training package)"
+  .venv/bin/ruff check clients/python clients/python-train
+  .venv/bin/ruff format --check clients/python clients/python-train
+  # One pytest run per package: each has its own tests/ (and conftest) and pyproject settings.
+  export UAV_ENV_SERVER="$PWD/target/release/uav-env-server"
+  echo "==> pytest: the client (clients/python)"
+  (cd clients/python && ../../.venv/bin/python -m pytest -q)
+  echo "==> pytest: the training package (clients/python-train)"
+  (cd clients/python-train && ../../.venv/bin/python -m pytest -q)
 fi
 echo "==> all tests passed"

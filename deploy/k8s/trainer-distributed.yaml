@@ -70,7 +70,7 @@ spec:
             - --rdzv-id=uav-env-ddp
             - --max-restarts=3
             - -m
-            - uav_env.train.cli
+            - uav_env_train.cli
             - --framework
             - torchrl
             - --distributed

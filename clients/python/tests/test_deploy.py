@@ -279,7 +279,7 @@ def test_compose_runs_replicas_and_a_trainer_over_all_of_them(server_flags):
 
 
 def test_compose_trainer_arguments_are_the_training_cli():
-    train = pytest.importorskip("uav_env.train.cli")
+    train = pytest.importorskip("uav_env_train.cli")
     args = [str(a) for a in compose()["services"]["trainer"]["command"]]
     parsed = train.train_parser().parse_args(args)
     assert parsed.server == ["dns:///server:50051"]
@@ -370,11 +370,11 @@ def test_the_trainer_job_targets_the_headless_service():
 
 def torchrun_launch(args: list[str]):
     """(torchrun's parsed arguments, the training CLI's parsed arguments) of a container command
-    that starts `uav_env.train.cli` under torchrun."""
+    that starts `uav_env_train.cli` under torchrun."""
     torchrun = pytest.importorskip("torch.distributed.run")
-    train = pytest.importorskip("uav_env.train.cli")
+    train = pytest.importorskip("uav_env_train.cli")
     launch = torchrun.get_args_parser().parse_args(args)
-    assert launch.module and launch.training_script == "uav_env.train.cli"
+    assert launch.module and launch.training_script == "uav_env_train.cli"
     return launch, train.train_parser().parse_args(launch.training_script_args)
 
 

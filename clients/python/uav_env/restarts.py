@@ -13,8 +13,8 @@ phase of the episodes only (all starts, or all timeouts); so the first episode o
 cut off at a random step in [1, max_episode_steps], which spreads the arenas over the episode
 once and for all.
 
-Used by `uav_env.train.wrappers.SyncedArenas` (SB3) and `uav_env.torchrl.UavTorchRLEnv`
-(``sync_arenas=True``).
+Used by `uav_env_train.wrappers.SyncedArenas` (SB3, in the training package) and
+`uav_env.torchrl.UavTorchRLEnv` (``sync_arenas=True``).
 """
 
 from __future__ import annotations

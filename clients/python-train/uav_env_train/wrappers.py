@@ -12,9 +12,8 @@ import time
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
-
-from ..restarts import ArenaRestarts
-from ..sb3 import UavVecEnv
+from uav_env.restarts import ArenaRestarts
+from uav_env.sb3 import UavVecEnv
 
 
 class SyncedArenas(VecEnvWrapper):

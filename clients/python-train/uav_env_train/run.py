@@ -54,7 +54,7 @@ class RunConfig:
     on_missing: str = "fail"
     """Independent learners: what the others do when one is missing ("fail" or "hover")."""
     threads: int | None = None
-    """Torch threads per process; None: `uav_env.train.distributed.default_threads`."""
+    """Torch threads per process; None: `uav_env_train.distributed.default_threads`."""
     device: str = "auto"
     """Where the learner runs: "auto" (a GPU when there is one), "cpu" or "cuda"."""
     distributed: bool = False

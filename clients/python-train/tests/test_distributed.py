@@ -19,9 +19,9 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchrl")
 
-from uav_env.train.cli import eval_main, train_main  # noqa: E402
-from uav_env.train.distributed import shard_arenas, shard_servers  # noqa: E402
-from uav_env.train.normalization import (  # noqa: E402
+from uav_env_train.cli import eval_main, train_main  # noqa: E402
+from uav_env_train.distributed import shard_arenas, shard_servers  # noqa: E402
+from uav_env_train.normalization import (  # noqa: E402
     ObsNormalizer,
     ReturnScaler,
     RunningMeanVar,
@@ -43,14 +43,14 @@ def _torchrun(*args: str) -> list[str]:
 
 
 def _env(server_binary) -> dict[str, str]:
-    from uav_env.train.launch import FRESH_STORE_ENV
+    from uav_env_train.launch import FRESH_STORE_ENV
 
     return {**os.environ, **FRESH_STORE_ENV, "UAV_ENV_SERVER": str(server_binary),
             "PYTHONPATH": str(HERE.parent)}  # fmt: skip
 
 
 def _train_cmd(*args: str) -> list[str]:
-    return ["-m", "uav_env.train.cli", *TINY, *args]
+    return ["-m", "uav_env_train.cli", *TINY, *args]
 
 
 def _parameters_sha256(model_path: Path) -> str:
@@ -306,7 +306,7 @@ def test_an_unreachable_rendezvous_fails_with_a_clear_error(server_binary, tmp_p
 
 
 def test_the_launcher_passes_every_rank_the_command_without_its_own_flags():
-    from uav_env.train.launch import torchrun_command
+    from uav_env_train.launch import torchrun_command
 
     argv = ["--framework", "torchrl", "--nproc-per-node", "4", "--nnodes=2", "--rdzv-endpoint",
             "node0:29400", "--max-restarts", "2", "--out", "runs/x"]  # fmt: skip
@@ -317,7 +317,7 @@ def test_the_launcher_passes_every_rank_the_command_without_its_own_flags():
     assert (launcher.nproc_per_node, launcher.nnodes, launcher.rdzv_endpoint) == (
         "4", "2", "node0:29400")  # fmt: skip
     assert launcher.max_restarts == 2 and launcher.module
-    assert launcher.training_script == "uav_env.train.cli"
+    assert launcher.training_script == "uav_env_train.cli"
     assert launcher.training_script_args == ["--framework", "torchrl", "--out", "runs/x",
                                              "--distributed"]  # fmt: skip
     with pytest.raises(SystemExit, match="go with --nproc-per-node"):

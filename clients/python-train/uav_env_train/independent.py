@@ -2,7 +2,7 @@
 
 `train` (the ``uav-env-train --independent`` run) creates one session for independent learners
 on the first server (RESPAWN, SAME_STEP, a barrier), then starts one learner process per UAV
-index (``python -m uav_env.train.independent``). Learner k attaches to UAV slot k, wraps its
+index (``python -m uav_env_train.independent``). Learner k attaches to UAV slot k, wraps its
 `AgentView` as a VecEnv of A slots (one per arena, `uav_env.sb3.AgentVecEnv`) and trains its own
 SB3 PPO on its own UAV's observations, with the run's hyperparameters, for timesteps / U of its
 agent steps. Every step of the arenas is one barrier round that all learners join.
@@ -25,10 +25,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from uav_env.connection import connect
+from uav_env.errors import UavEnvError
+from uav_env.server import LocalServer
 
-from ..connection import connect
-from ..errors import UavEnvError
-from ..server import LocalServer
 from .run import RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 
@@ -48,7 +48,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     address = cfg.servers[0] if cfg.servers else server.address  # type: ignore[union-attr]
     try:
         with connect(address) as conn:
-            from ..agents import create_shared_session
+            from uav_env.agents import create_shared_session
 
             session, spec = create_shared_session(
                 conn,
@@ -97,7 +97,7 @@ def _run_learners(cfg: RunConfig, address: str, session: str, uavs: int) -> list
         directory = cfg.out / f"uav_{k}"
         directory.mkdir(parents=True, exist_ok=True)
         log = (directory / "learner.log").open("w")
-        cmd = [sys.executable, "-m", "uav_env.train.independent", "--run", str(cfg.out)]
+        cmd = [sys.executable, "-m", "uav_env_train.independent", "--run", str(cfg.out)]
         cmd += ["--address", address, "--session", session, "--uav", str(k)]
         procs.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
     codes: list[int | None] = [None] * uavs
@@ -138,7 +138,7 @@ def _merge_histories(histories: list[list[dict[str, float]]]) -> list[dict[str, 
 
 def learner_main(argv: list[str] | None = None) -> int:
     """One learner process: trains UAV `--uav`'s PPO on its agent view of `--session`."""
-    p = argparse.ArgumentParser(prog="python -m uav_env.train.independent")
+    p = argparse.ArgumentParser(prog="python -m uav_env_train.independent")
     p.add_argument("--run", type=Path, required=True, help="run directory (train_config.json)")
     p.add_argument("--address", required=True)
     p.add_argument("--session", required=True)
@@ -147,9 +147,9 @@ def learner_main(argv: list[str] | None = None) -> int:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
+    from uav_env.agents import AgentView
+    from uav_env.sb3 import AgentVecEnv
 
-    from ..agents import AgentView
-    from ..sb3 import AgentVecEnv
     from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
     from .sb3_train import FINAL_MODEL, VECNORMALIZE, _ppo_kwargs, sb3_device
     from .wrappers import EpisodeInfo

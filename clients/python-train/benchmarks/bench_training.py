@@ -26,7 +26,7 @@ from pathlib import Path
 
 def run_layout(layout: str, args: argparse.Namespace, out: Path) -> dict:
     ranks, threads = (int(x) for x in layout.split("x"))
-    cmd = [sys.executable, "-m", "uav_env.train.cli", "--framework", "torchrl",
+    cmd = [sys.executable, "-m", "uav_env_train.cli", "--framework", "torchrl",
            "--preset", args.preset, "--timesteps", str(args.timesteps), "--seed", str(args.seed),
            "--threads", str(threads), "--device", args.device, "--out", str(out),
            "--no-progress"]  # fmt: skip

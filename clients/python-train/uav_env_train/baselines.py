@@ -3,7 +3,7 @@
 A controller maps the batch's observations [A, U, O] (and, if `uses_state`, the arenas' physical
 state from the client) to actions [A, U, D]. `StraightController` and `PotentialFieldController`
 are decentralized like the learned policy: each UAV uses its own observation only, so LiDAR
-noise and dropout affect them the same way. ORCA (`uav_env.train.orca`) reads the true state.
+noise and dropout affect them the same way. ORCA (`uav_env_train.orca`) reads the true state.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 if TYPE_CHECKING:
-    from ..vector import VectorClient
+    from uav_env.vector import VectorClient
 
 
 class Controller(Protocol):

@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from uav_env.vector import VectorClient
 
-from ..vector import VectorClient
 from .baselines import Controller, PotentialFieldController, StraightController
 from .orca import OrcaController
 from .run import HelpFormatter, json_safe

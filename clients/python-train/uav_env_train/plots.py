@@ -11,8 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from ..render import UAV_COLOURS, render_arena
+from uav_env.render import UAV_COLOURS, render_arena
 
 if TYPE_CHECKING:
     from .evaluation import EvalResult

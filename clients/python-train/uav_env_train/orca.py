@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from ..vector import VectorClient
+    from uav_env.vector import VectorClient
 
 RVO_EPSILON = 1e-5
 _INF = math.inf

@@ -3,7 +3,7 @@
 
 Every update draws the moments (count, mean, population variance) of one batch and merges them
 into the running ones (Chan et al.). Under data-parallel training each rank sees only its own
-arenas; a `Moments` merger (`uav_env.train.distributed.Ranks.merge_moments`) first combines the
+arenas; a `Moments` merger (`uav_env_train.distributed.Ranks.merge_moments`) first combines the
 ranks' batch moments into those of the union, so every rank keeps the same statistics, equal
 (to float rounding) to one process's over the whole batch.
 """

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uav_env.train.distributed import Ranks
-from uav_env.train.normalization import ObsNormalizer, ReturnScaler
+from uav_env_train.distributed import Ranks
+from uav_env_train.normalization import ObsNormalizer, ReturnScaler
 
 OBS_DIM, UAVS, BATCHES, MINIBATCHES = 5, 3, 4, 3
 

@@ -230,7 +230,7 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
     if cfg.distributed and not launched_by_torchrun():
         raise SystemExit(
             "uav-env-train: --distributed runs as one rank of a torchrun group; start it with "
-            "`torchrun --nproc-per-node N -m uav_env.train.cli ... --distributed` or use "
+            "`torchrun --nproc-per-node N -m uav_env_train.cli ... --distributed` or use "
             "`uav-env-train --nproc-per-node N ...`"
         )
     if args.nproc_per_node is not None and args.nproc_per_node < 1:

@@ -1,7 +1,7 @@
 """SB3 pieces that turn the server's per-episode metrics into TensorBoard curves.
 
 `UavVecEnv` reports every ended UAV episode's `EpisodeMetrics` in ``infos[i]["metrics"]``.
-`uav_env.train.wrappers.EpisodeInfo` copies return and length into ``infos[i]["episode"]`` (and
+`uav_env_train.wrappers.EpisodeInfo` copies return and length into ``infos[i]["episode"]`` (and
 success into ``"is_success"``), the keys SB3 fills its own ``rollout/ep_rew_mean``,
 ``ep_len_mean`` and ``success_rate`` from, as Monitor would. `EpisodeMetricsCallback` logs the
 rest, averaged over the UAV episodes that ended during each rollout, under ``episode/``. SB3

@@ -24,8 +24,8 @@ from datetime import timedelta
 from typing import Any
 
 import numpy as np
+from uav_env.connection import Connection, Credentials, dns_name, resolve
 
-from ..connection import Connection, Credentials, dns_name, resolve
 from .normalization import Moments, merge_moments
 
 #: Environment variables torchrun sets for every rank.

@@ -12,11 +12,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from ..vector import VectorClient
+    from uav_env.vector import VectorClient
 
 
 class Sb3Controller:
-    """An SB3 PPO model from `uav_env.train.sb3_train` (with its VecNormalize statistics)."""
+    """An SB3 PPO model from `uav_env_train.sb3_train` (with its VecNormalize statistics)."""
 
     uses_state = False
 
@@ -45,7 +45,7 @@ class Sb3Controller:
 
 
 class TorchRLController:
-    """An actor saved by `uav_env.train.torchrl_train` (``final_model.pt``)."""
+    """An actor saved by `uav_env_train.torchrl_train` (``final_model.pt``)."""
 
     uses_state = False
 

@@ -17,9 +17,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from uav_env.train.baselines import StraightController
-from uav_env.train.cli import eval_main, train_main, train_parser
-from uav_env.train.evaluation import (
+from uav_env_train.baselines import StraightController
+from uav_env_train.cli import eval_main, train_main, train_parser
+from uav_env_train.evaluation import (
     _t95,
     eval_parser,
     mean_interval,
@@ -27,9 +27,9 @@ from uav_env.train.evaluation import (
     statistics,
     wilson,
 )
-from uav_env.train.orca import OrcaController
-from uav_env.train.run import save_atomically
-from uav_env.train.scenario import parse_scenario
+from uav_env_train.orca import OrcaController
+from uav_env_train.run import save_atomically
+from uav_env_train.scenario import parse_scenario
 
 #: A quick-preset run small enough for CI: 4 arenas x 4 UAVs = 16 slots, 64-step rollouts.
 TINY = ["--preset", "quick", "--arenas", "4", "--hparams", '{"n_steps": 64, "batch_size": 256}']
@@ -90,7 +90,7 @@ def test_a_killed_run_resumes_from_its_last_checkpoint_without_losing_updates(
     cmd = [
         sys.executable,
         "-c",
-        "import sys; from uav_env.train.cli import train_main; sys.exit(train_main())",
+        "import sys; from uav_env_train.cli import train_main; sys.exit(train_main())",
         *TINY,
         "--server",
         address,
@@ -264,7 +264,7 @@ def test_torchrl_mappo_trains_and_evaluates(address, tmp_path, capsys):
 
 def test_return_scaler_divides_by_the_std_of_discounted_returns():
     pytest.importorskip("torchrl")
-    from uav_env.train.normalization import ReturnScaler
+    from uav_env_train.normalization import ReturnScaler
 
     rng = np.random.default_rng(0)
     scaler, gamma = ReturnScaler(0.9, (3, 2)), 0.9

@@ -14,7 +14,7 @@ return scaling as `VecNormalize` does, and arena restarts as `SyncedArenas` does
 distribution is TanhNormal (TorchRL's bounded Gaussian) where SB3 clips a Gaussian, and the
 actor's and the critic's gradients are clipped separately (one joint norm measured worse).
 
-Data-parallel (``--distributed`` under torchrun, `uav_env.train.distributed`): every rank
+Data-parallel (``--distributed`` under torchrun, `uav_env_train.distributed`): every rank
 collects n_steps on its own equal share of the arenas (arena i seeded seed + i wherever it
 runs), the actor's and the critic's gradients are averaged over the ranks (one all-reduce per
 minibatch), the observation and return statistics are merged over all ranks at every step,
@@ -41,11 +41,11 @@ from typing import Any
 
 import torch
 from torch import nn
+from uav_env.connection import DEFAULT_TIMEOUT
+from uav_env.restarts import ArenaRestarts
+from uav_env.server import LocalServer
+from uav_env.torchrl import UavTorchRLEnv
 
-from ..connection import DEFAULT_TIMEOUT
-from ..restarts import ArenaRestarts
-from ..server import LocalServer
-from ..torchrl import UavTorchRLEnv
 from .callbacks import summarize
 from .distributed import (
     Ranks,

@@ -22,8 +22,8 @@ from typing import Any
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
+from uav_env.sb3 import UavVecEnv
 
-from ..sb3 import UavVecEnv
 from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
 from .distributed import resolve_device
 from .run import RunConfig, save_atomically, write_summary

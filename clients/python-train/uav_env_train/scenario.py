@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..vector import load_config
+from uav_env.vector import load_config
 
 #: File name of the resolved scenario saved with every model.
 SCENARIO_FILE = "scenario.json"

@@ -67,7 +67,7 @@ def torchrun_command(
         cmd.append("--standalone")
     if max_restarts:
         cmd.append(f"--max-restarts={max_restarts}")
-    return [*cmd, "-m", "uav_env.train.cli", *rank_arguments(argv)]
+    return [*cmd, "-m", "uav_env_train.cli", *rank_arguments(argv)]
 
 
 def run_torchrun(cmd: list[str], nnodes: int, endpoint: str | None) -> int:
