@@ -74,6 +74,7 @@ def test_gym_vector_env_matches_vector_client(address, mode):
 
 
 def test_pettingzoo_env_matches_vector_client(address):
+    pytest.importorskip("pettingzoo")
     from uav_env.pettingzoo import UavParallelEnv
 
     actions = random_actions(STEPS, (1, 4, 2), seed=3)

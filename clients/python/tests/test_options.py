@@ -6,13 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uav_env.gym import UavEnv, UavVectorEnv
+from uav_env.gym import UavEnv
 from uav_env.infos import end_info
 from uav_env.options import ClientOptions
-from uav_env.pettingzoo import UavParallelEnv
 from uav_env.results import EpisodeEnd
-from uav_env.sb3 import UavVecEnv
-from uav_env.torchrl import UavTorchRLEnv
 
 ONE_UAV = {"uav": {"count": 1}}
 
@@ -24,26 +21,34 @@ def test_merge_keeps_options_where_an_argument_is_left_at_its_default():
     assert ClientOptions.merge(None, seed=2) == ClientOptions(seed=2)
 
 
-ADAPTERS = [
-    lambda o: UavVecEnv(options=o),
-    lambda o: UavVectorEnv(options=o),
-    lambda o: UavParallelEnv(options=o),
-    lambda o: UavTorchRLEnv(options=o),
-]
+#: (the framework the adapter needs, its module, its class): the adapters whose framework is not
+#: installed (each is an optional extra of the client) are skipped.
+ADAPTERS = {
+    "sb3": ("stable_baselines3", "uav_env.sb3", "UavVecEnv"),
+    "gym-vector": ("gymnasium", "uav_env.gym", "UavVectorEnv"),
+    "pettingzoo": ("pettingzoo", "uav_env.pettingzoo", "UavParallelEnv"),
+    "torchrl": ("torchrl", "uav_env.torchrl", "UavTorchRLEnv"),
+}
 
 
-@pytest.mark.parametrize("make", ADAPTERS, ids=["sb3", "gym-vector", "pettingzoo", "torchrl"])
+def adapter(name: str):
+    framework, module, cls = ADAPTERS[name]
+    pytest.importorskip(framework)
+    return getattr(pytest.importorskip(module), cls)
+
+
+@pytest.mark.parametrize("name", ADAPTERS)
 @pytest.mark.parametrize(
     ("shared_memory", "doorbell", "stream", "expected"),
     [(False, True, False, "unary"), (True, False, True, "stream"), (True, True, False, "doorbell")],
 )
 def test_every_adapter_passes_the_whole_options_to_the_client(
-    address, make, shared_memory, doorbell, stream, expected
+    address, name, shared_memory, doorbell, stream, expected
 ):
     options = ClientOptions(
         address=address, shared_memory=shared_memory, doorbell=doorbell, stream=stream, seed=3
     )
-    env = make(options)
+    env = adapter(name)(options=options)
     try:
         assert env.client.transports == [expected]
         assert env.client.shared_memory_servers == ([address] if shared_memory else [])
@@ -65,7 +70,7 @@ def test_the_one_uav_env_takes_options_and_keeps_its_one_arena(address):
 
 
 def test_keyword_arguments_override_options(address):
-    env = UavVecEnv(num_arenas=2, options=ClientOptions(address=address, num_arenas=5))
+    env = adapter("sb3")(num_arenas=2, options=ClientOptions(address=address, num_arenas=5))
     try:
         assert env.client.num_arenas == 2
     finally:

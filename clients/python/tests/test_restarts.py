@@ -1,6 +1,7 @@
-"""Arena restarts for training (`ArenaRestarts`), through SB3's `SyncedArenas` and TorchRL's
-``sync_arenas=True``: checked against what the server itself reports (its done flags, and each
-arena's ``episode_step`` from GetArenaState, 0 right after a reset)."""
+"""Arena restarts for training (`ArenaRestarts`), through TorchRL's ``sync_arenas=True``: checked
+against what the server itself reports (its done flags, and each arena's ``episode_step`` from
+GetArenaState, 0 right after a reset). SB3's `SyncedArenas` is the training package's
+(clients/python-train/tests/test_synced_arenas.py)."""
 
 from __future__ import annotations
 

@@ -64,25 +64,37 @@ def test_batched_box():
     np.testing.assert_array_equal(batched.low[2, 3], box.low)
 
 
-def test_adapters_share_the_spec_spaces(address):
-    from uav_env.gym import UavEnv, UavVectorEnv
-    from uav_env.pettingzoo import UavParallelEnv
-
+def spec_spaces(address):
     with uav_env.VectorClient(address, num_arenas=2) as core:
-        obs_box, act_box = core.observation_space, core.action_space
+        return core.observation_space, core.action_space
+
+
+def test_gym_adapters_share_the_spec_spaces(address):
+    from uav_env.gym import UavEnv, UavVectorEnv
+
+    obs_box, act_box = spec_spaces(address)
     gym_env = UavEnv(address)
     vector_env = UavVectorEnv(address, num_arenas=2)
-    parallel_env = UavParallelEnv(address)
     try:
         assert gym_env.observation_space == obs_box and gym_env.action_space == act_box
         assert vector_env.single_observation_space == obs_box
         assert vector_env.single_action_space == act_box
         assert vector_env.observation_space.shape == (8, obs_box.shape[0])
         assert vector_env.action_space.shape == (8, act_box.shape[0])
+    finally:
+        gym_env.close()
+        vector_env.close()
+
+
+def test_the_pettingzoo_adapter_shares_the_spec_spaces(address):
+    pytest.importorskip("pettingzoo")
+    from uav_env.pettingzoo import UavParallelEnv
+
+    obs_box, act_box = spec_spaces(address)
+    parallel_env = UavParallelEnv(address)
+    try:
         for agent in parallel_env.possible_agents:
             assert parallel_env.observation_space(agent) == obs_box
             assert parallel_env.action_space(agent) == act_box
     finally:
-        gym_env.close()
-        vector_env.close()
         parallel_env.close()
