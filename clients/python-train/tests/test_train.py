@@ -19,14 +19,9 @@ pytest.importorskip("stable_baselines3")
 
 from uav_env_train.baselines import StraightController
 from uav_env_train.cli import eval_main, train_main, train_parser
-from uav_env_train.evaluation import (
-    _t95,
-    eval_parser,
-    mean_interval,
-    run_episodes,
-    statistics,
-    wilson,
-)
+from uav_env_train.episodes import run_episodes
+from uav_env_train.eval_stats import mean_interval, statistics, wilson
+from uav_env_train.evaluation import eval_parser
 from uav_env_train.orca import OrcaController
 from uav_env_train.run import save_atomically
 from uav_env_train.scenario import parse_scenario
@@ -212,10 +207,16 @@ def test_wilson_interval_matches_published_values():
     assert (e.low, e.high) == (pytest.approx(0.8882, abs=1e-4), pytest.approx(0.9785, abs=1e-4))
 
 
-def test_t_quantiles_and_mean_intervals():
+def test_mean_intervals_use_the_published_t_quantiles():
+    # Two-sided 95% Student t quantiles of a printed table (3 decimals), by degrees of freedom.
     table = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 9: 2.262, 29: 2.045, 99: 1.984}
-    for dof, value in table.items():
-        assert _t95(dof) == pytest.approx(value, abs=4e-3), dof
+    for dof, quantile in table.items():
+        n = dof + 1
+        e = mean_interval(np.arange(n))  # 0..n-1: mean (n-1)/2, sample variance n(n+1)/12
+        s = math.sqrt(n * (n + 1) / 12)
+        assert e.value == (n - 1) / 2
+        assert (e.high - e.value) * math.sqrt(n) / s == pytest.approx(quantile, abs=6e-4), dof
+        assert e.value - e.low == pytest.approx(e.high - e.value)
     e = mean_interval([1, 2, 3, 4, 5])  # mean 3, s = 1.5811, t(4) = 2.7764
     assert e.value == 3 and e.high - 3 == pytest.approx(2.7764 * 1.5811 / math.sqrt(5), abs=2e-3)
     # No collision in n episodes: the rule of three bounds the rate by 3/n.

@@ -11,6 +11,7 @@ Console scripts (see `cli`):
   confidence intervals, draws trajectories, an animation and a LiDAR-robustness sweep.
 
 Modules: `scenario` (what ``--scenario`` means), `presets` (hyperparameters), `sb3_train`,
-`torchrl_train`, `callbacks` (TensorBoard metrics), `evaluation` (episodes and statistics),
+`torchrl_train`, `callbacks` (TensorBoard metrics), `episodes` (fixed-seed evaluation episodes),
+`eval_stats` (statistics with 95% intervals, the table), `evaluation` (`uav-env-eval`),
 `baselines` (straight, potential field), `orca` (ORCA, after RVO2), `plots`, `cli`.
 """

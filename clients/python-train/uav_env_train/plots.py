@@ -14,7 +14,7 @@ import numpy as np
 from uav_env.render import UAV_COLOURS, render_arena
 
 if TYPE_CHECKING:
-    from .evaluation import EvalResult
+    from .episodes import EvalResult
 
 
 def _pyplot():
