@@ -29,7 +29,7 @@ from uav_env.connection import connect
 from uav_env.errors import UavEnvError
 from uav_env.server import LocalServer
 
-from .run import RunConfig, save_atomically, write_summary
+from .run import CHECKPOINTS, RunConfig, save_atomically, write_summary
 from .scenario import save_resolved
 
 #: Manifest of an independent run, in its directory.
@@ -185,7 +185,7 @@ def learner_main(argv: list[str] | None = None) -> int:
             callbacks: list[Any] = [metrics]
             if cfg.checkpoint_every > 0:
                 per_learner = max(cfg.checkpoint_every // view.spec.uavs_per_arena, 1)
-                callbacks.append(UpdateCheckpoint(per_learner, str(out / "checkpoints"), normalize))
+                callbacks.append(UpdateCheckpoint(per_learner, str(out / CHECKPOINTS), normalize))
             model.learn(
                 total_timesteps=max(cfg.timesteps // view.spec.uavs_per_arena, 1),
                 callback=callbacks,

@@ -159,3 +159,13 @@ def get_preset(name: str) -> TrainPreset:
         return PRESETS[name]
     except KeyError:
         raise ValueError(f"unknown training preset {name!r}; known: {sorted(PRESETS)}") from None
+
+
+def activation_class(name: str) -> type:
+    """The torch.nn module class of hyperparameter ``activation``, for both frameworks."""
+    from torch import nn
+
+    classes = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+    if name not in classes:
+        raise ValueError(f"hparams.activation: {name!r} is not one of {', '.join(classes)}")
+    return classes[name]

@@ -8,6 +8,7 @@ import json
 import math
 import os
 import platform
+import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,6 +20,21 @@ from .scenario import Scenario
 TRAIN_CONFIG = "train_config.json"
 #: File name of the run summary inside a run directory.
 SUMMARY = "summary.json"
+#: Folder of a run's checkpoints, ``model_<agent steps>_steps<suffix>`` (.zip SB3, .pt TorchRL).
+CHECKPOINTS = "checkpoints"
+_CHECKPOINT_NAME = re.compile(r"model_(\d+)_steps\.[a-z]+")
+
+
+def checkpoint_steps(path: Path) -> int | None:
+    """The agent steps a checkpoint's file name ``model_<steps>_steps.<ext>`` gives, else None."""
+    match = _CHECKPOINT_NAME.fullmatch(path.name)
+    return int(match.group(1)) if match else None
+
+
+def latest_checkpoint(run_dir: Path, suffix: str) -> tuple[Path, int] | None:
+    """The newest ``checkpoints/model_<steps>_steps<suffix>`` of a run and its steps, if any."""
+    found = [(p, checkpoint_steps(p)) for p in (run_dir / CHECKPOINTS).glob(f"model_*{suffix}")]
+    return max(((p, n) for p, n in found if n is not None), key=lambda f: f[1], default=None)
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):

@@ -14,27 +14,31 @@ execution). The run directory holds:
 
 from __future__ import annotations
 
-import re
 import time
 from pathlib import Path
 from typing import Any
 
-import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 from uav_env.sb3 import UavVecEnv
 
 from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
 from .distributed import resolve_device
-from .run import RunConfig, save_atomically, write_summary
+from .presets import activation_class
+from .run import (
+    CHECKPOINTS,
+    RunConfig,
+    checkpoint_steps,
+    latest_checkpoint,
+    save_atomically,
+    write_summary,
+)
 from .scenario import save_resolved
 from .wrappers import EpisodeInfo, SyncedArenas
 
-ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}
 #: File names inside a run directory.
 FINAL_MODEL = "final_model.zip"
 VECNORMALIZE = "vecnormalize.pkl"
-CHECKPOINT_RE = re.compile(r"model_(\d+)_steps\.zip$")
 
 
 class LinearSchedule:
@@ -45,16 +49,6 @@ class LinearSchedule:
 
     def __call__(self, progress_remaining: float) -> float:
         return self.initial * progress_remaining
-
-
-def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
-    """The newest ``checkpoints/model_<steps>_steps.zip`` and its step count, if any."""
-    best = None
-    for path in (run_dir / "checkpoints").glob("model_*_steps.zip"):
-        match = CHECKPOINT_RE.search(path.name)
-        if match and (best is None or int(match.group(1)) > best[1]):
-            best = (path, int(match.group(1)))
-    return best
 
 
 def make_env(cfg: RunConfig) -> UavVecEnv:
@@ -87,7 +81,7 @@ def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
         "target_kl": h["target_kl"],
         "policy_kwargs": {
             "net_arch": {"pi": list(h["net_arch"]), "vf": list(h["net_arch"])},
-            "activation_fn": ACTIVATIONS[h["activation"]],
+            "activation_fn": activation_class(h["activation"]),
             "log_std_init": h["log_std_init"],
         },
     }
@@ -97,7 +91,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     """Trains (or resumes) the run `cfg` describes; returns the summary written to disk."""
     out = cfg.out
     h = cfg.hparams
-    resume_from = latest_checkpoint(out) if cfg.resume else None
+    resume_from = latest_checkpoint(out, ".zip") if cfg.resume else None
     if cfg.resume and resume_from is None and not (out / FINAL_MODEL).exists():
         raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
     started = time.monotonic()
@@ -151,7 +145,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         callbacks = [metrics]
         if cfg.checkpoint_every > 0:
             callbacks.append(
-                UpdateCheckpoint(cfg.checkpoint_every, str(out / "checkpoints"), normalize)
+                UpdateCheckpoint(cfg.checkpoint_every, str(out / CHECKPOINTS), normalize)
             )
         already = model.num_timesteps
         remaining = max(cfg.timesteps - already, 0)
@@ -186,9 +180,9 @@ def load_policy(model_path: Path):
     model = PPO.load(str(model_path), device="cpu")
     stats = None
     candidates = [model_path.with_name(VECNORMALIZE)]
-    match = CHECKPOINT_RE.search(model_path.name)
-    if match:
-        candidates.insert(0, model_path.with_name(f"model_vecnormalize_{match.group(1)}_steps.pkl"))
+    steps = checkpoint_steps(model_path)
+    if steps is not None:
+        candidates.insert(0, model_path.with_name(f"model_vecnormalize_{steps}_steps.pkl"))
     for path in candidates:
         if path.exists():
             with path.open("rb") as f:
@@ -215,4 +209,4 @@ def summary_line(summary: dict[str, Any]) -> str:
     )
 
 
-__all__ = ["FINAL_MODEL", "VECNORMALIZE", "latest_checkpoint", "load_policy", "train"]
+__all__ = ["FINAL_MODEL", "VECNORMALIZE", "load_policy", "train"]

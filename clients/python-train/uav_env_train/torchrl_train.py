@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 import time
 from pathlib import Path
 from typing import Any
@@ -57,13 +56,12 @@ from .distributed import (
     shard_servers,
 )
 from .normalization import MomentsMerger, ObsNormalizer, ReturnScaler, update_together
-from .run import RunConfig, save_atomically, write_summary
+from .presets import activation_class
+from .run import CHECKPOINTS, RunConfig, latest_checkpoint, save_atomically, write_summary
 from .scenario import save_resolved
 
 GROUP = "uav"
 FINAL_MODEL = "final_model.pt"
-CHECKPOINT_RE = re.compile(r"model_(\d+)_steps\.pt$")
-ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
 class _MetricsEnv(UavTorchRLEnv):
@@ -164,7 +162,7 @@ def _networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: b
         "share_params": True,
         "depth": len(h["net_arch"]),
         "num_cells": list(h["net_arch"]),
-        "activation_class": ACTIVATIONS[h["activation"]],
+        "activation_class": activation_class(h["activation"]),
     }
     mean = MultiAgentMLP(
         n_agent_inputs=obs_dim, n_agent_outputs=act_dim, centralized=False, **common
@@ -204,15 +202,6 @@ def load_actor(path: Path) -> tuple[DeterministicActor, dict[str, Any]]:
     actor.load_state_dict(saved["actor"])
     actor.eval()
     return DeterministicActor(actor, saved.get("obs_norm")), meta
-
-
-def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
-    best = None
-    for path in (run_dir / "checkpoints").glob("model_*_steps.pt"):
-        match = CHECKPOINT_RE.search(path.name)
-        if match and (best is None or int(match.group(1)) > best[1]):
-            best = (path, int(match.group(1)))
-    return best
 
 
 def _open_env(cfg: RunConfig, ranks: Ranks, first_arena: int, arenas: int, threads: int):
@@ -373,7 +362,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         if resume:
             saved = None
             if ranks.main:
-                found = latest_checkpoint(out)
+                found = latest_checkpoint(out, ".pt")
                 source = found[0] if found else out / FINAL_MODEL
                 if source.exists():
                     saved = torch.load(source, map_location="cpu", weights_only=False)
@@ -456,12 +445,18 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 batch_size=minibatch,
             )
             total_updates = batches * h["n_epochs"] * minibatches
+            schedule = None
+            if h["lr_schedule"] == "linear":
+                # From the preset's rate down to 0 over this run's updates (a resumed run's
+                # remaining ones), whatever rate a resumed optimizer was saved at.
+                for group in optim.param_groups:
+                    group["initial_lr"] = h["learning_rate"]
+                schedule = torch.optim.lr_scheduler.LambdaLR(optim, lambda k: 1 - k / total_updates)
             progress = None
             if cfg.progress and ranks.main:
                 from tqdm import tqdm
 
                 progress = tqdm(total=cfg.timesteps, initial=done_steps, unit="step")
-            update = 0
             advantage_key = loss.tensor_keys.advantage
             mark = time.monotonic()
             for data in collector:
@@ -480,9 +475,6 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                         ):
                             sample.set(advantage_key, adv)
                     for sample in samples:
-                        if h["lr_schedule"] == "linear":
-                            for group in optim.param_groups:
-                                group["lr"] = h["learning_rate"] * (1 - update / total_updates)
                         values = loss(sample)
                         total = (
                             values["loss_objective"]
@@ -497,8 +489,10 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                         # joint norm would let it shrink every policy step to nothing.
                         nn.utils.clip_grad_norm_(actor_net.parameters(), h["max_grad_norm"])
                         nn.utils.clip_grad_norm_(critic_net.parameters(), h["max_grad_norm"])
+                        last_lr = optim.param_groups[0]["lr"]
                         optim.step()
-                        update += 1
+                        if schedule is not None:
+                            schedule.step()
                         for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
                             if key in values.keys():
                                 logs.setdefault(key, []).append(float(values[key].detach()))
@@ -524,7 +518,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 for key, vals in logs.items():
                     writer.add_scalar(f"train/{key}", sum(vals) / len(vals), done_steps)
                 writer.add_scalar("train/explained_variance", explained, done_steps)
-                writer.add_scalar("train/learning_rate", optim.param_groups[0]["lr"], done_steps)
+                writer.add_scalar("train/learning_rate", last_lr, done_steps)
                 stats = summarize(ended)
                 for key, v in stats.items():
                     writer.add_scalar(f"episode/{key}", v, done_steps)
@@ -539,7 +533,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                             coll=f"{stats['collision_rate']:.2f}",
                         )
                 if next_checkpoint is not None and done_steps >= next_checkpoint:
-                    save(out / "checkpoints" / f"model_{done_steps}_steps.pt", True)
+                    save(out / CHECKPOINTS / f"model_{done_steps}_steps.pt", True)
                     next_checkpoint = (done_steps // cfg.checkpoint_every + 1) * (
                         cfg.checkpoint_every
                     )
