@@ -45,12 +45,12 @@ class Sb3Controller:
 
 
 class TorchRLController:
-    """An actor saved by `uav_env_train.torchrl_train` (``final_model.pt``)."""
+    """An actor saved by `uav_env_train.torchrl_train` (``final_model.pt``, `torchrl_nets`)."""
 
     uses_state = False
 
     def __init__(self, path: Path, name: str = "ppo-torchrl") -> None:
-        from .torchrl_train import load_actor
+        from .torchrl_nets import load_actor
 
         self.name = name
         self.path = path

@@ -32,219 +32,28 @@ and the same ``train_config.json``, ``scenario.json`` and ``summary.json`` as SB
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
-from uav_env.connection import DEFAULT_TIMEOUT
-from uav_env.restarts import ArenaRestarts
-from uav_env.server import LocalServer
-from uav_env.torchrl import UavTorchRLEnv
 
 from .callbacks import summarize
 from .distributed import (
     Ranks,
-    connect_shard,
     default_threads,
     digest,
     resolve_device,
     shard_arenas,
-    shard_servers,
 )
-from .normalization import MomentsMerger, ObsNormalizer, ReturnScaler, update_together
-from .presets import activation_class
+from .normalization import ObsNormalizer, ReturnScaler
 from .run import CHECKPOINTS, RunConfig, latest_checkpoint, save_atomically, write_summary
 from .scenario import save_resolved
+from .torchrl_env import GROUP, open_env
+from .torchrl_nets import networks
 
-GROUP = "uav"
 FINAL_MODEL = "final_model.pt"
-
-
-class _MetricsEnv(UavTorchRLEnv):
-    """`UavTorchRLEnv` that also keeps the EpisodeMetrics of every UAV episode that ends
-    (the adapter puts only flags in the tensordict), for the TensorBoard curves, scales the
-    rewards the learner sees with `scaler` and normalizes observations with `normalizer` when
-    they are set.
-
-    Both statistics are updated once per step, from that step's rewards and observations, and
-    never on a reset: a reset happens on one rank and not on another (arena restarts), and in a
-    distributed run every update is a collective that every rank must join in the same order.
-    Reset observations are normalized with the statistics as they stand."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.ended: list[dict[str, Any]] = []
-        self.scaler: ReturnScaler | None = None
-        self.normalizer: ObsNormalizer | None = None
-        #: Merges batch moments over ranks (`Ranks.merge_moments`); None: this process only.
-        self.merger: MomentsMerger | None = None
-        step, reset = self.client.step, self.client.reset
-
-        def recording_step(actions):
-            result = step(actions)
-            self.ended.extend(e.metrics for e in result.episode_ends if e.metrics)
-            # Both statistics take this step's batch together: one merge over the ranks.
-            batches = []
-            if self.scaler is not None:
-                batches.append((self.scaler.stats, self.scaler.accumulate(result.reward)))
-            if self.normalizer is not None:
-                batches.append((self.normalizer.stats, self.normalizer.rows(result.obs)))
-            update_together(batches, self.merger)
-            if self.scaler is not None:
-                done = result.terminated | result.truncated
-                result = dataclasses.replace(result, reward=self.scaler.scale(result.reward, done))
-            if self.normalizer is not None:
-                norm = self.normalizer
-                result = dataclasses.replace(
-                    result,
-                    obs=norm(result.obs),
-                    episode_ends=[
-                        dataclasses.replace(e, final_observation=norm(e.final_observation))
-                        for e in result.episode_ends
-                    ],
-                )
-            return result
-
-        def normalized_reset(*args, **kwargs):
-            obs, active = reset(*args, **kwargs)
-            if self.normalizer is not None:
-                obs = self.normalizer(obs)
-            return obs, active
-
-        self.client.reset = normalized_reset  # type: ignore[method-assign]
-        self.client.step = recording_step  # type: ignore[method-assign]
-
-    def _step(self, tensordict):
-        out = super()._step(tensordict)
-        if self.scaler is not None:
-            # Episodes cut off by an arena restart end here too, not only the server's.
-            done = out.get((self.group, "done")).reshape(self.scaler.returns.shape).numpy()
-            self.scaler.returns[done] = 0.0
-        return out
-
-
-class GaussianHead(nn.Module):
-    """obs → (loc, scale): the mean from `net`, the scale from one learned log-std per action
-    dimension, independent of the state (SB3's `DiagGaussianDistribution`)."""
-
-    def __init__(self, net: nn.Module, act_dim: int, log_std_init: float) -> None:
-        super().__init__()
-        self.net = net
-        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
-
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loc = self.net(obs)
-        return loc, self.log_std.exp().expand_as(loc)
-
-
-def _orthogonal_init(net: nn.Module, out_gain: float) -> None:
-    """SB3's initialization: orthogonal weights (gain √2 in hidden layers, `out_gain` in the
-    output layer), zero biases. `MultiAgentMLP` keeps its layers' parameters in ``params``."""
-    layers = sorted({key[0] for key in net.params.keys(True, True)}, key=int)
-    with torch.no_grad():
-        for layer in layers:
-            gain = out_gain if layer == layers[-1] else math.sqrt(2)
-            nn.init.orthogonal_(net.params[layer, "weight"], gain=gain)
-            nn.init.zeros_(net.params[layer, "bias"])
-
-
-def _networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: bool):
-    """The actor (a `GaussianHead` over a `MultiAgentMLP`) and the critic, built and
-    initialized as SB3's `MlpPolicy` builds its policy and value networks."""
-    from torchrl.modules import MultiAgentMLP
-
-    common = {
-        "n_agents": uavs,
-        "share_params": True,
-        "depth": len(h["net_arch"]),
-        "num_cells": list(h["net_arch"]),
-        "activation_class": activation_class(h["activation"]),
-    }
-    mean = MultiAgentMLP(
-        n_agent_inputs=obs_dim, n_agent_outputs=act_dim, centralized=False, **common
-    )
-    _orthogonal_init(mean, out_gain=0.01)
-    critic = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=1, centralized=mappo, **common)
-    _orthogonal_init(critic, out_gain=1.0)
-    return GaussianHead(mean, act_dim, h["log_std_init"]), critic
-
-
-class DeterministicActor(nn.Module):
-    """obs [..., U, O] → the policy's mean action tanh(loc) [..., U, D], after the training
-    run's observation normalization when it had one."""
-
-    def __init__(self, net: nn.Module, obs_norm: dict[str, Any] | None = None) -> None:
-        super().__init__()
-        self.net = net
-        self.normalizer = None
-        if obs_norm is not None:
-            self.normalizer = ObsNormalizer(len(obs_norm["mean"]))
-            self.normalizer.load(obs_norm)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        if self.normalizer is not None:
-            obs = torch.from_numpy(self.normalizer(obs.numpy()))
-        loc, _ = self.net(obs)
-        return torch.tanh(loc)
-
-
-def load_actor(path: Path) -> tuple[DeterministicActor, dict[str, Any]]:
-    """The deterministic actor and metadata saved by `train` (final model or checkpoint)."""
-    saved = torch.load(path, map_location="cpu", weights_only=False)
-    meta = saved["meta"]
-    actor, _ = _networks(
-        meta["obs_dim"], meta["act_dim"], meta["uavs"], meta["hparams"], meta["mappo"]
-    )
-    actor.load_state_dict(saved["actor"])
-    actor.eval()
-    return DeterministicActor(actor, saved.get("obs_norm")), meta
-
-
-def _open_env(cfg: RunConfig, ranks: Ranks, first_arena: int, arenas: int, threads: int):
-    """This rank's environment over its servers (its share of ``--server``, else a LocalServer
-    of its own), and what to close after it."""
-    owned: list[Any] = []
-    address: Any = None
-    if cfg.servers:
-        address = connect_shard(
-            shard_servers(cfg.servers, ranks.world, ranks.rank), DEFAULT_TIMEOUT
-        )
-        owned.extend(address)
-    elif ranks.distributed:
-        # Each rank steps its arenas on its own server, sized to its share of the CPUs.
-        server = LocalServer(args=["--threads", str(threads)])
-        owned.append(server)
-        address = server.address
-    try:
-        env = _MetricsEnv(
-            address,
-            num_arenas=arenas,
-            seed=cfg.seed + first_arena,
-            group=GROUP,
-            stream=cfg.stream,
-            failover=cfg.failover,
-            sync_arenas=cfg.hparams["sync_arenas"],
-            **cfg.scenario.client_kwargs(),
-        )
-    except BaseException:
-        for item in owned:
-            item.close()
-        raise
-    if env.restarts is not None:
-        # The cut-offs the whole batch's arenas get, not those of a batch of this share alone.
-        env.restarts = ArenaRestarts(
-            arenas,
-            env.uavs_per_arena,
-            env.client.spec.max_episode_steps,
-            cfg.seed,
-            first_arena=first_arena,
-            total_arenas=cfg.arenas,
-        )
-    return env, owned
 
 
 def train(cfg: RunConfig) -> dict[str, Any]:
@@ -278,7 +87,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     env = collector = writer = None
     owned: list[Any] = []
     try:
-        env, owned = _open_env(cfg, ranks, first_arena, arenas, threads)
+        env, owned = open_env(cfg, ranks, first_arena, arenas, threads)
         a, u = env.num_arenas, env.uavs_per_arena
         frames_per_batch = h["n_steps"] * a
         global_frames_per_batch = frames_per_batch * ranks.world
@@ -299,7 +108,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         obs_dim, act_dim = env.client.obs_dim, env.client.act_dim
         if h["normalize_obs"]:
             env.normalizer = ObsNormalizer(obs_dim)
-        actor_net, critic_net = _networks(obs_dim, act_dim, u, h, cfg.mappo)
+        actor_net, critic_net = networks(obs_dim, act_dim, u, h, cfg.mappo)
         actor_net, critic_net = actor_net.to(device), critic_net.to(device)
         # Every rank starts from rank 0's networks (built from the same seed anyway); the
         # averaged gradients keep them equal (checked after every update).
