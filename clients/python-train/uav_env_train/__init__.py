@@ -13,5 +13,5 @@ Console scripts (see `cli`):
 Modules: `scenario` (what ``--scenario`` means), `presets` (hyperparameters), `sb3_train`,
 `torchrl_train`, `callbacks` (TensorBoard metrics), `episodes` (fixed-seed evaluation episodes),
 `eval_stats` (statistics with 95% intervals, the table), `evaluation` (`uav-env-eval`),
-`baselines` (straight, potential field), `orca` (ORCA, after RVO2), `plots`, `cli`.
+`baselines` (straight, potential field), `orca` (ORCA by RVO2, `pyrvo`), `plots`, `cli`.
 """
