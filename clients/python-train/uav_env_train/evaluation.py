@@ -1,0 +1,221 @@
+"""`uav-env-eval`: a policy and the baselines on the same evaluation episodes (`episodes`),
+the table of their statistics (`eval_stats`), the figures (`plots`) and the LiDAR sweep."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from .baselines import Controller, PotentialFieldController, StraightController
+from .episodes import DEFAULT_EVAL_SEED, EvalResult, run_episodes
+from .eval_stats import failures, format_failures, format_table, statistics
+from .orca import OrcaController
+from .run import HelpFormatter, json_safe
+from .scenario import SCENARIO_FILE, Scenario, load_resolved, parse_scenario
+
+BASELINES = ("straight", "apf", "orca")
+SWEEP_NOISE = (0.0, 0.05, 0.1, 0.2)
+SWEEP_DROPOUT = (0.0, 0.1, 0.2)
+
+
+# -- the command -----------------------------------------------------------------------------------
+
+
+def make_baseline(name: str, *, noise: float = 0.0, seed: int = 0) -> Controller:
+    """A baseline by name; ORCA perceives positions with Gaussian noise `noise` (metres)."""
+    if name == "straight":
+        return StraightController()
+    if name == "apf":
+        return PotentialFieldController()
+    if name == "orca":
+        return OrcaController(perception_noise=noise, seed=seed)
+    raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
+
+
+def eval_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="uav-env-eval",
+        description="Evaluate a trained policy (and/or baselines) on fixed-seed arena episodes "
+        "and print a table with 95% confidence intervals.",
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="final_model.zip (SB3), .pt (TorchRL), independent.json or an exported .onnx",
+    )
+    p.add_argument("--episodes", type=int, default=100, help="arena episodes per policy")
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="preset, .json/.toml file or JSON text (default: the model's scenario.json, "
+        "else paper-crossing)",
+    )
+    p.add_argument("--server", action="append", default=None, metavar="HOST:PORT")
+    p.add_argument("--arenas", type=int, default=16, help="arenas stepped together")
+    p.add_argument("--seed", type=int, default=DEFAULT_EVAL_SEED, help="episode k uses seed + k")
+    p.add_argument(
+        "--baselines",
+        nargs="?",
+        const=",".join(BASELINES),
+        default=None,
+        help=f"comma-separated baselines to add (bare flag: {','.join(BASELINES)})",
+    )
+    p.add_argument("--noise", type=float, default=None, help="LiDAR noise σ in metres")
+    p.add_argument("--dropout", type=float, default=None, help="LiDAR ray dropout probability")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        help="directory for trajectories.png, episode.gif, sweep.png and eval.json/.md "
+        "(default: <model dir>/eval with a model)",
+    )
+    p.add_argument("--no-plot", action="store_true", help="write no files")
+    p.add_argument(
+        "--sweep",
+        action="store_true",
+        help="robustness sweep over LiDAR noise σ ∈ {0, 0.05, 0.1, 0.2} × dropout ∈ "
+        "{0, 0.1, 0.2} (ORCA gets position noise σ instead)",
+    )
+    p.add_argument("--sweep-episodes", type=int, default=None, help="default: --episodes")
+    return p
+
+
+def _scenario_for(args: argparse.Namespace) -> Scenario:
+    if args.scenario is not None:
+        return parse_scenario(args.scenario)
+    if args.model is not None and (args.model.parent / SCENARIO_FILE).exists():
+        return load_resolved(args.model.parent / SCENARIO_FILE)
+    return parse_scenario(None)
+
+
+def _lidar(noise: float | None, dropout: float | None) -> dict[str, Any]:
+    lidar = {}
+    if noise is not None:
+        lidar["noise_std"] = noise
+    if dropout is not None:
+        lidar["dropout"] = dropout
+    return {"lidar": lidar} if lidar else {}
+
+
+def eval_cli(argv: Sequence[str] | None = None) -> int:
+    from .policies import load_controller
+
+    args = eval_parser().parse_args(argv)
+    if args.model is None and not args.baselines:
+        raise SystemExit("uav-env-eval: give --model PATH and/or --baselines")
+    scenario = _scenario_for(args).with_overrides(_lidar(args.noise, args.dropout))
+    names = [b.strip() for b in (args.baselines or "").split(",") if b.strip()]
+    factories: list[Callable[[float], Controller]] = []
+    if args.model is not None:
+        controller = load_controller(args.model)
+        factories.append(lambda _noise, c=controller: c)
+    for name in names:
+        make_baseline(name)  # fail early on a bad name
+        factories.append(lambda noise, n=name: make_baseline(n, noise=noise, seed=args.seed))
+    plot_dir = None
+    if not args.no_plot:
+        plot_dir = args.plot or (args.model.parent / "eval" if args.model is not None else None)
+    address = list(args.server) if args.server else None
+
+    print(
+        f"uav-env-eval: {args.episodes} arena episodes per policy on {scenario.describe()}, "
+        f"seeds {args.seed}..{args.seed + args.episodes - 1}",
+        file=sys.stderr,
+    )
+    results: list[EvalResult] = []
+    noise = args.noise or 0.0
+    for make in factories:
+        controller = make(noise)
+        result = run_episodes(
+            controller,
+            address=address,
+            scenario=scenario,
+            episodes=args.episodes,
+            arenas=args.arenas,
+            seed=args.seed,
+            record=plot_dir is not None,
+        )
+        print(f"  {result.name}: {result.wall_s:.1f} s", file=sys.stderr)
+        results.append(result)
+    rows = [(r.name, statistics(r)) for r in results]
+    print(format_table(rows))
+    print(format_failures(results))
+    report: dict[str, Any] = {
+        "scenario": {"preset": scenario.preset, "overrides": scenario.overrides},
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "model": str(args.model) if args.model else None,
+        "results": {name: {k: e.to_dict() for k, e in s.items()} for name, s in rows},
+        "failures": {r.name: failures(r) for r in results},
+    }
+    if args.sweep:
+        report["sweep"] = run_sweep(
+            factories,
+            address=address,
+            scenario=scenario,
+            episodes=args.sweep_episodes or args.episodes,
+            arenas=args.arenas,
+            seed=args.seed,
+        )
+    if plot_dir is not None:
+        from . import plots
+
+        plot_dir.mkdir(parents=True, exist_ok=True)
+        written = [
+            plots.trajectories(results, plot_dir / "trajectories.png"),
+            plots.animation(results[0], plot_dir / "episode.gif"),
+        ]
+        if args.sweep:
+            written.append(plots.sweep(report["sweep"], plot_dir / "sweep.png"))
+        (plot_dir / "eval.md").write_text(format_table(rows, markdown=True) + "\n")
+        (plot_dir / "eval.json").write_text(json.dumps(json_safe(report), indent=2) + "\n")
+        written += [plot_dir / "eval.md", plot_dir / "eval.json"]
+        print("wrote " + ", ".join(str(p) for p in written if p is not None), file=sys.stderr)
+    return 0
+
+
+def run_sweep(
+    factories: list[Callable[[float], Controller]],
+    *,
+    address: Any,
+    scenario: Scenario,
+    episodes: int,
+    arenas: int,
+    seed: int,
+) -> list[dict[str, Any]]:
+    """Every controller at every (noise, dropout) of the sweep grid; rows for `plots.sweep`."""
+    rows = []
+    for dropout in SWEEP_DROPOUT:
+        for noise in SWEEP_NOISE:
+            varied = scenario.with_overrides(_lidar(noise, dropout))
+            for make in factories:
+                result = run_episodes(
+                    make(noise),
+                    address=address,
+                    scenario=varied,
+                    episodes=episodes,
+                    arenas=arenas,
+                    seed=seed,
+                )
+                stats = statistics(result)
+                rows.append(
+                    {
+                        "policy": result.name,
+                        "noise_std": noise,
+                        "dropout": dropout,
+                        **{k: e.to_dict() for k, e in stats.items()},
+                    }
+                )
+                print(
+                    f"  sweep σ={noise:.2f} dropout={dropout:.1f} {result.name:<10} "
+                    f"success {stats['success'].format(1, 100)}  "
+                    f"collisions/ep {stats['collisions'].format(3)}",
+                    file=sys.stderr,
+                )
+    return rows

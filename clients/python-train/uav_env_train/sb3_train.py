@@ -1,0 +1,212 @@
+"""PPO with parameter sharing on Stable-Baselines3: one policy, every UAV its own VecEnv slot.
+
+`UavVecEnv` runs the arenas in RESPAWN mode, so each of the A·U slots is an endless stream of
+one UAV's episodes and the shared policy only ever sees one UAV's own observation (decentralized
+execution). The run directory holds:
+
+- ``train_config.json`` (everything needed to resume or reproduce), ``scenario.json`` (the
+  resolved scenario), ``final_model.zip`` and, with normalization, ``vecnormalize.pkl``;
+- ``checkpoints/model_<steps>_steps.zip`` (+ ``model_vecnormalize_<steps>_steps.pkl``);
+- ``tb/`` (TensorBoard) and ``summary.json`` (steps, wall time, the last rollouts' metrics).
+
+``--resume`` loads the newest checkpoint and continues the step count to the same total.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecNormalize
+from uav_env.sb3 import UavVecEnv
+
+from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
+from .distributed import resolve_device
+from .presets import activation_class
+from .run import (
+    CHECKPOINTS,
+    RunConfig,
+    checkpoint_steps,
+    latest_checkpoint,
+    save_atomically,
+    write_summary,
+)
+from .scenario import save_resolved
+from .wrappers import EpisodeInfo, SyncedArenas
+
+#: File names inside a run directory.
+FINAL_MODEL = "final_model.zip"
+VECNORMALIZE = "vecnormalize.pkl"
+
+
+class LinearSchedule:
+    """Learning rate decaying linearly to 0 over the run (picklable, unlike a closure)."""
+
+    def __init__(self, initial: float) -> None:
+        self.initial = initial
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * progress_remaining
+
+
+def make_env(cfg: RunConfig) -> UavVecEnv:
+    """The VecEnv of A·U slots (RESPAWN) for `cfg`, spread over every server given."""
+    return UavVecEnv(
+        cfg.address(),
+        num_arenas=cfg.arenas,
+        seed=cfg.seed,
+        stream=cfg.stream,
+        failover=cfg.failover,
+        **cfg.scenario.client_kwargs(),
+    )
+
+
+def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
+    lr = h["learning_rate"]
+    rollout = h["n_steps"] * num_envs
+    batch = min(h["batch_size"], rollout)
+    return {
+        "n_steps": h["n_steps"],
+        "batch_size": batch,
+        "learning_rate": LinearSchedule(lr) if h["lr_schedule"] == "linear" else lr,
+        "n_epochs": h["n_epochs"],
+        "gamma": h["gamma"],
+        "gae_lambda": h["gae_lambda"],
+        "clip_range": h["clip_range"],
+        "ent_coef": h["ent_coef"],
+        "vf_coef": h["vf_coef"],
+        "max_grad_norm": h["max_grad_norm"],
+        "target_kl": h["target_kl"],
+        "policy_kwargs": {
+            "net_arch": {"pi": list(h["net_arch"]), "vf": list(h["net_arch"])},
+            "activation_fn": activation_class(h["activation"]),
+            "log_std_init": h["log_std_init"],
+        },
+    }
+
+
+def train(cfg: RunConfig) -> dict[str, Any]:
+    """Trains (or resumes) the run `cfg` describes; returns the summary written to disk."""
+    out = cfg.out
+    h = cfg.hparams
+    resume_from = latest_checkpoint(out, ".zip") if cfg.resume else None
+    if cfg.resume and resume_from is None and not (out / FINAL_MODEL).exists():
+        raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
+    started = time.monotonic()
+    raw = make_env(cfg)
+    env = EpisodeInfo(SyncedArenas(raw, cfg.seed) if h["sync_arenas"] else raw)
+    normalize = h["normalize_obs"] or h["normalize_reward"]
+    try:
+        cfg.save()
+        save_resolved(raw.client.spec.scenario_json, out)
+        if resume_from is None and cfg.resume:
+            resume_from = (out / FINAL_MODEL, -1)  # finished run: continue from its final model
+        if normalize:
+            stats = None
+            if resume_from is not None:
+                path, steps = resume_from
+                stats = (
+                    out / VECNORMALIZE
+                    if steps < 0
+                    else path.with_name(f"model_vecnormalize_{steps}_steps.pkl")
+                )
+            if stats is not None and stats.exists():
+                env = VecNormalize.load(str(stats), env)
+                env.training = True
+            else:
+                env = VecNormalize(
+                    env,
+                    norm_obs=h["normalize_obs"],
+                    norm_reward=h["normalize_reward"],
+                    gamma=h["gamma"],
+                )
+        kwargs = _ppo_kwargs(h, env.num_envs)
+        if resume_from is not None:
+            model = PPO.load(
+                str(resume_from[0]),
+                env=env,
+                device=sb3_device(cfg.device),
+                tensorboard_log=str(out / "tb"),
+                custom_objects={"n_steps": kwargs["n_steps"], "batch_size": kwargs["batch_size"]},
+            )
+        else:
+            model = PPO(
+                "MlpPolicy",
+                env,
+                seed=cfg.seed,
+                device=sb3_device(cfg.device),
+                tensorboard_log=str(out / "tb"),
+                verbose=cfg.verbose,
+                **kwargs,
+            )
+        metrics = EpisodeMetricsCallback()
+        callbacks = [metrics]
+        if cfg.checkpoint_every > 0:
+            callbacks.append(
+                UpdateCheckpoint(cfg.checkpoint_every, str(out / CHECKPOINTS), normalize)
+            )
+        already = model.num_timesteps
+        remaining = max(cfg.timesteps - already, 0)
+        if remaining > 0:
+            model.learn(
+                total_timesteps=remaining,
+                callback=callbacks,
+                progress_bar=cfg.progress,
+                tb_log_name="ppo",
+                reset_num_timesteps=resume_from is None,
+            )
+        # The statistics first: a final model on disk means a finished run.
+        if normalize:
+            save_atomically(out / VECNORMALIZE, env.save)
+        save_atomically(out / FINAL_MODEL, model.save)
+        return write_summary(
+            cfg,
+            framework="sb3",
+            agent_steps=int(model.num_timesteps),
+            resumed_from=int(already) if resume_from is not None else None,
+            wall_s=time.monotonic() - started,
+            history=metrics.history,
+        )
+    finally:
+        env.close()
+
+
+def load_policy(model_path: Path):
+    """(PPO model, VecNormalize stats or None) saved by `train` at `model_path`."""
+    import pickle
+
+    model = PPO.load(str(model_path), device="cpu")
+    stats = None
+    candidates = [model_path.with_name(VECNORMALIZE)]
+    steps = checkpoint_steps(model_path)
+    if steps is not None:
+        candidates.insert(0, model_path.with_name(f"model_vecnormalize_{steps}_steps.pkl"))
+    for path in candidates:
+        if path.exists():
+            with path.open("rb") as f:
+                stats = pickle.load(f)  # a VecNormalize without its venv: normalize_obs works
+            break
+    return model, stats
+
+
+def sb3_device(choice: str) -> str:
+    """`--device` for SB3: "auto" is the CPU, where SB3 itself advises running PPO with an MLP
+    policy (small networks gain nothing from a GPU); "cuda" puts it on the GPU anyway."""
+    if choice == "cuda":
+        return str(resolve_device("cuda"))
+    return "cpu"
+
+
+def summary_line(summary: dict[str, Any]) -> str:
+    """One line for the console."""
+    last = summary.get("final_metrics") or {}
+    return (
+        f"trained {summary['agent_steps']} agent steps in {summary['wall_s']:.0f} s; last "
+        f"rollouts: success {last.get('success_rate', float('nan')):.3f}, collisions/UAV-episode "
+        f"{last.get('collisions_per_episode', float('nan')):.3f} -> {summary['out']}"
+    )
+
+
+__all__ = ["FINAL_MODEL", "VECNORMALIZE", "load_policy", "train"]
