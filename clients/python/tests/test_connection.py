@@ -1,4 +1,4 @@
-"""LocalServer, connect(), deadlines and the retry policy."""
+"""LocalServer, connect(), deadlines and StepStream's per-request deadline (retries: test_retry)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 
 import uav_env
 from uav_env import errors
-from uav_env.connection import IDEMPOTENT_METHODS, Connection
+from uav_env.connection import Connection
 from uav_env.server import find_server_binary
 
 from .test_errors import FakeRpcError
@@ -106,64 +106,6 @@ def test_unreachable_server_is_unavailable_within_deadline():
     with Connection("127.0.0.1:1", timeout=1.0) as c:
         with pytest.raises((errors.ServerUnavailable, errors.DeadlineExceeded)):
             c.server_info()
-
-
-class FlakyMethod:
-    """Stands in for a stub method: fails with UNAVAILABLE `failures` times, then answers."""
-
-    def __init__(self, failures: int) -> None:
-        self.failures = failures
-        self.calls = 0
-
-    def __call__(self, request, timeout=None):
-        self.calls += 1
-        if self.calls <= self.failures:
-            raise FakeRpcError(grpc.StatusCode.UNAVAILABLE, "connection refused")
-        return "response"
-
-
-def test_idempotent_calls_retry_unavailable():
-    expected = {"GetServerInfo", "GetSpec", "ListSessions", "GetArenaState", "CloseSession"}
-    assert expected | {"DetachAgent"} == set(IDEMPOTENT_METHODS)
-    with Connection("127.0.0.1:1", timeout=5.0) as c:
-        for method in IDEMPOTENT_METHODS:
-            flaky = FlakyMethod(failures=2)
-            setattr(c.stub, method, flaky)
-            assert c.call(method, object()) == "response"
-            assert flaky.calls == 3
-
-
-@pytest.mark.parametrize("method", ["Step", "Reset", "CreateSession"])
-def test_state_changing_calls_never_retry(method):
-    with Connection("127.0.0.1:1", timeout=5.0) as c:
-        flaky = FlakyMethod(failures=1)
-        setattr(c.stub, method, flaky)
-        with pytest.raises(errors.ServerUnavailable):
-            c.call(method, object())
-        assert flaky.calls == 1
-
-
-def test_retries_stop_after_max_retries():
-    with Connection("127.0.0.1:1", timeout=30.0, max_retries=2) as c:
-        flaky = FlakyMethod(failures=100)
-        c.stub.GetSpec = flaky
-        with pytest.raises(errors.ServerUnavailable):
-            c.call("GetSpec", object())
-        assert flaky.calls == 3
-
-
-def test_other_errors_are_not_retried():
-    with Connection("127.0.0.1:1") as c:
-        calls = []
-
-        def not_found(request, timeout=None):
-            calls.append(1)
-            raise FakeRpcError(grpc.StatusCode.NOT_FOUND, "unknown session")
-
-        c.stub.GetSpec = not_found
-        with pytest.raises(errors.NotFound):
-            c.call("GetSpec", object())
-        assert len(calls) == 1
 
 
 def test_vector_client_owns_what_it_opened(server_binary, monkeypatch):

@@ -4,8 +4,9 @@ Layers, bottom up:
 
 - `errors`: `UavEnvError` and its subclasses, one per gRPC status the server uses.
 - `server.LocalServer`: a `uav-env-server` child process, the default when no address is given.
-- `connect`: channels with deadlines, retrying UNAVAILABLE for idempotent calls only; TLS and
-  bearer tokens (`Credentials`); `connect_all` / `resolve` for `dns:///name:port` targets.
+- `connect`: channels with deadlines, on which gRPC retries UNAVAILABLE for idempotent calls
+  only (`retry`); TLS and bearer tokens (`credentials.Credentials`); `connect_all` / `resolve`
+  for `dns:///name:port` targets; `StepStream` (`stepstream`).
 - `spaces`: EnvSpec → Gymnasium Box spaces and the named `ObservationLayout`.
 - `VectorClient`: the numpy core (several servers, unary or streaming), wrapped by the adapters
   `uav_env.gym`, `uav_env.pettingzoo`, `uav_env.sb3` and `uav_env.torchrl` (imported on demand).

@@ -8,7 +8,9 @@ and the first observation of the new ones (`fresh_episodes`).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,10 +18,13 @@ import numpy as np
 
 from . import tensors
 from ._proto import uav_env_pb2
+from .connection import Connection
 from .errors import DeadlineExceeded, NotFound, ServerUnavailable, UavEnvError
 from .outcome import Outcome
 from .results import EpisodeEnd
 from .shard import Shard
+
+log = logging.getLogger(__name__)
 
 #: Errors that mean a server (or its session) is gone, which `failover=True` survives.
 SERVER_LOSS = (ServerUnavailable, DeadlineExceeded, NotFound)
@@ -48,6 +53,34 @@ def lost_servers(
         if outcome.error is not None and not (failover and isinstance(outcome.error, SERVER_LOSS)):
             raise outcome.error
     return {s.connection.address for s, o in zip(shards, outcomes, strict=True) if not o.ok}
+
+
+def surviving_connections(shards: Sequence[Shard], dead: AbstractSet[str]) -> list[Connection]:
+    """The connections of `shards` to servers not in `dead`, each once, in shard order."""
+    survivors: list[Connection] = []
+    for s in shards:
+        if s.connection.address not in dead and s.connection not in survivors:
+            survivors.append(s.connection)
+    return survivors
+
+
+def record_failover(lost: Shard, new: Sequence[Shard], error: UavEnvError) -> Failover:
+    """The `Failover` of `lost`'s arenas, recreated as `new`, logged as a warning."""
+    record = Failover(
+        lost.connection.address,
+        range(lost.offset, lost.offset + lost.count),
+        [s.connection.address for s in new],
+        error,
+    )
+    log.warning(
+        "uav-env: lost server %s (%s); arenas %d..%d recreated on %s",
+        record.address,
+        error.code.name,
+        record.arenas.start,
+        record.arenas.stop - 1,
+        ", ".join(record.to),
+    )
+    return record
 
 
 def lost_episodes(lost: Shard) -> list[EpisodeEnd]:

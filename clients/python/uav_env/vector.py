@@ -32,7 +32,6 @@ before writing into them.
 from __future__ import annotations
 
 import json
-import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from functools import partial
@@ -45,17 +44,18 @@ from . import tensors
 from ._proto import spec_pb2, uav_env_pb2
 from .calls import CallPool
 from .config import Config, load_config
-from .connection import (
-    DEFAULT_TIMEOUT,
-    Connection,
-    Credentials,
-    Pem,
-    _credentials,
-    connect,
-    connect_all,
-)
+from .connection import DEFAULT_TIMEOUT, Address, Connection, open_connections
+from .credentials import Credentials, Pem, effective_credentials
 from .errors import InvalidArgument, ServerUnavailable, UavEnvError
-from .failover import SERVER_LOSS, Failover, fresh_episodes, lost_episodes, lost_servers
+from .failover import (
+    SERVER_LOSS,
+    Failover,
+    fresh_episodes,
+    lost_episodes,
+    lost_servers,
+    record_failover,
+    surviving_connections,
+)
 from .outcome import Outcome
 from .results import EpisodeEnd, StepResult, concat, episode_end, metrics_to_dict
 from .shard import U64, Seeds, Shard, arena_mask, arena_seeds, combine, merge_specs, split_arenas
@@ -84,9 +84,6 @@ AUTORESET_MODES = {
     "disabled": spec_pb2.AUTORESET_MODE_DISABLED,
 }
 DONE_MODES = {"wait": spec_pb2.AGENT_DONE_MODE_WAIT, "respawn": spec_pb2.AGENT_DONE_MODE_RESPAWN}
-log = logging.getLogger(__name__)
-
-Address = str | Connection | None
 
 
 class VectorClient:
@@ -115,7 +112,7 @@ class VectorClient:
     failover: survive the loss of a server by recreating its arenas on the others (see the
         module docstring); False raises the error (`ServerUnavailable` for a killed server).
     tls_ca / token / credentials: security of the connections this client opens (see
-        `uav_env.connection.Credentials`; by default from the UAV_ENV_* environment variables).
+        `uav_env.credentials.Credentials`; by default from the UAV_ENV_* environment variables).
     """
 
     def __init__(
@@ -169,8 +166,10 @@ class VectorClient:
         #: Each server's GetServerInfo capabilities, asked once.
         self._server_capabilities: dict[Connection, frozenset[str]] = {}
         try:
-            connections = self._open_connections(
-                address, timeout, _credentials(credentials, tls_ca, token)
+            connections, self._owned = open_connections(
+                address,
+                timeout=timeout,
+                credentials=effective_credentials(credentials, tls_ca, token),
             )
             # An idempotent call first: it waits (with retries) for a server still starting.
             for c in connections:
@@ -228,25 +227,6 @@ class VectorClient:
             info = connection.server_info()
             self._server_capabilities[connection] = frozenset(info.capabilities)
         return self._server_capabilities[connection]
-
-    def _open_connections(
-        self, address: Any, timeout: float, credentials: Credentials
-    ) -> list[Connection]:
-        items = list(address) if isinstance(address, (list, tuple)) else [address]
-        if not items:
-            raise ValueError("at least one address is needed")
-        connections = []
-        for item in items:
-            if isinstance(item, Connection):
-                connections.append(item)
-                continue
-            if item is None:
-                opened = [connect(None, timeout=timeout, credentials=credentials)]
-            else:
-                opened = connect_all(item, timeout=timeout, credentials=credentials)
-            self._owned.extend(opened)
-            connections.extend(opened)
-        return connections
 
     # -- description ---------------------------------------------------------------------------
 
@@ -438,11 +418,7 @@ class VectorClient:
     ) -> list[Shard]:
         """Recreates `lost`'s arenas on servers not in `dead` (nor lost before), resets them,
         puts them in its place in the batch and returns them."""
-        dead = dead | {f.address for f in self.failovers}
-        survivors: list[Connection] = []
-        for p in self._shards:
-            if p.connection.address not in dead and p.connection not in survivors:
-                survivors.append(p.connection)
+        survivors = surviving_connections(self._shards, dead | {f.address for f in self.failovers})
         if not survivors:
             raise ServerUnavailable(
                 message=f"lost server {lost.connection.address} ({error.code.name}: "
@@ -456,21 +432,7 @@ class VectorClient:
         index = next(i for i, p in enumerate(self._shards) if p is lost)
         self._shards[index : index + 1] = new_shards
         lost.transport.close()
-        record = Failover(
-            lost.connection.address,
-            range(lost.offset, lost.offset + lost.count),
-            [p.connection.address for p in new_shards],
-            error,
-        )
-        self.failovers.append(record)
-        log.warning(
-            "uav-env: lost server %s (%s); arenas %d..%d recreated on %s",
-            record.address,
-            error.code.name,
-            record.arenas.start,
-            record.arenas.stop - 1,
-            ", ".join(record.to),
-        )
+        self.failovers.append(record_failover(lost, new_shards, error))
         return new_shards
 
     # -- inspection ----------------------------------------------------------------------------
