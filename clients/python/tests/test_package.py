@@ -94,8 +94,8 @@ def test_the_cycle_finder_finds_a_circle():
 
 
 def test_client_modules_import_without_circles():
-    """The client package (the training application, leaving it, is not part of it)."""
-    graph = import_graph(skip=("uav_env.train",))
+    """Every module of the client package (the training application is its own package)."""
+    graph = import_graph()
     assert {"uav_env.vector", "uav_env.connection", "uav_env.retry"} <= set(graph)
     assert "uav_env.connection" in graph["uav_env.vector"]
     assert import_cycles(graph) == []
