@@ -17,12 +17,12 @@ pytest.importorskip("onnxruntime")
 
 import onnx
 import onnxruntime
+from uav_env.vector import VectorClient
 
 from uav_env_train.cli import eval_main, export_main, train_main
 from uav_env_train.evaluation import run_episodes
 from uav_env_train.policies import OnnxController, load_controller
 from uav_env_train.scenario import SCENARIO_FILE, load_resolved
-from uav_env.vector import VectorClient
 
 #: A quick-preset run small enough for CI (as test_train's): 4 arenas x 4 UAVs, 64-step rollouts.
 TINY = ["--preset", "quick", "--arenas", "4", "--hparams", '{"n_steps": 64, "batch_size": 256}']

@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from uav_env.spaces import layout_signature
+
 from .run import HelpFormatter
 from .scenario import SCENARIO_FILE, Scenario, load_resolved
 
