@@ -40,7 +40,7 @@ python_env() {
     .venv/bin/python -m pip install -q -e clients/python -e clients/python-train
   else
     .venv/bin/python -m pip install -q -e "clients/python[dev,sb3,torchrl,pettingzoo]" \
-      -e "clients/python-train[dev,torchrl]"
+      -e "clients/python-train[dev,torchrl,onnx]"
   fi
 }
 

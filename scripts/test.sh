@@ -7,10 +7,12 @@ scripts/setup.sh
 
 echo "==> cargo fmt --check"
 cargo fmt --all -- --check
+# With the Rust client's `onnx` feature (the tract runtime of exported policies): its tests, and
+# the `fly` example that the training package's test_export.py flies (cargo test builds it).
 echo "==> cargo clippy"
-cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy --workspace --all-targets --features uav-env-client/onnx -- -D warnings
 echo "==> cargo test"
-cargo test --workspace
+cargo test --workspace --features uav-env-client/onnx
 
 echo "==> load test (64 clients, bounded, loopback)"
 cargo run --release -q -p uav-env-client --example loadtest -- --clients 64 --seconds "${LOAD_SECONDS:-10}" 2>/dev/null
@@ -31,6 +33,7 @@ if [ -f clients/python/pyproject.toml ]; then
   .venv/bin/ruff format --check clients/python clients/python-train
   # One pytest run per package: each has its own tests/ (and conftest) and pyproject settings.
   export UAV_ENV_SERVER="$PWD/target/release/uav-env-server"
+  export UAV_ENV_FLY="$PWD/target/debug/examples/fly"
   echo "==> pytest: the client (clients/python)"
   (cd clients/python && ../../.venv/bin/python -m pytest -q)
   echo "==> pytest: the training package (clients/python-train)"

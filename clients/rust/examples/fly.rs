@@ -139,8 +139,9 @@ async fn fly(
     let mut stepper = Stepper::open(session, args.transport).await?;
     let mut assigned: Vec<usize> = (0..arenas).collect();
     let mut next = arenas;
-    let seeds: Vec<(u32, u64)> =
-        (0..arenas).map(|a| (a as u32, args.seed + a as u64)).collect();
+    let seeds: Vec<(u32, u64)> = (0..arenas)
+        .map(|a| (a as u32, args.seed + a as u64))
+        .collect();
     let mut obs = session.reset(None, &seeds).await?.observations;
     let mut pending: Vec<Vec<(u32, EpisodeMetrics)>> = vec![Vec::new(); arenas];
     let mut steps = vec![0u32; arenas];
@@ -173,7 +174,12 @@ async fn fly(
             if k < args.episodes {
                 let seed = args.seed + k as u64;
                 let uavs = uavs.into_iter().map(|(_, m)| m).collect();
-                done[k] = Some(Episode { index: k, seed, steps: steps[arena], uavs });
+                done[k] = Some(Episode {
+                    index: k,
+                    seed,
+                    steps: steps[arena],
+                    uavs,
+                });
                 finished_count += 1;
             }
             steps[arena] = 0;
@@ -201,7 +207,11 @@ struct Estimate {
 }
 
 impl Estimate {
-    const NONE: Estimate = Estimate { value: f64::NAN, low: f64::NAN, high: f64::NAN };
+    const NONE: Estimate = Estimate {
+        value: f64::NAN,
+        low: f64::NAN,
+        high: f64::NAN,
+    };
 
     fn format(self, digits: usize, scale: f64) -> String {
         if !self.value.is_finite() {
@@ -224,7 +234,11 @@ fn wilson(successes: usize, n: usize) -> Estimate {
     let z2 = Z95 * Z95;
     let centre = (p + z2 / (2.0 * n)) / (1.0 + z2 / n);
     let half = Z95 * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt() / (1.0 + z2 / n);
-    Estimate { value: p, low: (centre - half).max(0.0), high: (centre + half).min(1.0) }
+    Estimate {
+        value: p,
+        low: (centre - half).max(0.0),
+        high: (centre + half).min(1.0),
+    }
 }
 
 /// Mean ± t·s/√n over the finite values; all-zero counts get the rule-of-three bound [0, 3/n].
@@ -237,48 +251,92 @@ fn mean_interval(values: impl IntoIterator<Item = f64>, counts: bool) -> Estimat
     }
     let mean = v.iter().sum::<f64>() / n as f64;
     if counts && v.iter().all(|&x| x == 0.0) {
-        return Estimate { value: 0.0, low: 0.0, high: 3.0 / n as f64 };
+        return Estimate {
+            value: 0.0,
+            low: 0.0,
+            high: 3.0 / n as f64,
+        };
     }
     if n == 1 {
-        return Estimate { value: mean, low: f64::NAN, high: f64::NAN };
+        return Estimate {
+            value: mean,
+            low: f64::NAN,
+            high: f64::NAN,
+        };
     }
     let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
     let t = StudentsT::new(0.0, 1.0, (n - 1) as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.975));
     let half = t * var.sqrt() / (n as f64).sqrt();
-    let low = if counts { (mean - half).max(0.0) } else { mean - half };
-    Estimate { value: mean, low, high: mean + half }
+    let low = if counts {
+        (mean - half).max(0.0)
+    } else {
+        mean - half
+    };
+    Estimate {
+        value: mean,
+        low,
+        high: mean + half,
+    }
 }
 
 /// The table's columns: (title, digits, scale, statistic).
 fn statistics(episodes: &[Episode]) -> Vec<(&'static str, usize, f64, Estimate)> {
     let uavs: Vec<&EpisodeMetrics> = episodes.iter().flat_map(|e| &e.uavs).collect();
     let reached: Vec<&&EpisodeMetrics> = uavs.iter().filter(|m| m.reached).collect();
-    let all = episodes.iter().filter(|e| e.uavs.iter().all(|m| m.reached)).count();
+    let all = episodes
+        .iter()
+        .filter(|e| e.uavs.iter().all(|m| m.reached))
+        .count();
     let separation = |e: &Episode| {
-        let finite = e.uavs.iter().map(|m| m.min_separation_m).filter(|s| s.is_finite());
+        let finite = e
+            .uavs
+            .iter()
+            .map(|m| m.min_separation_m)
+            .filter(|s| s.is_finite());
         finite.fold(f64::NAN, f64::min)
     };
-    let collisions = episodes.iter().map(|e| e.uavs.iter().map(|m| f64::from(m.collisions)).sum());
+    let collisions = episodes
+        .iter()
+        .map(|e| e.uavs.iter().map(|m| f64::from(m.collisions)).sum());
     vec![
         ("success %", 1, 100.0, wilson(reached.len(), uavs.len())),
         ("all reached %", 1, 100.0, wilson(all, episodes.len())),
         ("collisions/ep", 3, 1.0, mean_interval(collisions, true)),
-        ("path eff.", 3, 1.0, mean_interval(reached.iter().map(|m| m.path_efficiency), false)),
+        (
+            "path eff.",
+            3,
+            1.0,
+            mean_interval(reached.iter().map(|m| m.path_efficiency), false),
+        ),
         (
             "time to goal s",
             2,
             1.0,
-            mean_interval(reached.iter().map(|m| m.time_to_goal_s.unwrap_or(f64::NAN)), false),
+            mean_interval(
+                reached.iter().map(|m| m.time_to_goal_s.unwrap_or(f64::NAN)),
+                false,
+            ),
         ),
-        ("min sep. m", 2, 1.0, mean_interval(episodes.iter().map(separation), false)),
-        ("energy m²/s", 1, 1.0, mean_interval(reached.iter().map(|m| m.energy), false)),
+        (
+            "min sep. m",
+            2,
+            1.0,
+            mean_interval(episodes.iter().map(separation), false),
+        ),
+        (
+            "energy m²/s",
+            1,
+            1.0,
+            mean_interval(reached.iter().map(|m| m.energy), false),
+        ),
     ]
 }
 
 /// `uav-env-eval`'s text table for one row.
 fn table(name: &str, stats: &[(&'static str, usize, f64, Estimate)]) -> String {
-    let header: Vec<String> =
-        std::iter::once("policy".to_owned()).chain(stats.iter().map(|s| s.0.to_owned())).collect();
+    let header: Vec<String> = std::iter::once("policy".to_owned())
+        .chain(stats.iter().map(|s| s.0.to_owned()))
+        .collect();
     let body: Vec<String> = std::iter::once(name.to_owned())
         .chain(stats.iter().map(|&(_, d, scale, e)| e.format(d, scale)))
         .collect();
@@ -293,12 +351,20 @@ fn table(name: &str, stats: &[(&'static str, usize, f64, Estimate)]) -> String {
             .enumerate()
             .map(|(i, (c, &w))| {
                 let fill = " ".repeat(w - c.chars().count());
-                if i == 0 { format!("{c}{fill}") } else { format!("{fill}{c}") }
+                if i == 0 {
+                    format!("{c}{fill}")
+                } else {
+                    format!("{fill}{c}")
+                }
             })
             .collect::<Vec<_>>()
             .join("  ")
     };
-    let rule = widths.iter().map(|&w| "-".repeat(w)).collect::<Vec<_>>().join("  ");
+    let rule = widths
+        .iter()
+        .map(|&w| "-".repeat(w))
+        .collect::<Vec<_>>()
+        .join("  ");
     format!("{}\n{rule}\n{}", pad(&header), pad(&body))
 }
 
@@ -349,7 +415,9 @@ async fn main() -> anyhow::Result<()> {
         }
     };
     let client = Client::connect(&addr).await?;
-    let arenas = args.arenas.clamp(1, args.episodes.min(u32::MAX as usize) as u32);
+    let arenas = args
+        .arenas
+        .clamp(1, args.episodes.min(u32::MAX as usize) as u32);
     let session = client
         .create_session(SessionOptions {
             preset,

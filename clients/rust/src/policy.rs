@@ -22,7 +22,8 @@ use std::path::Path;
 use std::sync::Arc;
 
 use tract_onnx::prelude::{
-    Datum, Framework, InferenceFact, InferenceModelExt, Tensor, TypedRunnableModel, tvec,
+    Datum, Framework, InferenceFact, InferenceModelExt, IntoRunnable, TDim, Tensor,
+    TypedRunnableModel, tvec,
 };
 
 use crate::proto::v1::EnvSpec;
@@ -126,9 +127,10 @@ impl Policy {
             message: e.to_string(),
         })?;
         Self::from_bytes(&bytes).map_err(|e| match e {
-            PolicyError::Load { message, .. } => {
-                PolicyError::Load { path: path.display().to_string(), message }
-            }
+            PolicyError::Load { message, .. } => PolicyError::Load {
+                path: path.display().to_string(),
+                message,
+            },
             other => other,
         })
     }
@@ -139,12 +141,18 @@ impl Policy {
             path: "<bytes>".into(),
             message: format!("{e:#}"),
         };
-        let mut model = tract_onnx::onnx().model_for_read(&mut &*bytes).map_err(load)?;
+        let mut model = tract_onnx::onnx()
+            .model_for_read(&mut &*bytes)
+            .map_err(load)?;
         let metadata = read_metadata(&model.properties)?;
         let batch = model.symbols.sym("N");
-        let fact = InferenceFact::dt_shape(f32::datum_type(), tvec![batch.into(), metadata.obs_dim.into()]);
+        let shape = [TDim::from(batch), TDim::from(metadata.obs_dim)];
+        let fact = InferenceFact::dt_shape(f32::datum_type(), shape);
         model.set_input_fact(0, fact).map_err(load)?;
-        let plan = model.into_optimized().and_then(|m| m.into_runnable()).map_err(load)?;
+        let plan = model
+            .into_optimized()
+            .and_then(|m| m.into_runnable())
+            .map_err(load)?;
         Ok(Policy { plan, metadata })
     }
 
@@ -168,7 +176,11 @@ impl Policy {
     pub fn check(&self, spec: &EnvSpec) -> Result<(), PolicyError> {
         let m = &self.metadata;
         let mismatch = |what, model: String, session: String| {
-            Err(PolicyError::Mismatch { what, model, session })
+            Err(PolicyError::Mismatch {
+                what,
+                model,
+                session,
+            })
         };
         if spec.obs_dim as usize != m.obs_dim {
             return mismatch("obs_dim", m.obs_dim.to_string(), spec.obs_dim.to_string());
@@ -195,7 +207,10 @@ impl Policy {
     pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>, PolicyError> {
         let (obs_dim, act_dim) = (self.metadata.obs_dim, self.metadata.act_dim);
         if obs_dim == 0 || obs.len() % obs_dim != 0 {
-            return Err(PolicyError::Rows { len: obs.len(), obs_dim });
+            return Err(PolicyError::Rows {
+                len: obs.len(),
+                obs_dim,
+            });
         }
         let rows = obs.len() / obs_dim;
         if rows == 0 {
@@ -204,15 +219,19 @@ impl Policy {
         let run = |e: tract_onnx::prelude::TractError| PolicyError::Run(format!("{e:#}"));
         let input = Tensor::from_shape(&[rows, obs_dim], obs).map_err(run)?;
         let outputs = self.plan.run(tvec!(input.into())).map_err(run)?;
-        let out = outputs.first().ok_or_else(|| PolicyError::Run("the model has no output".into()))?;
+        let out = outputs
+            .first()
+            .ok_or_else(|| PolicyError::Run("the model has no output".into()))?;
         if out.shape() != [rows, act_dim] {
             return Err(PolicyError::Run(format!(
                 "output shape {:?}, expected [{rows}, {act_dim}]",
                 out.shape()
             )));
         }
-        let view = out.to_array_view::<f32>().map_err(run)?;
-        Ok(view.iter().copied().collect())
+        let values = out
+            .try_as_plain_ram()
+            .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec));
+        values.map_err(run)
     }
 }
 
@@ -222,9 +241,17 @@ fn read_metadata(
 ) -> Result<PolicyMetadata, PolicyError> {
     let get = |key: &str| -> Result<String, PolicyError> {
         let full = format!("{METADATA_PREFIX}{key}");
-        let missing = || PolicyError::Metadata { key: full.clone(), reason: "missing".into() };
-        let tensor = properties.get(&format!("onnx.metadata_props.{full}")).ok_or_else(missing)?;
-        tensor.to_scalar::<String>().map(Clone::clone).map_err(|_| missing())
+        let missing = || PolicyError::Metadata {
+            key: full.clone(),
+            reason: "missing".into(),
+        };
+        let tensor = properties
+            .get(&format!("onnx.metadata_props.{full}"))
+            .ok_or_else(missing)?;
+        let text = tensor
+            .try_as_plain_ram()
+            .and_then(|v| v.to_scalar::<String>().cloned());
+        text.map_err(|_| missing())
     };
     let bad = |key: &str, reason: String| PolicyError::Metadata {
         key: format!("{METADATA_PREFIX}{key}"),
@@ -232,7 +259,10 @@ fn read_metadata(
     };
     let format = get("format")?;
     if format != METADATA_FORMAT {
-        return Err(bad("format", format!("version {format:?}, this crate reads {METADATA_FORMAT:?}")));
+        return Err(bad(
+            "format",
+            format!("version {format:?}, this crate reads {METADATA_FORMAT:?}"),
+        ));
     }
     let dim = |key: &str| -> Result<usize, PolicyError> {
         let text = get(key)?;
@@ -250,7 +280,10 @@ fn read_metadata(
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| bad(key, format!("{text:?}: {e}")))?;
         if values.len() != act_dim {
-            return Err(bad(key, format!("{} values, act_dim is {act_dim}", values.len())));
+            return Err(bad(
+                key,
+                format!("{} values, act_dim is {act_dim}", values.len()),
+            ));
         }
         Ok(values)
     };

@@ -31,13 +31,19 @@ fn values(len: usize, seed: u64) -> Vec<f32> {
 }
 
 fn dim(d: tensor_shape_proto::dimension::Value) -> tensor_shape_proto::Dimension {
-    tensor_shape_proto::Dimension { value: Some(d), ..Default::default() }
+    tensor_shape_proto::Dimension {
+        value: Some(d),
+        ..Default::default()
+    }
 }
 
 fn value_info(name: &str, cols: usize) -> ValueInfoProto {
     use tensor_shape_proto::dimension::Value;
     let shape = tract_onnx::pb::TensorShapeProto {
-        dim: vec![dim(Value::DimParam("N".into())), dim(Value::DimValue(cols as i64))],
+        dim: vec![
+            dim(Value::DimParam("N".into())),
+            dim(Value::DimValue(cols as i64)),
+        ],
     };
     ValueInfoProto {
         name: name.into(),
@@ -105,7 +111,9 @@ impl Net {
             .collect();
         (0..ACT)
             .map(|k| {
-                let s: f64 = (0..HIDDEN).map(|j| self.w2[k * HIDDEN + j] as f64 * hidden[j]).sum();
+                let s: f64 = (0..HIDDEN)
+                    .map(|j| self.w2[k * HIDDEN + j] as f64 * hidden[j])
+                    .sum();
                 (s + self.b2[k] as f64) as f32
             })
             .collect()
@@ -136,11 +144,17 @@ impl Net {
         };
         let model = ModelProto {
             ir_version: 8,
-            opset_import: vec![OperatorSetIdProto { domain: String::new(), version: 17 }],
+            opset_import: vec![OperatorSetIdProto {
+                domain: String::new(),
+                version: 17,
+            }],
             graph: Some(graph),
             metadata_props: metadata
                 .iter()
-                .map(|(k, v)| StringStringEntryProto { key: (*k).into(), value: v.clone() })
+                .map(|(k, v)| StringStringEntryProto {
+                    key: (*k).into(),
+                    value: v.clone(),
+                })
                 .collect(),
             ..Default::default()
         };
@@ -187,7 +201,10 @@ fn actions_equal_the_network_computed_by_hand_for_any_batch() {
     assert_eq!((policy.obs_dim(), policy.act_dim()), (OBS, ACT));
     assert_eq!(policy.metadata().scenario, "paper-crossing");
     for rows in [1usize, 7, 64] {
-        let obs: Vec<f32> = values(rows * OBS, 10 + rows as u64).iter().map(|v| v * 3.0).collect();
+        let obs: Vec<f32> = values(rows * OBS, 10 + rows as u64)
+            .iter()
+            .map(|v| v * 3.0)
+            .collect();
         let actions = policy.act(&obs).expect("runs");
         assert_eq!(actions.len(), rows * ACT);
         for r in 0..rows {
@@ -214,7 +231,11 @@ fn a_session_with_another_layout_or_other_bounds_is_refused() {
     let mut renamed = trained.clone();
     renamed.obs_layout[1].name = "velocity".into();
     match policy.check(&renamed) {
-        Err(PolicyError::Mismatch { what, model, session }) => {
+        Err(PolicyError::Mismatch {
+            what,
+            model,
+            session,
+        }) => {
             assert_eq!(what, "observation layout");
             assert!(model.contains("lidar:2:3") && session.contains("velocity:2:3"));
         }
@@ -227,7 +248,10 @@ fn a_session_with_another_layout_or_other_bounds_is_refused() {
     let mut longer = trained.clone();
     longer.obs_dim = 6;
     let err = policy.check(&longer).expect_err("other obs_dim");
-    assert!(err.to_string().contains("obs_dim 5") && err.to_string().contains("has 6"), "{err}");
+    assert!(
+        err.to_string().contains("obs_dim 5") && err.to_string().contains("has 6"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -240,7 +264,10 @@ fn a_model_without_uav_env_metadata_is_refused_naming_the_key() {
     let mut bad = metadata(&spec);
     bad[1].1 = "five".into();
     let err = Policy::from_bytes(&net.model(&bad)).expect_err("bad obs_dim");
-    assert!(matches!(&err, PolicyError::Metadata { key, .. } if key == "uav_env.obs_dim"), "{err}");
+    assert!(
+        matches!(&err, PolicyError::Metadata { key, .. } if key == "uav_env.obs_dim"),
+        "{err}"
+    );
 
     let mut short = metadata(&spec);
     short[4].1 = "-1.0".into();
@@ -256,5 +283,8 @@ fn observations_that_are_not_whole_rows_are_an_error() {
     let net = Net::new();
     let policy = Policy::from_bytes(&net.model(&metadata(&spec()))).expect("loads");
     let err = policy.act(&[0.0; OBS + 1]).expect_err("ragged");
-    assert!(matches!(err, PolicyError::Rows { len: 6, obs_dim: 5 }), "{err}");
+    assert!(
+        matches!(err, PolicyError::Rows { len: 6, obs_dim: 5 }),
+        "{err}"
+    );
 }
