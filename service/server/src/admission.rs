@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use uav_env_proto::v1 as pb;
-use uav_sim::{BatchOptions, ScenarioConfig, scenario};
+use uav_sim::{BatchOptions, ScenarioConfig, footprint, scenario};
 
 use crate::budget::MemoryBudget;
 use crate::config::ServerConfig;
@@ -23,7 +23,7 @@ pub fn max_step_response_bytes(arenas: u64, uavs: u64, obs_dim: u64) -> u64 {
 
 /// Bytes a session of `arenas` arenas of `cfg` holds at most, besides a shared-memory file
 /// (charged on its own by MapSharedMemory): the batch
-/// ([`uav_sim::arena::batch_memory_bytes`]), the step output and action buffers, an agent
+/// ([`uav_sim::footprint::batch_memory_bytes`]), the step output and action buffers, an agent
 /// round's action buffer, and one Step response in flight at its largest (every tensor and
 /// every UAV's episode ending on that step, as all do at `max_steps`), counted twice for the
 /// message and its encoding. Checked against the allocator in `tests/memory_estimate.rs`.
@@ -33,7 +33,7 @@ pub fn session_memory_bytes(cfg: &ScenarioConfig, arenas: u64) -> u64 {
     let ad = cfg.action.dims() as u64;
     let slots = arenas.saturating_mul(u);
     let per_slot_outputs = 4 * od + 4 + 4; // observation, reward, four flags
-    let outputs = slots * per_slot_outputs + arenas + 7 * uav_sim::arena::ALLOCATION_OVERHEAD;
+    let outputs = slots * per_slot_outputs + arenas + 7 * footprint::ALLOCATION_OVERHEAD;
     let actions = slots * ad * 4;
     // Session, agent round, response: one actions tensor each at most.
     let action_buffers = 2 * actions + u;
@@ -44,7 +44,7 @@ pub fn session_memory_bytes(cfg: &ScenarioConfig, arenas: u64) -> u64 {
     let spec = 2 * (json_len(cfg) + 2 * 4 * od + 4096);
     // The info, the agent hub, the registry's entry and the doorbell: a few KiB.
     let bookkeeping = 16 << 10;
-    let bytes = uav_sim::arena::batch_memory_bytes(cfg, arenas)
+    let bytes = footprint::batch_memory_bytes(cfg, arenas)
         .saturating_add(outputs + action_buffers)
         .saturating_add(2 * response)
         .saturating_add(spec + bookkeeping);
@@ -81,6 +81,31 @@ pub fn create(
     let autoreset = crate::convert::autoreset(req.autoreset_mode)?;
     let done_mode = crate::convert::done_mode(req.agent_done_mode)?;
     let arenas = req.num_arenas as usize;
+    check_arena_count(c, arenas)?;
+    let (cfg, preset) = load_scenario(req)?;
+    check_scenario_limits(c, &cfg)?;
+    // Refuse what would not fit before allocating anything.
+    let memory = check_session_cost(c, &cfg, arenas)?;
+    // Charged before anything is allocated; the charge lives in the state it pays for.
+    let charge = budget.charge(memory, "this session")?;
+    let state = SessionState::new(
+        cfg,
+        BatchOptions {
+            num_arenas: arenas,
+            seed: req.seed,
+            done_mode,
+            autoreset,
+        },
+        charge,
+    )?
+    .paced(c.step_quantum);
+    let t = state.batch().template();
+    let spec = crate::convert::env_spec(t, arenas, req.seed, preset);
+    Ok((state, spec, preset.to_string()))
+}
+
+/// At least one arena, and no more than the server allows per session.
+fn check_arena_count(c: &ServerConfig, arenas: usize) -> Result<(), ServiceError> {
     if arenas == 0 {
         return Err(ServiceError::invalid("num_arenas", "must be >= 1, got 0"));
     }
@@ -90,6 +115,12 @@ pub fn create(
             c.max_arenas_per_session
         )));
     }
+    Ok(())
+}
+
+/// The request's preset (`paper-crossing` when empty) with its JSON overrides, validated; and
+/// the preset's name.
+fn load_scenario(req: &pb::CreateSessionRequest) -> Result<(ScenarioConfig, &str), ServiceError> {
     let overrides =
         if req.config_json.trim().is_empty() {
             None
@@ -103,7 +134,11 @@ pub fn create(
     } else {
         &req.preset
     };
-    let cfg = scenario::load(Some(preset), overrides)?;
+    Ok((scenario::load(Some(preset), overrides)?, preset))
+}
+
+/// UAVs, rays and obstacles within the server's limits, each refusal naming its config path.
+fn check_scenario_limits(c: &ServerConfig, cfg: &ScenarioConfig) -> Result<(), ServiceError> {
     let limits = [
         (
             "uav.count",
@@ -132,9 +167,18 @@ pub fn create(
             )));
         }
     }
-    // Refuse what would not fit before allocating anything.
+    Ok(())
+}
+
+/// A session of `arenas` arenas of `cfg` within the server's message size, session memory and
+/// step work; returns its estimated bytes ([`session_memory_bytes`]).
+fn check_session_cost(
+    c: &ServerConfig,
+    cfg: &ScenarioConfig,
+    arenas: usize,
+) -> Result<u64, ServiceError> {
     let uavs = cfg.uav.count as u64;
-    let obs_dim = uav_sim::ObsLayout::new(&cfg).dim as u64;
+    let obs_dim = uav_sim::ObsLayout::new(cfg).dim as u64;
     let bytes = max_step_response_bytes(arenas as u64, uavs, obs_dim);
     if bytes > c.max_message_bytes as u64 {
         return Err(ServiceError::ResourceExhausted(format!(
@@ -143,7 +187,7 @@ pub fn create(
             c.max_message_bytes
         )));
     }
-    let memory = session_memory_bytes(&cfg, arenas as u64);
+    let memory = session_memory_bytes(cfg, arenas as u64);
     if memory > c.max_session_bytes as u64 {
         return Err(ServiceError::ResourceExhausted(format!(
             "this session would hold about {} MiB ({arenas} arenas), over this server's \
@@ -152,31 +196,16 @@ pub fn create(
             c.max_session_bytes >> 20
         )));
     }
-    let work = (arenas as u64).saturating_mul(uav_sim::arena::step_work(&cfg));
+    let per_arena = footprint::step_work(cfg);
+    let work = (arenas as u64).saturating_mul(per_arena);
     if c.max_step_work != 0 && work > c.max_step_work {
         return Err(ServiceError::ResourceExhausted(format!(
-            "one Step of this session would cost {work} work units ({arenas} arenas x {}), over \
+            "one Step of this session would cost {work} work units ({arenas} arenas x {per_arena}), over \
              this server's --max-step-work = {} (about {} ms of one core); use fewer arenas per \
              session (split them over sessions or servers), or fewer UAVs, LiDAR rays or obstacles",
-            uav_sim::arena::step_work(&cfg),
             c.max_step_work,
-            c.max_step_work / uav_sim::arena::STEP_WORK_PER_MS,
+            c.max_step_work / footprint::STEP_WORK_PER_MS,
         )));
     }
-    // Charged before anything is allocated; the charge lives in the state it pays for.
-    let charge = budget.charge(memory, "this session")?;
-    let state = SessionState::new(
-        cfg,
-        BatchOptions {
-            num_arenas: arenas,
-            seed: req.seed,
-            done_mode,
-            autoreset,
-        },
-        charge,
-    )?
-    .paced(c.step_quantum);
-    let t = state.batch().template();
-    let spec = crate::convert::env_spec(t, arenas, req.seed, preset);
-    Ok((state, spec, preset.to_string()))
+    Ok(memory)
 }

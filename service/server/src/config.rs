@@ -6,6 +6,10 @@ use std::time::Duration;
 use crate::auth::AuthTokens;
 use crate::tls::TlsSettings;
 
+/// The default cap of a session's step work (`--max-step-work`): about 200 ms of one core of
+/// the machine [`uav_sim::footprint::STEP_WORK_PER_MS`] was calibrated on.
+pub const DEFAULT_MAX_STEP_WORK: u64 = 200 * uav_sim::footprint::STEP_WORK_PER_MS;
+
 /// What a server allows and uses.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ServerConfig {
@@ -29,7 +33,7 @@ pub struct ServerConfig {
     /// before they are allocated; see [`crate::budget`]); 0 means no limit. The default derives
     /// from the cgroup's memory limit or the machine's memory.
     pub memory_budget: u64,
-    /// Work one Step of a session may take, in [`uav_sim::arena::step_work`] units summed over
+    /// Work one Step of a session may take, in [`uav_sim::footprint::step_work`] units summed over
     /// its arenas (refused at CreateSession); 0 means no limit.
     pub max_step_work: u64,
     /// Sessions unused for this long are closed.
@@ -69,7 +73,7 @@ impl Default for ServerConfig {
             max_message_bytes: 64 << 20,
             max_session_bytes: 2 << 30,
             memory_budget: crate::budget::default_memory_budget(),
-            max_step_work: uav_sim::arena::DEFAULT_MAX_STEP_WORK,
+            max_step_work: DEFAULT_MAX_STEP_WORK,
             session_idle_timeout: Duration::from_secs(600),
             threads: 0,
             step_quantum: Duration::from_micros(100),

@@ -17,7 +17,7 @@ use uav_env_server::budget::MemoryBudget;
 use uav_env_server::registry::SessionRegistry;
 use uav_env_server::{ServerConfig, ServiceError};
 use uav_env_server::{admission, session};
-use uav_sim::arena::ALLOCATION_OVERHEAD;
+use uav_sim::footprint::ALLOCATION_OVERHEAD;
 
 /// Live bytes as glibc holds them: each allocation's size plus [`ALLOCATION_OVERHEAD`].
 static LIVE: AtomicI64 = AtomicI64::new(0);

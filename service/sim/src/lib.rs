@@ -14,7 +14,10 @@
 //! - [`reward`]: the `paper` and `shaped` reward presets, term by term.
 //! - [`observation`]: the named observation layout that clients receive in the spec.
 //! - [`metrics`]: per-episode metrics (success, collisions, separation, efficiency, energy).
-//! - [`arena`]: one arena and its step; [`batch`]: many arenas stepped in parallel.
+//! - [`arena`]: one arena and its step, phase by phase; [`batch`]: many arenas stepped in
+//!   parallel.
+//! - [`footprint`]: what an arena and a batch allocate and what a step costs, for a server to
+//!   admit a session before building it.
 //!
 //! # Example
 //! ```
@@ -50,6 +53,7 @@ pub mod arena;
 pub mod batch;
 pub mod config;
 pub mod error;
+pub mod footprint;
 pub mod geometry;
 pub mod lidar;
 pub mod metrics;
