@@ -115,18 +115,7 @@ pub async fn serve(
     let config = Arc::new(config);
     let metrics = Arc::new(Metrics::new());
     // TLS first: a bad certificate fails here, before anything is spawned.
-    let mut builder = Server::builder();
-    if let Some(tls) = &config.tls {
-        builder = builder
-            .tls_config(tls.server_config().timeout(config.handshake_timeout))
-            .map_err(RunError::Tls)?;
-    }
-    let pool = Arc::new(
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(config.threads)
-            .thread_name(|i| format!("uav-step-{i}"))
-            .build()?,
-    );
+    let builder = transport(&config)?;
     let registry = Arc::new(SessionRegistry::with_budget(
         config.max_sessions,
         budget::MemoryBudget::new(config.memory_budget),
@@ -135,7 +124,7 @@ pub async fn serve(
     let service = UavEnvService::new(
         Arc::clone(&config),
         Arc::clone(&registry),
-        pool,
+        step_pool(&config)?,
         stop_rx.clone(),
     )
     .with_metrics(Arc::clone(&metrics));
@@ -153,20 +142,7 @@ pub async fn serve(
     };
     let reflection = reflection_builder().build_v1()?;
     let reflection_v1alpha = reflection_builder().build_v1alpha()?;
-
-    let reaper = tokio::spawn(reap_idle_sessions(
-        Arc::clone(&registry),
-        config.session_idle_timeout,
-        stop_rx.clone(),
-    ));
-    let metrics_server = metrics_listener.map(|l| {
-        tokio::spawn(metrics::serve(
-            l,
-            Arc::clone(&metrics),
-            Arc::clone(&registry),
-            stop_rx,
-        ))
-    });
+    let background = spawn_background(&config, &registry, &metrics, metrics_listener, stop_rx);
 
     let max = config.max_message_bytes;
     let api = UavEnvServer::new(service)
@@ -178,48 +154,9 @@ pub async fn serve(
     let api = InterceptedService::new(api, auth.clone());
     let reflection = InterceptedService::new(reflection, auth.clone());
     let reflection_v1alpha = InterceptedService::new(reflection_v1alpha, auth);
-    let incoming = connections::incoming(
-        listener,
-        connections::Admission {
-            max_connections: config.max_connections,
-            // Over TLS the handshake timeout is tonic's; after it the bytes are ciphertext.
-            preface_timeout: config.tls.is_none().then_some(config.handshake_timeout),
-            tcp_keepalive: Some(config.keepalive_interval),
-        },
-    );
-    // Fires when the drain begins; the grace period counts from then.
-    let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
-    let signal = async move {
-        shutdown.await;
-        tracing::info!("shutting down: health NOT_SERVING, draining in-flight calls");
-        health_reporter
-            .set_not_serving::<UavEnvServer<UavEnvService>>()
-            .await;
-        let _ = stop_tx.send(true);
-        let _ = draining_tx.send(());
-    };
-    let grace = config.shutdown_grace;
-    let grace_over = async move {
-        if draining_rx.await.is_err() {
-            // The server ended before any shutdown began: nothing to time.
-            std::future::pending::<()>().await;
-        }
-        tokio::time::sleep(grace).await;
-    };
-    // Large flow-control windows: a batched Step response is hundreds of kilobytes, and the
-    // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
-    // Clients may send frames of up to 1 MiB (the Rust client accepts as much, so it gets a
-    // batched response in one DATA frame and one write).
-    // Keepalive pings reap peers that vanished without closing (a pulled cable, a frozen VM).
-    let ping_timeout = config
-        .keepalive_interval
-        .min(std::time::Duration::from_secs(20));
+    let incoming = connections::incoming(listener, connection_admission(&config));
+    let (signal, grace_over) = drain(shutdown, health_reporter, stop_tx, config.shutdown_grace);
     let served = builder
-        .http2_keepalive_interval(Some(config.keepalive_interval))
-        .http2_keepalive_timeout(Some(ping_timeout))
-        .initial_stream_window_size(Some(8 << 20))
-        .initial_connection_window_size(Some(16 << 20))
-        .max_frame_size(Some(1 << 20))
         .layer(metrics::RpcMetricsLayer::new(Arc::clone(&metrics)))
         // Inside the metrics layer, so that metrics count the documented codes.
         .layer(status_codes::StatusCodesLayer)
@@ -234,16 +171,117 @@ pub async fn serve(
     let served = tokio::select! {
         served = served => served,
         () = grace_over => {
-            tracing::warn!(grace_s = grace.as_secs_f64(), "grace period over: closing the connections still open");
+            tracing::warn!(grace_s = config.shutdown_grace.as_secs_f64(), "grace period over: closing the connections still open");
             Ok(())
         }
     };
-    reaper.abort();
-    if let Some(m) = metrics_server {
-        m.abort();
+    for task in background {
+        task.abort();
     }
     tracing::info!("server stopped");
     Ok(served?)
+}
+
+/// The transport: TLS when configured, large flow-control windows and keepalive pings.
+fn transport(config: &ServerConfig) -> Result<Server, RunError> {
+    let mut builder = Server::builder();
+    if let Some(tls) = &config.tls {
+        builder = builder
+            .tls_config(tls.server_config().timeout(config.handshake_timeout))
+            .map_err(RunError::Tls)?;
+    }
+    // Large flow-control windows: a batched Step response is hundreds of kilobytes, and the
+    // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
+    // Clients may send frames of up to 1 MiB (the Rust client accepts as much, so it gets a
+    // batched response in one DATA frame and one write).
+    // Keepalive pings reap peers that vanished without closing (a pulled cable, a frozen VM).
+    let ping_timeout = config
+        .keepalive_interval
+        .min(std::time::Duration::from_secs(20));
+    Ok(builder
+        .http2_keepalive_interval(Some(config.keepalive_interval))
+        .http2_keepalive_timeout(Some(ping_timeout))
+        .initial_stream_window_size(Some(8 << 20))
+        .initial_connection_window_size(Some(16 << 20))
+        .max_frame_size(Some(1 << 20)))
+}
+
+/// The rayon pool that steps arenas, its threads named `uav-step-N`.
+fn step_pool(config: &ServerConfig) -> Result<Arc<rayon::ThreadPool>, RunError> {
+    Ok(Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(config.threads)
+            .thread_name(|i| format!("uav-step-{i}"))
+            .build()?,
+    ))
+}
+
+/// The gRPC port's admission settings.
+fn connection_admission(config: &ServerConfig) -> connections::Admission {
+    connections::Admission {
+        max_connections: config.max_connections,
+        // Over TLS the handshake timeout is tonic's; after it the bytes are ciphertext.
+        preface_timeout: config.tls.is_none().then_some(config.handshake_timeout),
+        tcp_keepalive: Some(config.keepalive_interval),
+    }
+}
+
+/// The tasks beside the gRPC server: the idle-session reaper and, with a listener, the
+/// metrics endpoint. They stop when `stop` turns true; the caller aborts them after the drain.
+fn spawn_background(
+    config: &ServerConfig,
+    registry: &Arc<SessionRegistry>,
+    metrics: &Arc<Metrics>,
+    metrics_listener: Option<TcpListener>,
+    stop: watch::Receiver<bool>,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let mut tasks = vec![tokio::spawn(reap_idle_sessions(
+        Arc::clone(registry),
+        config.session_idle_timeout,
+        stop.clone(),
+    ))];
+    if let Some(listener) = metrics_listener {
+        tasks.push(tokio::spawn(metrics::serve(
+            listener,
+            Arc::clone(metrics),
+            Arc::clone(registry),
+            stop,
+        )));
+    }
+    tasks
+}
+
+/// The drain: the first future completes when `shutdown` does, after turning health
+/// NOT_SERVING and telling every stream to stop; the second `grace` later (never, if the
+/// server ends before any shutdown began).
+fn drain(
+    shutdown: impl Future<Output = ()> + Send,
+    health_reporter: tonic_health::server::HealthReporter,
+    stop_tx: watch::Sender<bool>,
+    grace: std::time::Duration,
+) -> (
+    impl Future<Output = ()> + Send,
+    impl Future<Output = ()> + Send,
+) {
+    // Fires when the drain begins; the grace period counts from then.
+    let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
+    let signal = async move {
+        shutdown.await;
+        tracing::info!("shutting down: health NOT_SERVING, draining in-flight calls");
+        health_reporter
+            .set_not_serving::<UavEnvServer<UavEnvService>>()
+            .await;
+        let _ = stop_tx.send(true);
+        let _ = draining_tx.send(());
+    };
+    let grace_over = async move {
+        if draining_rx.await.is_err() {
+            // The server ended before any shutdown began: nothing to time.
+            std::future::pending::<()>().await;
+        }
+        tokio::time::sleep(grace).await;
+    };
+    (signal, grace_over)
 }
 
 /// Closes sessions idle for longer than `timeout`, checking a few times per timeout.

@@ -191,6 +191,33 @@ fn init_logging(format: LogFormat) {
 
 async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     init_logging(args.log_format);
+    let config = server_config(&args)?;
+    let listener = tokio::net::TcpListener::bind((args.host.as_str(), args.port))
+        .await
+        .with_context(|| format!("cannot bind {}:{}", args.host, args.port))?;
+    let addr = listener.local_addr()?;
+    let metrics_listener = match args.metrics_port {
+        Some(port) => {
+            let host = args.metrics_host.as_deref().unwrap_or(&args.host);
+            let l = tokio::net::TcpListener::bind((host, port))
+                .await
+                .with_context(|| format!("cannot bind the metrics endpoint {host}:{port}"))?;
+            Some(l)
+        }
+        None => None,
+    };
+    let metrics_addr = metrics_listener
+        .as_ref()
+        .map(tokio::net::TcpListener::local_addr)
+        .transpose()?;
+    announce(&config, addr, metrics_addr)?;
+    let shutdown = shutdown_signal(args.exit_on_stdin_eof);
+    uav_env_server::serve(config, listener, metrics_listener, shutdown).await?;
+    Ok(())
+}
+
+/// The server's settings from the flags, each checked (TLS files read, tokens loaded).
+fn server_config(args: &ServeArgs) -> anyhow::Result<ServerConfig> {
     let tls = match (&args.tls_cert, &args.tls_key) {
         (Some(cert), Some(key)) => {
             let tls = TlsSettings::from_files(cert, key, args.tls_client_ca.as_deref())?;
@@ -204,7 +231,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         .as_deref()
         .map(AuthTokens::from_file)
         .transpose()?;
-    let config = ServerConfig {
+    Ok(ServerConfig {
         max_sessions: no_limit_if_zero(args.max_sessions),
         max_arenas_per_session: no_limit_if_zero(args.max_arenas_per_session),
         session_idle_timeout: Duration::from_secs(args.session_idle_timeout.max(1)),
@@ -232,40 +259,30 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         tls,
         auth,
         ..ServerConfig::default()
-    };
-    let listener = tokio::net::TcpListener::bind((args.host.as_str(), args.port))
-        .await
-        .with_context(|| format!("cannot bind {}:{}", args.host, args.port))?;
-    let addr = listener.local_addr()?;
-    let metrics_listener = match args.metrics_port {
-        Some(port) => {
-            let host = args.metrics_host.as_deref().unwrap_or(&args.host);
-            let l = tokio::net::TcpListener::bind((host, port))
-                .await
-                .with_context(|| format!("cannot bind the metrics endpoint {host}:{port}"))?;
-            Some(l)
-        }
-        None => None,
-    };
-    let metrics_addr = metrics_listener
-        .as_ref()
-        .map(tokio::net::TcpListener::local_addr)
-        .transpose()?;
-    {
-        let mut announcement = serde_json::json!({
-            "listening": addr.to_string(),
-            "version": env!("CARGO_PKG_VERSION"),
-        });
-        if let Some(m) = metrics_addr {
-            announcement["metrics"] = m.to_string().into();
-        }
-        if config.tls.is_some() {
-            announcement["tls"] = true.into();
-        }
-        let mut out = std::io::stdout().lock();
-        writeln!(out, "{announcement}")?;
-        out.flush()?;
+    })
+}
+
+/// Prints the one JSON line launchers wait for (address, version, metrics, TLS) and logs the
+/// settings served.
+fn announce(
+    config: &ServerConfig,
+    addr: std::net::SocketAddr,
+    metrics_addr: Option<std::net::SocketAddr>,
+) -> anyhow::Result<()> {
+    let mut announcement = serde_json::json!({
+        "listening": addr.to_string(),
+        "version": env!("CARGO_PKG_VERSION"),
+    });
+    if let Some(m) = metrics_addr {
+        announcement["metrics"] = m.to_string().into();
     }
+    if config.tls.is_some() {
+        announcement["tls"] = true.into();
+    }
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{announcement}")?;
+    out.flush()?;
+    drop(out);
     tracing::info!(
         %addr,
         metrics = %metrics_addr.map_or_else(|| "off".to_owned(), |a| a.to_string()),
@@ -277,8 +294,6 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         max_step_work = config.max_step_work,
         "serving uav_env.v1"
     );
-    let shutdown = shutdown_signal(args.exit_on_stdin_eof);
-    uav_env_server::serve(config, listener, metrics_listener, shutdown).await?;
     Ok(())
 }
 

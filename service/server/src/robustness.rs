@@ -234,6 +234,38 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
     let _ = pb::ResetRequest::decode(case.raw.as_slice());
     let _ = pb::GetArenaStateRequest::decode(case.raw.as_slice());
 
+    let req = create_request(case);
+    let budget = crate::budget::MemoryBudget::new(limits.memory_budget);
+    let mut state = match crate::admission::create(limits, &budget, &req) {
+        Ok((state, spec, _)) => {
+            if spec.obs_low.len() != spec.obs_dim as usize {
+                return Err("spec bounds disagree with obs_dim".into());
+            }
+            state
+        }
+        Err(e) => return client_error(&e).map(|()| Outcome::default()),
+    };
+    let mut outcome = Outcome {
+        created: true,
+        ok_calls: 0,
+    };
+    // Most clients reset first; the ops may reset again, or step an ended arena.
+    if let Err(e) = state.reset(&pb::ResetRequest::default()) {
+        return client_error(&e).map(|()| outcome);
+    }
+    outcome.ok_calls += 1;
+    for op in case.ops.iter().take(24) {
+        match apply(op, &mut state, &mut outcome)? {
+            Ok(()) => outcome.ok_calls += 1,
+            Err(e) => client_error(&e)?,
+        }
+    }
+    Ok(outcome)
+}
+
+/// The case's CreateSession: its overrides as config JSON (or its raw JSON), mostly valid
+/// counts and modes, sometimes zero or out of range.
+fn create_request(case: &Case) -> pb::CreateSessionRequest {
     let config_json = match &case.raw_json {
         Some(j) => j.clone(),
         None => {
@@ -252,10 +284,9 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
             }
         }
     };
-    let req = pb::CreateSessionRequest {
+    pb::CreateSessionRequest {
         preset: PRESETS[case.preset as usize % PRESETS.len()].to_string(),
         config_json,
-        // Mostly valid counts and modes, sometimes zero or out of range.
         num_arenas: if case.num_arenas == 255 {
             0
         } else {
@@ -265,125 +296,119 @@ pub fn run(case: &Case, limits: &ServerConfig) -> Result<Outcome, String> {
         autoreset_mode: [1, 2, 3, 1, 2, 3, 0, 4][case.autoreset as u8 as usize % 8],
         agent_done_mode: [1, 2, 1, 2, 0, 3][case.done_mode as u8 as usize % 6],
         agent_barrier: None,
-    };
-    let budget = crate::budget::MemoryBudget::new(limits.memory_budget);
-    let mut state = match crate::admission::create(limits, &budget, &req) {
-        Ok((state, spec, _)) => {
-            if spec.obs_low.len() != spec.obs_dim as usize {
-                return Err("spec bounds disagree with obs_dim".into());
-            }
+    }
+}
+
+/// Applies one op to the session: the inner result is the service's answer, the outer `Err`
+/// a robustness bug found on the way.
+fn apply(
+    op: &Op,
+    state: &mut session::SessionState,
+    outcome: &mut Outcome,
+) -> Result<Result<(), ServiceError>, String> {
+    Ok(match op {
+        Op::RawStep { dtype, shape, data } => {
+            let t = pb::Tensor {
+                dtype: i32::from(*dtype),
+                shape: shape.iter().take(6).map(|d| u64::from(*d)).collect(),
+                data: data.clone(),
+            };
             state
+                .step(&session::StepInput::Message(Some(t)))
+                .map(|_| ())
         }
-        Err(e) => return client_error(&e).map(|()| Outcome::default()),
-    };
-    let mut outcome = Outcome {
-        created: true,
-        ok_calls: 0,
-    };
+        Op::Steps { count, values } => return steps(state, *count, values, outcome),
+        Op::Reset { mask, seeds } => {
+            let req = pb::ResetRequest {
+                session_id: String::new(),
+                arena_mask: mask.iter().take(12).copied().collect(),
+                seeds: seeds
+                    .iter()
+                    .take(12)
+                    .map(|(arena, seed)| pb::ArenaSeed {
+                        arena: u32::from(*arena % 12),
+                        seed: *seed,
+                    })
+                    .collect(),
+            };
+            state.reset(&req).map(|_| ())
+        }
+        Op::SharedStep { map, with_actions } => shared_step(state, *map, *with_actions),
+        Op::State {
+            arena,
+            trails,
+            points,
+        } => {
+            if let Some(ar) = state.batch().arena(usize::from(*arena)) {
+                let s =
+                    convert::arena_state(usize::from(*arena), ar, *trails, usize::from(*points), 0);
+                if s.uavs.len() != state.batch().template().uavs() {
+                    return Err("arena state has the wrong UAV count".into());
+                }
+            }
+            Ok(())
+        }
+    })
+}
+
+/// Up to 32 steps of well-shaped actions cycling through `values` (0.5 when empty), stopping
+/// at the first refusal; each accepted step counts in `outcome`.
+fn steps(
+    state: &mut session::SessionState,
+    count: u8,
+    values: &[f32],
+    outcome: &mut Outcome,
+) -> Result<Result<(), ServiceError>, String> {
     let (a, u, ad) = {
         let t = state.batch().template();
         (state.batch().num_arenas(), t.uavs(), t.act_dim())
     };
-    // Most clients reset first; the ops may reset again, or step an ended arena.
-    if let Err(e) = state.reset(&pb::ResetRequest::default()) {
-        return client_error(&e).map(|()| outcome);
-    }
-    outcome.ok_calls += 1;
-    for op in case.ops.iter().take(24) {
-        let r = match op {
-            Op::RawStep { dtype, shape, data } => {
-                let t = pb::Tensor {
-                    dtype: i32::from(*dtype),
-                    shape: shape.iter().take(6).map(|d| u64::from(*d)).collect(),
-                    data: data.clone(),
-                };
-                state
-                    .step(&session::StepInput::Message(Some(t)))
-                    .map(|_| ())
-            }
-            Op::Steps { count, values } => {
-                let n = a * u * ad;
-                let mut r = Ok(());
-                for step in 0..=usize::from(count % 32) {
-                    let v: Vec<f32> = if values.is_empty() {
-                        vec![0.5; n]
-                    } else {
-                        (0..n).map(|k| values[(k + step) % values.len()]).collect()
-                    };
-                    let t = pb::Tensor::from_f32(vec![a as u64, u as u64, ad as u64], &v)
-                        .map_err(|e| format!("tensor: {e}"))?;
-                    r = state
-                        .step(&session::StepInput::Message(Some(t)))
-                        .map(|_| ());
-                    if r.is_err() {
-                        break;
-                    }
-                    outcome.ok_calls += 1;
-                }
-                r
-            }
-            Op::Reset { mask, seeds } => {
-                let req = pb::ResetRequest {
-                    session_id: String::new(),
-                    arena_mask: mask.iter().take(12).copied().collect(),
-                    seeds: seeds
-                        .iter()
-                        .take(12)
-                        .map(|(arena, seed)| pb::ArenaSeed {
-                            arena: u32::from(*arena % 12),
-                            seed: *seed,
-                        })
-                        .collect(),
-                };
-                state.reset(&req).map(|_| ())
-            }
-            Op::SharedStep { map, with_actions } => {
-                let mapped = if *map {
-                    state.map_shared_memory().map(|_| ())
-                } else {
-                    Ok(())
-                };
-                mapped.and_then(|()| {
-                    let input = session::StepInput::SharedMemory {
-                        token: None,
-                        stray_actions: *with_actions,
-                    };
-                    state.step(&input).and_then(|r| {
-                        if r.shared_memory && r.observations.is_none() {
-                            Ok(())
-                        } else {
-                            Err(ServiceError::Internal(
-                                "a shared-memory step answered with tensors".into(),
-                            ))
-                        }
-                    })
-                })
-            }
-            Op::State {
-                arena,
-                trails,
-                points,
-            } => match state.batch().arena(usize::from(*arena)) {
-                Some(ar) => {
-                    let s = convert::arena_state(
-                        usize::from(*arena),
-                        ar,
-                        *trails,
-                        usize::from(*points),
-                        0,
-                    );
-                    if s.uavs.len() != u {
-                        return Err("arena state has the wrong UAV count".into());
-                    }
-                    Ok(())
-                }
-                None => Ok(()),
-            },
+    let n = a * u * ad;
+    let mut r = Ok(());
+    for step in 0..=usize::from(count % 32) {
+        let v: Vec<f32> = if values.is_empty() {
+            vec![0.5; n]
+        } else {
+            (0..n).map(|k| values[(k + step) % values.len()]).collect()
         };
-        match r {
-            Ok(()) => outcome.ok_calls += 1,
-            Err(e) => client_error(&e)?,
+        let t = pb::Tensor::from_f32(vec![a as u64, u as u64, ad as u64], &v)
+            .map_err(|e| format!("tensor: {e}"))?;
+        r = state
+            .step(&session::StepInput::Message(Some(t)))
+            .map(|_| ());
+        if r.is_err() {
+            break;
         }
+        outcome.ok_calls += 1;
     }
-    Ok(outcome)
+    Ok(r)
+}
+
+/// A shared-memory step (after mapping the file when `map`), which must answer without
+/// tensors.
+fn shared_step(
+    state: &mut session::SessionState,
+    map: bool,
+    stray_actions: bool,
+) -> Result<(), ServiceError> {
+    let mapped = if map {
+        state.map_shared_memory().map(|_| ())
+    } else {
+        Ok(())
+    };
+    mapped.and_then(|()| {
+        let input = session::StepInput::SharedMemory {
+            token: None,
+            stray_actions,
+        };
+        state.step(&input).and_then(|r| {
+            if r.shared_memory && r.observations.is_none() {
+                Ok(())
+            } else {
+                Err(ServiceError::Internal(
+                    "a shared-memory step answered with tensors".into(),
+                ))
+            }
+        })
+    })
 }

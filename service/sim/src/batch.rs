@@ -101,7 +101,7 @@ impl StepBuffers {
 /// A batch of arenas.
 #[derive(Debug)]
 pub struct ArenaBatch {
-    t: Arc<Template>,
+    template: Arc<Template>,
     arenas: Vec<Arena>,
 }
 
@@ -141,16 +141,16 @@ impl ArenaBatch {
                 "RESPAWN restarts UAV episodes by itself; it needs autoreset NEXT_STEP or SAME_STEP, not DISABLED",
             ));
         }
-        let t = Arc::new(Template::new(cfg, options.done_mode, options.autoreset));
+        let template = Arc::new(Template::new(cfg, options.done_mode, options.autoreset));
         let arenas = (0..options.num_arenas)
-            .map(|i| Arena::new(Arc::clone(&t), options.seed.wrapping_add(i as u64)))
+            .map(|i| Arena::new(Arc::clone(&template), options.seed.wrapping_add(i as u64)))
             .collect();
-        Ok(Self { t, arenas })
+        Ok(Self { template, arenas })
     }
 
     /// The shared template: config, layout, ray pattern.
     pub fn template(&self) -> &Arc<Template> {
-        &self.t
+        &self.template
     }
 
     /// Number of arenas.
@@ -174,7 +174,11 @@ impl ArenaBatch {
     }
 
     fn shape(&self, last: &str) -> String {
-        format!("[A={}, U={}{last}]", self.arenas.len(), self.t.uavs())
+        format!(
+            "[A={}, U={}{last}]",
+            self.arenas.len(),
+            self.template.uavs()
+        )
     }
 
     /// Resets the arenas selected by `mask` (all when `None`), after reseeding those listed in
@@ -187,7 +191,11 @@ impl ArenaBatch {
         obs: &mut [f32],
         active: &mut [bool],
     ) -> Result<(), StepError> {
-        let (a, u, od) = (self.arenas.len(), self.t.uavs(), self.t.obs_dim());
+        let (a, u, od) = (
+            self.arenas.len(),
+            self.template.uavs(),
+            self.template.obs_dim(),
+        );
         if let Some(m) = mask {
             check_len("arena_mask", m.len(), a, || format!("[A={a}]"))?;
         }
@@ -239,14 +247,27 @@ impl ArenaBatch {
     pub fn step_in_rounds(
         &mut self,
         actions: &[f32],
-        out: StepOutputs<'_>,
+        mut out: StepOutputs<'_>,
         mut round: impl FnMut(usize) -> usize,
     ) -> Result<(), StepError> {
+        self.check_step(actions, &out)?;
+        let a = self.arenas.len();
+        let mut done = 0;
+        while done < a {
+            let to = done + round(done).clamp(1, a - done);
+            self.step_round(done..to, actions, &mut out);
+            done = to;
+        }
+        Ok(())
+    }
+
+    /// Every buffer of the right length, every action finite, every arena ready to step.
+    fn check_step(&self, actions: &[f32], out: &StepOutputs<'_>) -> Result<(), StepError> {
         let (a, u, od, ad) = (
             self.arenas.len(),
-            self.t.uavs(),
-            self.t.obs_dim(),
-            self.t.act_dim(),
+            self.template.uavs(),
+            self.template.obs_dim(),
+            self.template.act_dim(),
         );
         check_len("actions", actions.len(), a * u * ad, || {
             self.shape(&format!(", act_dim={ad}"))
@@ -279,49 +300,49 @@ impl ArenaBatch {
                 Readiness::Ended => return Err(StepError::EpisodeEnded { arena: i }),
             }
         }
-        let mut done = 0;
-        while done < a {
-            let (from, to) = (done, done + round(done).clamp(1, a - done));
-            let slots = from * u..to * u;
-            (
-                self.arenas[from..to].par_iter_mut(),
-                actions[from * u * ad..to * u * ad].par_chunks(u * ad),
-                out.obs[from * u * od..to * u * od].par_chunks_mut(u * od),
-                out.reward[slots.clone()].par_chunks_mut(u),
-                out.terminated[slots.clone()].par_chunks_mut(u),
-                out.truncated[slots.clone()].par_chunks_mut(u),
-                out.active[slots.clone()].par_chunks_mut(u),
-                out.episode_start[slots].par_chunks_mut(u),
-                out.arena_done[from..to].par_iter_mut(),
-            )
-                .into_par_iter()
-                .for_each(
-                    |(
-                        arena,
-                        act,
-                        obs,
-                        reward,
-                        terminated,
-                        truncated,
-                        active,
-                        episode_start,
-                        done,
-                    )| {
-                        *done = arena.step(
-                            act,
-                            ArenaOutput {
-                                obs,
-                                reward,
-                                terminated,
-                                truncated,
-                                active,
-                                episode_start,
-                            },
-                        );
-                    },
-                );
-            done = to;
-        }
         Ok(())
+    }
+
+    /// Steps arenas `arenas` in parallel, each into its own slices of `out`. Checked already.
+    fn step_round(
+        &mut self,
+        arenas: std::ops::Range<usize>,
+        actions: &[f32],
+        out: &mut StepOutputs<'_>,
+    ) {
+        let (u, od, ad) = (
+            self.template.uavs(),
+            self.template.obs_dim(),
+            self.template.act_dim(),
+        );
+        let (from, to) = (arenas.start, arenas.end);
+        let slots = from * u..to * u;
+        (
+            self.arenas[from..to].par_iter_mut(),
+            actions[from * u * ad..to * u * ad].par_chunks(u * ad),
+            out.obs[from * u * od..to * u * od].par_chunks_mut(u * od),
+            out.reward[slots.clone()].par_chunks_mut(u),
+            out.terminated[slots.clone()].par_chunks_mut(u),
+            out.truncated[slots.clone()].par_chunks_mut(u),
+            out.active[slots.clone()].par_chunks_mut(u),
+            out.episode_start[slots].par_chunks_mut(u),
+            out.arena_done[from..to].par_iter_mut(),
+        )
+            .into_par_iter()
+            .for_each(
+                |(arena, act, obs, reward, terminated, truncated, active, episode_start, done)| {
+                    *done = arena.step(
+                        act,
+                        ArenaOutput {
+                            obs,
+                            reward,
+                            terminated,
+                            truncated,
+                            active,
+                            episode_start,
+                        },
+                    );
+                },
+            );
     }
 }

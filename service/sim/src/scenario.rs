@@ -57,104 +57,128 @@ pub const PRESETS: &[Preset] = &[
 /// The scenario config of a preset.
 pub fn preset(name: &str) -> Option<ScenarioConfig> {
     let base = ScenarioConfig::default();
-    let cfg = match name {
+    Some(match name {
         "paper-crossing" => base,
-        "open" => ScenarioConfig {
-            name: "open".into(),
-            obstacles: ObstaclesConfig {
-                fixed: Vec::new(),
-                random: RandomObstacles {
-                    static_count: 0,
-                    ..RandomObstacles::default()
-                },
-            },
-            ..base
-        },
-        "dense-static" => ScenarioConfig {
-            name: "dense-static".into(),
-            layout: LayoutConfig::Random {
-                margin: 1.0,
-                min_spacing: 2.0,
-                min_travel: 10.0,
-            },
-            obstacles: ObstaclesConfig {
-                fixed: Vec::new(),
-                random: RandomObstacles {
-                    static_count: 16,
-                    size: [0.3, 0.8],
-                    ..RandomObstacles::default()
-                },
-            },
-            ..base
-        },
-        "dynamic" => ScenarioConfig {
-            name: "dynamic".into(),
-            obstacles: ObstaclesConfig {
-                fixed: Vec::new(),
-                random: RandomObstacles {
-                    static_count: 3,
-                    moving_count: 4,
-                    kinds: vec![ShapeKind::Cylinder, ShapeKind::Sphere, ShapeKind::Box],
-                    speed: [0.5, 1.5],
-                    ..RandomObstacles::default()
-                },
-            },
-            ..base
-        },
-        "swarm-16" => ScenarioConfig {
-            name: "swarm-16".into(),
-            uav: UavConfig {
-                count: 16,
-                ..base.uav.clone()
-            },
-            layout: LayoutConfig::Circle {
-                radius: 9.0,
-                jitter: 0.05,
-                random_rotation: true,
-            },
-            ..base
-        },
-        "city-3d" => ScenarioConfig {
-            name: "city-3d".into(),
-            world: WorldConfig {
-                size: [30.0, 30.0, 12.0],
-            },
-            action: ActionMode::Spatial,
-            uav: UavConfig {
-                speed: 2.5,
-                altitude: [1.5, 9.0],
-                ..base.uav.clone()
-            },
-            layout: LayoutConfig::Random {
-                margin: 1.5,
-                min_spacing: 2.0,
-                min_travel: 12.0,
-            },
-            obstacles: ObstaclesConfig {
-                fixed: Vec::new(),
-                random: RandomObstacles {
-                    static_count: 14,
-                    kinds: vec![ShapeKind::Box],
-                    size: [1.0, 2.5],
-                    height: [3.0, 11.0],
-                    ..RandomObstacles::default()
-                },
-            },
-            lidar: LidarConfig {
-                pattern: LidarPattern::Volumetric {
-                    rows: 8,
-                    cols: 32,
-                    vfov_deg: [-45.0, 45.0],
-                },
-                max_range: 12.0,
-                ..base.lidar.clone()
-            },
-            max_steps: 400,
-            ..base
-        },
+        "open" => open(base),
+        "dense-static" => dense_static(base),
+        "dynamic" => dynamic(base),
+        "swarm-16" => swarm_16(base),
+        "city-3d" => city_3d(base),
         _ => return None,
-    };
-    Some(cfg)
+    })
+}
+
+/// The `open` preset (described in [`PRESETS`]), from the default config `base`.
+fn open(base: ScenarioConfig) -> ScenarioConfig {
+    ScenarioConfig {
+        name: "open".into(),
+        obstacles: ObstaclesConfig {
+            fixed: Vec::new(),
+            random: RandomObstacles {
+                static_count: 0,
+                ..RandomObstacles::default()
+            },
+        },
+        ..base
+    }
+}
+
+/// The `dense-static` preset (described in [`PRESETS`]), from the default config `base`.
+fn dense_static(base: ScenarioConfig) -> ScenarioConfig {
+    ScenarioConfig {
+        name: "dense-static".into(),
+        layout: LayoutConfig::Random {
+            margin: 1.0,
+            min_spacing: 2.0,
+            min_travel: 10.0,
+        },
+        obstacles: ObstaclesConfig {
+            fixed: Vec::new(),
+            random: RandomObstacles {
+                static_count: 16,
+                size: [0.3, 0.8],
+                ..RandomObstacles::default()
+            },
+        },
+        ..base
+    }
+}
+
+/// The `dynamic` preset (described in [`PRESETS`]), from the default config `base`.
+fn dynamic(base: ScenarioConfig) -> ScenarioConfig {
+    ScenarioConfig {
+        name: "dynamic".into(),
+        obstacles: ObstaclesConfig {
+            fixed: Vec::new(),
+            random: RandomObstacles {
+                static_count: 3,
+                moving_count: 4,
+                kinds: vec![ShapeKind::Cylinder, ShapeKind::Sphere, ShapeKind::Box],
+                speed: [0.5, 1.5],
+                ..RandomObstacles::default()
+            },
+        },
+        ..base
+    }
+}
+
+/// The `swarm-16` preset (described in [`PRESETS`]), from the default config `base`.
+fn swarm_16(base: ScenarioConfig) -> ScenarioConfig {
+    ScenarioConfig {
+        name: "swarm-16".into(),
+        uav: UavConfig {
+            count: 16,
+            ..base.uav.clone()
+        },
+        layout: LayoutConfig::Circle {
+            radius: 9.0,
+            jitter: 0.05,
+            random_rotation: true,
+        },
+        ..base
+    }
+}
+
+/// The `city-3d` preset (described in [`PRESETS`]), from the default config `base`.
+fn city_3d(base: ScenarioConfig) -> ScenarioConfig {
+    ScenarioConfig {
+        name: "city-3d".into(),
+        world: WorldConfig {
+            size: [30.0, 30.0, 12.0],
+        },
+        action: ActionMode::Spatial,
+        uav: UavConfig {
+            speed: 2.5,
+            altitude: [1.5, 9.0],
+            ..base.uav.clone()
+        },
+        layout: LayoutConfig::Random {
+            margin: 1.5,
+            min_spacing: 2.0,
+            min_travel: 12.0,
+        },
+        obstacles: ObstaclesConfig {
+            fixed: Vec::new(),
+            random: RandomObstacles {
+                static_count: 14,
+                kinds: vec![ShapeKind::Box],
+                size: [1.0, 2.5],
+                height: [3.0, 11.0],
+                ..RandomObstacles::default()
+            },
+        },
+        lidar: LidarConfig {
+            pattern: LidarPattern::Volumetric {
+                rows: 8,
+                cols: 32,
+                vfov_deg: [-45.0, 45.0],
+            },
+            max_range: 12.0,
+            ..base.lidar.clone()
+        },
+        max_steps: 400,
+        ..base
+    }
 }
 
 /// The config used by the benchmarks: `paper-crossing` with 8 static and 2 moving obstacles.
