@@ -414,7 +414,21 @@ async fn round(
     server_pid: Option<u32>,
     results: &mut Results,
 ) -> anyhow::Result<()> {
-    // (a) 1-arena round trips.
+    measure_latency(args, single, results).await?;
+    measure_batched(args, batched, server_pid, results).await?;
+    if !lanes.is_empty() {
+        let agents = batched.session.shape().num_agents();
+        measure_lanes(args, lanes, agents, server_pid, results).await?;
+    }
+    measure_in_process(args, results)
+}
+
+/// (a) 1-arena round trips, unary and on every stream path.
+async fn measure_latency(
+    args: &Args,
+    single: &mut Run,
+    results: &mut Results,
+) -> anyhow::Result<()> {
     let mut unary = Stepper::Unary(single.session.clone());
     let (lat, _) = single
         .go(&mut unary, args.warmup, args.latency_steps)
@@ -428,8 +442,16 @@ async fn round(
         results.stream[k] = Some(Latency::of(lat).best(results.stream[k]));
         stream.close().await?;
     }
+    Ok(())
+}
 
-    // (b) batched throughput.
+/// (b) batched throughput, unary and on every stream path.
+async fn measure_batched(
+    args: &Args,
+    batched: &mut Run,
+    server_pid: Option<u32>,
+    results: &mut Results,
+) -> anyhow::Result<()> {
     let agents = batched.session.shape().num_agents();
     let all_steps = args.warmup + args.batch_steps;
     let mut unary = Stepper::Unary(batched.session.clone());
@@ -449,12 +471,19 @@ async fn round(
         results.batch_stream[k] = Some(t.best(results.batch_stream[k]));
         stream.close().await?;
     }
+    Ok(())
+}
 
-    // (c) the same batch in lanes, all in flight at once.
+/// (c) the same batch of `agents` agents in lanes, all in flight at once, on every stream
+/// path.
+async fn measure_lanes(
+    args: &Args,
+    lanes: &mut [Run],
+    agents: usize,
+    server_pid: Option<u32>,
+    results: &mut Results,
+) -> anyhow::Result<()> {
     for k in 0..PATHS.len() {
-        if lanes.is_empty() {
-            break;
-        }
         let mut streams = Vec::with_capacity(lanes.len());
         for lane in lanes.iter() {
             streams.push(Stepper::stream(&lane.session, k).await?);
@@ -477,8 +506,12 @@ async fn round(
             stream.close().await?;
         }
     }
+    Ok(())
+}
 
-    // (d) in-process ceiling (the server is idle meanwhile).
+/// (d) in-process ceiling, with and without the codec (the server is idle meanwhile).
+fn measure_in_process(args: &Args, results: &mut Results) -> anyhow::Result<()> {
+    let all_steps = args.warmup + args.batch_steps;
     let cpu = CpuSample::now(None);
     let local = in_process(args, false)?;
     let local_cpu = cpu.per_step(all_steps).0;
@@ -547,6 +580,45 @@ async fn main() -> anyhow::Result<()> {
     for lane in &lanes {
         lane.session.close().await?;
     }
+    let agents = batched.session.shape().num_agents();
+    print_report(&args, &results, agents, batched.session.uavs_per_arena())
+}
+
+/// The header and the 1-arena round-trip table: unary, then each path of [`PATHS`].
+fn print_latency(args: &Args, latencies: [Latency; 4]) {
+    let cores = std::thread::available_parallelism().map_or(0, usize::from);
+    println!(
+        "preset {:?}, seed {}, {} cores shared by client and server, best of {} rounds",
+        args.preset,
+        args.seed,
+        cores,
+        args.rounds.max(1)
+    );
+    println!();
+    println!(
+        "1-arena Step round trip (4 UAVs), {} steps:",
+        args.latency_steps
+    );
+    println!(
+        "  {:<10} {:>10} {:>10} {:>10}",
+        "transport", "p50 µs", "p99 µs", "mean µs"
+    );
+    let names = ["unary", "stream", "shm stream", "doorbell"];
+    for (name, l) in names.into_iter().zip(latencies) {
+        println!(
+            "  {name:<10} {:>10.1} {:>10.1} {:>10.1}",
+            l.p50, l.p99, l.mean
+        );
+    }
+}
+
+/// Prints the latency and throughput tables of the best rounds.
+fn print_report(
+    args: &Args,
+    results: &Results,
+    agents: usize,
+    uavs_per_arena: usize,
+) -> anyhow::Result<()> {
     let (
         Some(unary),
         [Some(stream), Some(shm_stream), Some(doorbell)],
@@ -565,42 +637,12 @@ async fn main() -> anyhow::Result<()> {
     else {
         anyhow::bail!("no round ran");
     };
-    let agents = batched.session.shape().num_agents();
 
-    let cores = std::thread::available_parallelism().map_or(0, usize::from);
-    println!(
-        "preset {:?}, seed {}, {} cores shared by client and server, best of {} rounds",
-        args.preset,
-        args.seed,
-        cores,
-        args.rounds.max(1)
-    );
-    println!();
-    println!(
-        "1-arena Step round trip (4 UAVs), {} steps:",
-        args.latency_steps
-    );
-    println!(
-        "  {:<10} {:>10} {:>10} {:>10}",
-        "transport", "p50 µs", "p99 µs", "mean µs"
-    );
-    for (name, l) in [
-        ("unary", unary),
-        ("stream", stream),
-        ("shm stream", shm_stream),
-        ("doorbell", doorbell),
-    ] {
-        println!(
-            "  {name:<10} {:>10.1} {:>10.1} {:>10.1}",
-            l.p50, l.p99, l.mean
-        );
-    }
+    print_latency(args, [unary, stream, shm_stream, doorbell]);
     println!();
     println!(
         "{} arenas × {} UAVs batched Step, {} steps:",
-        args.arenas,
-        batched.session.uavs_per_arena(),
-        args.batch_steps
+        args.arenas, uavs_per_arena, args.batch_steps
     );
     println!(
         "  {:<13} {:>15} {:>12} {:>14} {:>15} {:>15}",

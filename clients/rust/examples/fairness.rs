@@ -83,6 +83,55 @@ fn row(name: &str, took: &[Duration]) {
     );
 }
 
+/// Heavy client `k`: on a thread and runtime of its own, as another process would be (decoding
+/// its large responses must not delay the light client's tasks), it steps its session until
+/// `stop`, counting its steps into `steps`.
+fn spawn_heavy(
+    args: &Args,
+    addr: &str,
+    k: usize,
+    stop: Arc<AtomicBool>,
+    steps: Arc<AtomicU64>,
+) -> std::thread::JoinHandle<anyhow::Result<()>> {
+    let addr = addr.to_owned();
+    let (preset, arenas, doorbell) = (
+        args.heavy_preset.clone(),
+        args.heavy_arenas,
+        args.heavy_doorbell,
+    );
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
+        runtime.block_on(async move {
+            let client = Client::connect(&addr).await?;
+            let mut options = SessionOptions::new(preset, arenas);
+            options.seed = 100 + k as u64;
+            let session = client.create_session(options).await?;
+            session.reset(None, &[]).await?;
+            let n = session.num_arenas() * session.uavs_per_arena() * session.act_dim();
+            let actions = vec![0.1f32; n];
+            let mut stream = if doorbell {
+                Some(session.stream_shared().await?)
+            } else {
+                None
+            };
+            while !stop.load(Ordering::Relaxed) {
+                match &mut stream {
+                    Some(s) => s.step(&actions).await.map(drop)?,
+                    None => session.step(&actions).await.map(drop)?,
+                }
+                steps.fetch_add(1, Ordering::Relaxed);
+            }
+            if let Some(s) = stream {
+                s.close().await?;
+            }
+            session.close().await?;
+            anyhow::Ok(())
+        })
+    })
+}
+
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
@@ -105,48 +154,9 @@ async fn main() -> anyhow::Result<()> {
 
     let stop = Arc::new(AtomicBool::new(false));
     let heavy_steps = Arc::new(AtomicU64::new(0));
-    let mut heavy = Vec::new();
-    for k in 0..args.heavy_clients {
-        let (addr, stop, steps) = (addr.clone(), Arc::clone(&stop), Arc::clone(&heavy_steps));
-        let (preset, arenas, doorbell) = (
-            args.heavy_preset.clone(),
-            args.heavy_arenas,
-            args.heavy_doorbell,
-        );
-        // Each heavy client on a thread and runtime of its own, as another process would be:
-        // decoding its large responses must not delay the light client's tasks.
-        heavy.push(std::thread::spawn(move || {
-            let runtime = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()?;
-            runtime.block_on(async move {
-                let client = Client::connect(&addr).await?;
-                let mut options = SessionOptions::new(preset, arenas);
-                options.seed = 100 + k as u64;
-                let session = client.create_session(options).await?;
-                session.reset(None, &[]).await?;
-                let n = session.num_arenas() * session.uavs_per_arena() * session.act_dim();
-                let actions = vec![0.1f32; n];
-                let mut stream = if doorbell {
-                    Some(session.stream_shared().await?)
-                } else {
-                    None
-                };
-                while !stop.load(Ordering::Relaxed) {
-                    match &mut stream {
-                        Some(s) => s.step(&actions).await.map(drop)?,
-                        None => session.step(&actions).await.map(drop)?,
-                    }
-                    steps.fetch_add(1, Ordering::Relaxed);
-                }
-                if let Some(s) = stream {
-                    s.close().await?;
-                }
-                session.close().await?;
-                anyhow::Ok(())
-            })
-        }));
-    }
+    let heavy: Vec<_> = (0..args.heavy_clients)
+        .map(|k| spawn_heavy(&args, &addr, k, Arc::clone(&stop), Arc::clone(&heavy_steps)))
+        .collect();
     // Let the heavy sessions start stepping first.
     while heavy_steps.load(Ordering::Relaxed) < args.heavy_clients as u64 * 2 {
         tokio::time::sleep(Duration::from_millis(10)).await;

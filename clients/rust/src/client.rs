@@ -1,21 +1,19 @@
-//! The connection to a server: [`Client`], its [`ClientOptions`] and the
-//! [`SessionOptions`] of `CreateSession`.
+//! The connection to a server: [`Client`] and its [`ClientOptions`]; the
+//! calls that are about no one session (`GetServerInfo`, `ListSessions`).
+//! Opening a session is [`crate::session`]'s.
 
 use std::future::Future;
 use std::time::Duration;
 
-use tonic::metadata::{Ascii, MetadataValue};
-use tonic::service::Interceptor;
-use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
+use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
 use uav_env_proto::v1::uav_env_client::UavEnvClient;
 use uav_env_proto::v1::{
-    AgentDoneMode, AutoresetMode, CreateSessionRequest, GetServerInfoRequest,
-    GetServerInfoResponse, GetSpecRequest, ListSessionsRequest, SessionInfo,
+    GetServerInfoRequest, GetServerInfoResponse, ListSessionsRequest, SessionInfo,
 };
 
+use crate::address;
 use crate::error::{ClientError, Result};
-use crate::session::Session;
+use crate::raw::{BearerToken, RawClient};
 
 /// The largest HTTP/2 DATA frame this client accepts (the protocol's default is 16 KiB).
 const MAX_FRAME_BYTES: u32 = 1 << 20;
@@ -61,110 +59,6 @@ impl Default for ClientOptions {
         }
     }
 }
-
-/// Settings of a new session (`CreateSessionRequest`).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SessionOptions {
-    /// Scenario preset name, e.g. `"paper-crossing"`; may be empty when
-    /// `config_json` is given.
-    pub preset: String,
-    /// Scenario overrides as a JSON object in the simulator's schema, merged
-    /// onto the preset.
-    pub config_json: Option<String>,
-    /// Number of arenas, at least 1.
-    pub num_arenas: u32,
-    /// Base seed; arena `i` is seeded with `seed + i`.
-    pub seed: u64,
-    /// When ended episodes are reset.
-    pub autoreset: AutoresetMode,
-    /// What happens to a UAV whose episode ended.
-    pub done_mode: AgentDoneMode,
-    /// Barrier of agent-view rounds (independent learners); `None`: the server's default.
-    pub agent_barrier: Option<uav_env_proto::v1::AgentBarrier>,
-}
-
-impl Default for SessionOptions {
-    /// One `paper-crossing` arena, seed 0, `AGENT_DONE_MODE_WAIT` with
-    /// `AUTORESET_MODE_SAME_STEP`.
-    fn default() -> Self {
-        Self {
-            preset: "paper-crossing".to_owned(),
-            config_json: None,
-            num_arenas: 1,
-            seed: 0,
-            autoreset: AutoresetMode::SameStep,
-            done_mode: AgentDoneMode::Wait,
-            agent_barrier: None,
-        }
-    }
-}
-
-impl SessionOptions {
-    /// Options for `num_arenas` arenas of `preset`, other fields default.
-    #[must_use]
-    pub fn new(preset: impl Into<String>, num_arenas: u32) -> Self {
-        Self {
-            preset: preset.into(),
-            num_arenas,
-            ..Self::default()
-        }
-    }
-}
-
-/// Adds `authorization: Bearer <token>` to every call when a token is set.
-#[derive(Clone, Default)]
-pub struct BearerToken(Option<MetadataValue<Ascii>>);
-
-impl std::fmt::Debug for BearerToken {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let state = if self.0.is_some() {
-            "<redacted>"
-        } else {
-            "none"
-        };
-        write!(f, "BearerToken({state})")
-    }
-}
-
-impl BearerToken {
-    /// The interceptor for `token` (none for `None`).
-    ///
-    /// # Errors
-    /// [`ClientError::InvalidOption`] if the token is not printable ASCII.
-    pub fn new(token: Option<&str>) -> Result<Self> {
-        token
-            .map(|t| {
-                let mut value: MetadataValue<Ascii> = format!("Bearer {}", t.trim())
-                    .parse()
-                    .map_err(|_| ClientError::InvalidOption {
-                        option: "token",
-                        reason: "must be printable ASCII".to_owned(),
-                    })?;
-                value.set_sensitive(true);
-                Ok(value)
-            })
-            .transpose()
-            .map(Self)
-    }
-}
-
-impl Interceptor for BearerToken {
-    fn call(
-        &mut self,
-        mut request: tonic::Request<()>,
-    ) -> std::result::Result<tonic::Request<()>, tonic::Status> {
-        if let Some(value) = &self.0 {
-            request
-                .metadata_mut()
-                .insert("authorization", value.clone());
-        }
-        Ok(request)
-    }
-}
-
-/// The generated client as this crate drives it: a channel behind the
-/// bearer-token interceptor.
-pub type RawClient = UavEnvClient<InterceptedService<Channel, BearerToken>>;
 
 /// A connection to a `uav-env-server`.
 ///
@@ -273,7 +167,7 @@ impl Client {
 
     /// Connects to every server `targets` name, in order: each target is a
     /// `host:port` (or URL) or a `dns:///name:port` that resolves to many
-    /// addresses, one client each (see [`crate::sharded::resolve`]), e.g. a
+    /// addresses, one client each (see [`crate::address::resolve`]), e.g. a
     /// Kubernetes headless Service. With TLS and no
     /// [`ClientOptions::tls_domain`], servers found through `dns:///name`
     /// are verified against `name`.
@@ -292,9 +186,9 @@ impl Client {
             let target = target.as_ref();
             let mut options = options.clone();
             if options.tls_domain.is_none() {
-                options.tls_domain = crate::sharded::dns_name(target).map(str::to_owned);
+                options.tls_domain = address::dns_name(target).map(str::to_owned);
             }
-            for addr in crate::sharded::resolve(target).await? {
+            for addr in address::resolve(target).await? {
                 clients.push(Self::connect_with(&addr, options.clone()).await?);
             }
         }
@@ -388,57 +282,5 @@ impl Client {
             )
             .await?;
         Ok(response.sessions)
-    }
-
-    /// `CreateSession`: a new batch of arenas. Reset it before the first
-    /// Step. The server closes sessions that stay idle too long; close it
-    /// explicitly with [`Session::close`] when done.
-    ///
-    /// # Errors
-    /// [`ClientError::Status`] (e.g. `INVALID_ARGUMENT` for an unknown
-    /// preset, `RESOURCE_EXHAUSTED` over a limit), [`ClientError::Timeout`],
-    /// [`ClientError::Protocol`] if the response has no spec.
-    pub async fn create_session(&self, options: SessionOptions) -> Result<Session> {
-        let request = CreateSessionRequest {
-            preset: options.preset,
-            config_json: options.config_json.unwrap_or_default(),
-            num_arenas: options.num_arenas,
-            seed: options.seed,
-            autoreset_mode: options.autoreset as i32,
-            agent_done_mode: options.done_mode as i32,
-            agent_barrier: options.agent_barrier,
-        };
-        let response = self
-            .unary("CreateSession", request, |mut c, r| async move {
-                c.create_session(r).await
-            })
-            .await?;
-        let spec = response
-            .spec
-            .ok_or_else(|| ClientError::Protocol("CreateSessionResponse has no spec".to_owned()))?;
-        Ok(Session::new(self.clone(), response.session_id, spec))
-    }
-
-    /// Attaches to an existing session by id (`GetSpec`), e.g. one created
-    /// by another process.
-    ///
-    /// # Errors
-    /// [`ClientError::Status`] with `NOT_FOUND` for an unknown or closed id,
-    /// [`ClientError::Timeout`], [`ClientError::Protocol`].
-    pub async fn open_session(&self, session_id: &str) -> Result<Session> {
-        let request = GetSpecRequest {
-            session_id: session_id.to_owned(),
-        };
-        let response = self
-            .unary(
-                "GetSpec",
-                request,
-                |mut c, r| async move { c.get_spec(r).await },
-            )
-            .await?;
-        let spec = response
-            .spec
-            .ok_or_else(|| ClientError::Protocol("GetSpecResponse has no spec".to_owned()))?;
-        Ok(Session::new(self.clone(), session_id.to_owned(), spec))
     }
 }

@@ -5,10 +5,13 @@
 //! # A tour
 //! - [`Client`] ([`client`]): one HTTP/2 connection (tonic 0.14, TCP_NODELAY,
 //!   large flow-control windows and message limits), with a per-call
-//!   timeout ([`ClientOptions`]); `GetServerInfo`, `ListSessions`,
-//!   `CreateSession` ([`SessionOptions`]) and attaching to a session by id.
+//!   timeout ([`ClientOptions`]); `GetServerInfo`, `ListSessions`.
+//! - [`RawClient`], [`BearerToken`] ([`raw`]): the generated client every
+//!   call goes through, behind the interceptor that sends the token.
 //! - [`Session`] ([`session`]): a session id plus its [`EnvSpec`];
-//!   `reset`, `step`, `state` (`GetArenaState`) and `close`.
+//!   `CreateSession` ([`Client::create_session`], [`SessionOptions`]) and
+//!   attaching by id ([`Client::open_session`]); `reset`, `step`, `state`
+//!   (`GetArenaState`) and `close`.
 //! - [`StepStream`] ([`stream`]): Step over the bidirectional `StepStream`
 //!   RPC, one request and one response at a time; with
 //!   [`Session::stream_shared`] its tensors go through a file shared with a
@@ -20,7 +23,13 @@
 //!   process on an ephemeral port for examples and tests.
 //! - [`ShardedSession`] ([`sharded`]): one batch spread over many servers
 //!   ([`Client::connect_all`] takes a list of addresses or a
-//!   `dns:///name:port` target), stepped on all of them at once.
+//!   `dns:///name:port` target, resolved by [`address`]), stepped on all of
+//!   them at once.
+//! - [`AgentView`] ([`agent`]): one learner attached to one UAV slot.
+//!
+//! The modules form layers without circles: [`error`] and [`output`] at the
+//! bottom; [`address`], [`raw`] and [`shm`] above them; then [`client`],
+//! [`stream`]; [`session`] over those; [`sharded`] and [`agent`] on top.
 //!
 //! # Security
 //! [`ClientOptions::tls_ca`] connects over TLS (rustls), with
@@ -75,22 +84,25 @@
 //! # Ok(()) }
 //! ```
 
+pub mod address;
 pub mod agent;
 pub mod client;
 pub mod error;
 pub mod local_server;
 pub mod output;
+pub mod raw;
 pub mod session;
 pub mod sharded;
 pub mod shm;
 pub mod stream;
 
 pub use agent::AgentView;
-pub use client::{BearerToken, Client, ClientOptions, RawClient, SessionOptions};
+pub use client::{Client, ClientOptions};
 pub use error::{ClientError, Result};
 pub use local_server::{LocalServer, LocalServerOptions};
 pub use output::{BatchShape, ResetOutput, StepOutput};
-pub use session::Session;
+pub use raw::{BearerToken, RawClient};
+pub use session::{Session, SessionOptions};
 pub use sharded::{Shard, ShardedSession};
 pub use stream::StepStream;
 

@@ -3,7 +3,7 @@
 use std::ffi::OsString;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -118,41 +118,26 @@ impl LocalServer {
             return Err(spawn_error("no stdout pipe".to_owned()));
         };
 
-        // A thread reads the announcement line, so the wait can time out,
-        // then keeps draining stdout so the server never blocks on a full
-        // pipe.
-        let (tx, rx) = mpsc::channel();
-        std::thread::Builder::new()
-            .name("uav-env-server-stdout".to_owned())
-            .spawn(move || {
-                let mut reader = BufReader::new(stdout);
-                let mut line = String::new();
-                let first = reader.read_line(&mut line).map(|_| line);
-                // The receiver may have given up already; nothing to do then.
-                let _ = tx.send(first);
-                let _ = std::io::copy(&mut reader, &mut std::io::sink());
-            })
-            .map_err(|e| spawn_error(format!("cannot start the stdout reader: {e}")))?;
-
-        let line = match rx.recv_timeout(options.startup_timeout) {
-            Ok(Ok(line)) => line,
-            Ok(Err(e)) => {
+        let line = match first_line(stdout, options.startup_timeout) {
+            Ok(line) => line,
+            Err(failure) => {
                 kill_and_wait(&mut child);
-                return Err(spawn_error(format!("reading its stdout failed: {e}")));
-            }
-            Err(mpsc::RecvTimeoutError::Timeout) => {
-                kill_and_wait(&mut child);
-                return Err(ClientError::StartupTimeout {
-                    binary,
-                    after: options.startup_timeout,
+                return Err(match failure {
+                    NoLine::Timeout => ClientError::StartupTimeout {
+                        binary,
+                        after: options.startup_timeout,
+                    },
+                    NoLine::Failed(message) => spawn_error(message),
                 });
             }
-            Err(mpsc::RecvTimeoutError::Disconnected) => {
-                kill_and_wait(&mut child);
-                return Err(spawn_error("the stdout reader stopped".to_owned()));
-            }
         };
-        match parse_announcement(&line) {
+        Self::from_announcement(child, binary, &line)
+    }
+
+    /// The running server `child` once it printed `line`, or why `line` is no announcement
+    /// (with the exit status when the server exited).
+    fn from_announcement(mut child: Child, binary: PathBuf, line: &str) -> Result<Self> {
+        match parse_announcement(line) {
             Ok(Announcement {
                 addr,
                 version,
@@ -175,7 +160,10 @@ impl LocalServer {
                     kill_and_wait(&mut child);
                     String::new()
                 };
-                Err(spawn_error(format!("{message}{exited}")))
+                Err(ClientError::Spawn {
+                    binary,
+                    message: format!("{message}{exited}"),
+                })
             }
         }
     }
@@ -240,6 +228,40 @@ impl LocalServer {
 impl Drop for LocalServer {
     fn drop(&mut self) {
         kill_and_wait(&mut self.child);
+    }
+}
+
+/// Why no first line came from the server's stdout.
+enum NoLine {
+    /// None within the startup timeout.
+    Timeout,
+    /// Reading failed; the message says how.
+    Failed(String),
+}
+
+/// The first line of `stdout` (empty if it closed first), waiting at most `timeout`. A thread
+/// reads it, so the wait can time out, then keeps draining stdout so the server never blocks
+/// on a full pipe.
+fn first_line(stdout: ChildStdout, timeout: Duration) -> std::result::Result<String, NoLine> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::Builder::new()
+        .name("uav-env-server-stdout".to_owned())
+        .spawn(move || {
+            let mut reader = BufReader::new(stdout);
+            let mut line = String::new();
+            let first = reader.read_line(&mut line).map(|_| line);
+            // The receiver may have given up already; nothing to do then.
+            let _ = tx.send(first);
+            let _ = std::io::copy(&mut reader, &mut std::io::sink());
+        })
+        .map_err(|e| NoLine::Failed(format!("cannot start the stdout reader: {e}")))?;
+    match rx.recv_timeout(timeout) {
+        Ok(Ok(line)) => Ok(line),
+        Ok(Err(e)) => Err(NoLine::Failed(format!("reading its stdout failed: {e}"))),
+        Err(mpsc::RecvTimeoutError::Timeout) => Err(NoLine::Timeout),
+        Err(mpsc::RecvTimeoutError::Disconnected) => {
+            Err(NoLine::Failed("the stdout reader stopped".to_owned()))
+        }
     }
 }
 

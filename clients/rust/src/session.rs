@@ -1,22 +1,126 @@
-//! [`Session`]: one batch of arenas on the server, driven by Reset and Step.
+//! [`Session`]: one batch of arenas on the server, driven by Reset and Step;
+//! opening one ([`Client::create_session`] with [`SessionOptions`],
+//! [`Client::open_session`]).
 
 use std::sync::Arc;
 use std::time::Duration;
 
 use uav_env_proto::v1::{
-    ArenaSeed, CloseSessionRequest, EnvSpec, GetArenaStateRequest, GetArenaStateResponse,
-    MapSharedMemoryRequest, ObservationSegment, ResetRequest, StepRequest, Tensor,
+    AgentDoneMode, ArenaSeed, AutoresetMode, CloseSessionRequest, CreateSessionRequest, EnvSpec,
+    GetArenaStateRequest, GetArenaStateResponse, GetSpecRequest, MapSharedMemoryRequest,
+    ObservationSegment, ResetRequest, StepRequest, Tensor,
 };
 
 use crate::client::Client;
-#[cfg(doc)]
-use crate::error::ClientError;
-use crate::error::Result;
+use crate::error::{ClientError, Result};
 use crate::output::{
     BatchShape, ResetOutput, StepOutput, actions_tensor, decode_reset, decode_step,
 };
 use crate::shm::{Doorbell, SharedMemory};
 use crate::stream::StepStream;
+
+/// Settings of a new session (`CreateSessionRequest`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SessionOptions {
+    /// Scenario preset name, e.g. `"paper-crossing"`; may be empty when
+    /// `config_json` is given.
+    pub preset: String,
+    /// Scenario overrides as a JSON object in the simulator's schema, merged
+    /// onto the preset.
+    pub config_json: Option<String>,
+    /// Number of arenas, at least 1.
+    pub num_arenas: u32,
+    /// Base seed; arena `i` is seeded with `seed + i`.
+    pub seed: u64,
+    /// When ended episodes are reset.
+    pub autoreset: AutoresetMode,
+    /// What happens to a UAV whose episode ended.
+    pub done_mode: AgentDoneMode,
+    /// Barrier of agent-view rounds (independent learners); `None`: the server's default.
+    pub agent_barrier: Option<uav_env_proto::v1::AgentBarrier>,
+}
+
+impl Default for SessionOptions {
+    /// One `paper-crossing` arena, seed 0, `AGENT_DONE_MODE_WAIT` with
+    /// `AUTORESET_MODE_SAME_STEP`.
+    fn default() -> Self {
+        Self {
+            preset: "paper-crossing".to_owned(),
+            config_json: None,
+            num_arenas: 1,
+            seed: 0,
+            autoreset: AutoresetMode::SameStep,
+            done_mode: AgentDoneMode::Wait,
+            agent_barrier: None,
+        }
+    }
+}
+
+impl SessionOptions {
+    /// Options for `num_arenas` arenas of `preset`, other fields default.
+    #[must_use]
+    pub fn new(preset: impl Into<String>, num_arenas: u32) -> Self {
+        Self {
+            preset: preset.into(),
+            num_arenas,
+            ..Self::default()
+        }
+    }
+}
+
+impl Client {
+    /// `CreateSession`: a new batch of arenas. Reset it before the first
+    /// Step. The server closes sessions that stay idle too long; close it
+    /// explicitly with [`Session::close`] when done.
+    ///
+    /// # Errors
+    /// [`ClientError::Status`] (e.g. `INVALID_ARGUMENT` for an unknown
+    /// preset, `RESOURCE_EXHAUSTED` over a limit), [`ClientError::Timeout`],
+    /// [`ClientError::Protocol`] if the response has no spec.
+    pub async fn create_session(&self, options: SessionOptions) -> Result<Session> {
+        let request = CreateSessionRequest {
+            preset: options.preset,
+            config_json: options.config_json.unwrap_or_default(),
+            num_arenas: options.num_arenas,
+            seed: options.seed,
+            autoreset_mode: options.autoreset as i32,
+            agent_done_mode: options.done_mode as i32,
+            agent_barrier: options.agent_barrier,
+        };
+        let response = self
+            .unary("CreateSession", request, |mut c, r| async move {
+                c.create_session(r).await
+            })
+            .await?;
+        let spec = response
+            .spec
+            .ok_or_else(|| ClientError::Protocol("CreateSessionResponse has no spec".to_owned()))?;
+        Ok(Session::new(self.clone(), response.session_id, spec))
+    }
+
+    /// Attaches to an existing session by id (`GetSpec`), e.g. one created
+    /// by another process.
+    ///
+    /// # Errors
+    /// [`ClientError::Status`] with `NOT_FOUND` for an unknown or closed id,
+    /// [`ClientError::Timeout`], [`ClientError::Protocol`].
+    pub async fn open_session(&self, session_id: &str) -> Result<Session> {
+        let request = GetSpecRequest {
+            session_id: session_id.to_owned(),
+        };
+        let response = self
+            .unary(
+                "GetSpec",
+                request,
+                |mut c, r| async move { c.get_spec(r).await },
+            )
+            .await?;
+        let spec = response
+            .spec
+            .ok_or_else(|| ClientError::Protocol("GetSpecResponse has no spec".to_owned()))?;
+        Ok(Session::new(self.clone(), session_id.to_owned(), spec))
+    }
+}
 
 /// A session: its id, its [`EnvSpec`] and the connection it is driven on.
 ///

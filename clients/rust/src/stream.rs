@@ -9,7 +9,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::Streaming;
 use uav_env_proto::v1::{StepRequest, StepResponse, Tensor};
 
-use crate::client::RawClient;
+use crate::raw::RawClient;
 
 use crate::error::{ClientError, Result};
 use crate::output::{BatchShape, StepOutput, actions_tensor, decode_step};
