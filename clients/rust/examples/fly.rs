@@ -92,16 +92,18 @@ enum Transport {
 /// The stepping path of one session.
 enum Stepper {
     Unary,
-    Stream(StepStream),
+    Stream(Box<StepStream>),
 }
 
 impl Stepper {
     async fn open(session: &Session, transport: Transport) -> anyhow::Result<Stepper> {
         Ok(match transport {
             Transport::Unary => Stepper::Unary,
-            Transport::Stream => Stepper::Stream(session.stream()),
-            Transport::Shm => Stepper::Stream(session.stream_shared_with(false).await?),
-            Transport::Doorbell => Stepper::Stream(session.stream_shared_with(true).await?),
+            Transport::Stream => Stepper::Stream(Box::new(session.stream())),
+            Transport::Shm => Stepper::Stream(Box::new(session.stream_shared_with(false).await?)),
+            Transport::Doorbell => {
+                Stepper::Stream(Box::new(session.stream_shared_with(true).await?))
+            }
         })
     }
 

@@ -206,7 +206,7 @@ impl Policy {
     /// session's `obs`), as row-major `[N, act_dim]`.
     pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>, PolicyError> {
         let (obs_dim, act_dim) = (self.metadata.obs_dim, self.metadata.act_dim);
-        if obs_dim == 0 || obs.len() % obs_dim != 0 {
+        if obs_dim == 0 || !obs.len().is_multiple_of(obs_dim) {
             return Err(PolicyError::Rows {
                 len: obs.len(),
                 obs_dim,
