@@ -21,11 +21,14 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::{ActionMode, ScenarioConfig};
 use crate::geometry::{Shape, Vec3, wall_distance};
-use crate::lidar::{PlanarSolid, RayPattern, Scene, apply_imperfections, scan_planar_table};
+use crate::lidar::{
+    FaultState, PlanarSolid, RayPattern, Scene, apply_imperfections, scan_planar_table,
+};
 use crate::metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd, EpisodeMetrics};
 use crate::observation::{FrameOffsets, ObsLayout};
 use crate::obstacle::Obstacle;
 use crate::reward::RewardInputs;
+use crate::safety::{SafetyState, Sensed};
 use crate::spawn::{Occupancy, place_all_uavs, place_obstacles, place_uav};
 
 /// Positions kept per UAV for drawing trails.
@@ -113,7 +116,14 @@ pub fn arena_memory_bytes(cfg: &ScenarioConfig) -> u64 {
         + random_patrols * buffer::<Vec3>(2)
         + fixed_patrol_bytes
         + statics * BVH_BYTES_PER_LEAF;
-    size_of::<Arena>() as u64 + per_uav_vectors + sensor + obstacles
+    let safety = SafetyState::heap_bytes(cfg, rays as usize, ALLOCATION_OVERHEAD)
+        + FaultState::heap_bytes(
+            &cfg.lidar.faults,
+            rays as usize,
+            u as usize,
+            ALLOCATION_OVERHEAD,
+        );
+    size_of::<Arena>() as u64 + per_uav_vectors + sensor + obstacles + safety
 }
 
 /// Bytes a batch of `cfg` shares by all its arenas: the template (ray directions and tables,
@@ -331,6 +341,10 @@ impl std::fmt::Debug for BvhScratch {
 struct State {
     layout_rng: ChaCha8Rng,
     sensor_rng: ChaCha8Rng,
+    /// LiDAR faults' stream (drawn from only when faults are configured).
+    fault_rng: ChaCha8Rng,
+    faults: FaultState,
+    safety: SafetyState,
     obstacles: Vec<Obstacle>,
     static_bvh: Bvh,
     bvh_scratch: BvhScratch,
@@ -392,6 +406,7 @@ impl Arena {
     pub fn reseed(&mut self, seed: u64) {
         self.s.layout_rng = stream(seed, 0);
         self.s.sensor_rng = stream(seed, 1);
+        self.s.fault_rng = stream(seed, 2);
     }
 
     /// Starts a new arena episode: fresh starts, targets and obstacles. Writes `[U, obs_dim]`
@@ -482,6 +497,12 @@ impl Arena {
         &self.s.obstacles
     }
 
+    /// Per UAV, whether the safety layer flagged its command on the last step (overridden
+    /// under `shield`, would have been under `monitor`); all false when it is off.
+    pub fn safety_flags(&self) -> &[bool] {
+        self.s.safety.flags()
+    }
+
     /// Last measured LiDAR ranges of UAV `i` in metres, in ray order.
     pub fn ranges(&self, i: usize) -> &[f64] {
         let n = self.t.rays.len();
@@ -545,6 +566,9 @@ impl State {
         Self {
             layout_rng: stream(seed, 0),
             sensor_rng: stream(seed, 1),
+            fault_rng: stream(seed, 2),
+            faults: FaultState::new(&t.cfg.lidar.faults, &t.rays.dirs, u),
+            safety: SafetyState::new(&t.cfg, rays),
             obstacles: Vec::with_capacity(cap_obstacles),
             static_bvh: Bvh::new(),
             bvh_scratch: BvhScratch::default(),
@@ -692,6 +716,7 @@ impl State {
         }
 
         self.episode_step += 1;
+        self.safety.begin_step();
         if !self.moving_ids.is_empty() {
             for &k in &self.moving_ids {
                 self.obstacles[k as usize].advance(cfg.dt, t.size);
@@ -714,6 +739,18 @@ impl State {
             let n = cmd.length();
             if n > 1.0 {
                 cmd /= n;
+            }
+            if self.safety.enabled() {
+                let (rays, od) = (t.rays.len(), t.obs_dim());
+                let sensed = Sensed {
+                    dirs: &t.rays.dirs,
+                    scan: &self.ranges[i * rays..(i + 1) * rays],
+                    frame: &self.obs[i * od..i * od + t.layout.frame_dim],
+                    slots: t.offsets.neighbor_slots(),
+                };
+                cmd = self
+                    .safety
+                    .filter(i, cmd, self.vel[i], sensed, &mut self.metrics[i]);
             }
             let prev_action = self.action[i];
             self.action[i] = cmd;
@@ -774,6 +811,7 @@ impl State {
                 proximity,
                 reached,
                 collided,
+                intervened: self.safety.flagged(i),
             });
             self.prev_dist[i] = distance;
             out.reward[i] = r as f32;
@@ -885,6 +923,11 @@ impl State {
         }
         let ranges = &mut self.scratch_ranges;
         apply_imperfections(&cfg.lidar, &mut self.sensor_rng, ranges);
+        if cfg.lidar.faults.any() {
+            let last = &self.ranges[i * rays..(i + 1) * rays];
+            let rng = &mut self.fault_rng;
+            self.faults.apply(i, fresh, rng, max_range, last, ranges);
+        }
         self.ranges[i * rays..(i + 1) * rays].copy_from_slice(ranges);
 
         let od = t.obs_dim();
@@ -936,6 +979,10 @@ impl State {
                     frame[f.neighbor_mask + slot] = 0.0;
                 }
             }
+        }
+        if self.safety.enabled() {
+            let (active, correction) = (f.daa_active, f.daa_correction);
+            self.safety.observe(i, fresh, frame, active, correction);
         }
         if fresh {
             for h in 1..t.layout.history {

@@ -10,8 +10,11 @@
 //!   `city-3d`, `open`) and loading from a preset plus JSON/TOML overrides.
 //! - [`geometry`]: shapes, point distances (collisions), cross-sections (planar LiDAR).
 //! - [`obstacle`]: static and kinematic obstacles (patrol, bounce).
-//! - [`lidar`]: ray patterns, the planar fast path, the general parry3d path, sensor noise.
+//! - [`lidar`]: ray patterns, the planar fast path, the general parry3d path, sensor noise
+//!   and faults.
 //! - [`reward`]: the `paper` and `shaped` reward presets, term by term.
+//! - [`safety`]: the detect-and-avoid layer between the policy and the UAV (`off`, `monitor`,
+//!   `shield`), on what each UAV senses.
 //! - [`observation`]: the named observation layout that clients receive in the spec.
 //! - [`metrics`]: per-episode metrics (success, collisions, separation, efficiency, energy).
 //! - [`arena`]: one arena and its step; [`batch`]: many arenas stepped in parallel.
@@ -56,6 +59,7 @@ pub mod metrics;
 pub mod observation;
 pub mod obstacle;
 pub mod reward;
+pub mod safety;
 pub mod scenario;
 mod spawn;
 

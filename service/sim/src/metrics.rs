@@ -45,6 +45,15 @@ pub struct EpisodeMetrics {
     pub straight_line: f64,
     /// Energy proxy `Σ ‖v‖² dt` (m²/s): flying faster and longer costs more; hovering is free.
     pub energy: f64,
+    /// Safety layer (`safety.mode` not `off`): runs of consecutive steps on which the DAA
+    /// flagged the command (overridden under `shield`, would have been under `monitor`).
+    pub interventions: u32,
+    /// Safety layer: steps on which the DAA flagged the command.
+    pub intervention_steps: u32,
+    /// Safety layer: smallest predicted time to collision (seconds) of the policy's command as
+    /// it would fly, against what the UAV sensed; infinite when none was predicted (or the
+    /// layer is off).
+    pub min_time_to_collision: f64,
 }
 
 impl EpisodeMetrics {
@@ -61,6 +70,9 @@ impl EpisodeMetrics {
             path_length: 0.0,
             straight_line,
             energy: 0.0,
+            interventions: 0,
+            intervention_steps: 0,
+            min_time_to_collision: f64::INFINITY,
         }
     }
 

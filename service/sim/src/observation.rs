@@ -12,12 +12,30 @@
 //! | `lidar`            | rays        | [0, 1]   | measured range ÷ max range, in ray order          |
 //! | `neighbor_states`  | k · 2D      | [-1, 1]  | per neighbour (nearest first): relative position ÷ LiDAR range, relative velocity ÷ (2 · speed) |
 //! | `neighbor_mask`    | k           | [0, 1]   | 1 where that neighbour slot is filled             |
+//! | `daa_active`       | 1           | [0, 1]   | 1 when the safety layer flagged the last command  |
+//! | `daa_correction`   | D           | [-1, 1]  | safe velocity − commanded velocity on the last step, ÷ (2 · speed), world frame (0 when not flagged) |
 //!
 //! The neighbour segments exist only when `observation.neighbors = k > 0`; neighbours are the
-//! k nearest other UAVs in the world within LiDAR range. With `observation.history = H > 1`
+//! k nearest other UAVs in the world within LiDAR range. The `daa_*` segments exist only when
+//! `safety.observe` asks for them (`active`: `daa_active`; `correction`: both) and the
+//! safety layer is on (see [`crate::safety`]); the first observation of an episode has them
+//! at 0. With `observation.history = H > 1`
 //! the observation is H frames, newest first; frame h's segments are named `t-h/<name>`.
 
 use crate::config::ScenarioConfig;
+use crate::safety::{NeighborSlots, SafetyMode, SafetyObservation};
+
+/// Whether the scenario has the `daa_active` and `daa_correction` segments.
+fn safety_segments(cfg: &ScenarioConfig) -> (bool, bool) {
+    if cfg.safety.mode == SafetyMode::Off {
+        return (false, false);
+    }
+    match cfg.safety.observe {
+        SafetyObservation::None => (false, false),
+        SafetyObservation::Active => (true, false),
+        SafetyObservation::Correction => (true, true),
+    }
+}
 
 /// One named slice of the observation vector.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +78,9 @@ pub(crate) struct FrameOffsets {
     pub neighbor_states: usize,
     pub neighbor_mask: usize,
     pub neighbors: usize,
+    pub daa_active: Option<usize>,
+    pub daa_correction: Option<usize>,
+    end: usize,
 }
 
 impl FrameOffsets {
@@ -74,6 +95,16 @@ impl FrameOffsets {
         let lidar = last_action + dims;
         let neighbor_states = lidar + rays;
         let neighbor_mask = neighbor_states + neighbors * 2 * dims;
+        let mut end = neighbor_mask + neighbors;
+        let (active, correction) = safety_segments(cfg);
+        let daa_active = active.then(|| {
+            end += 1;
+            end - 1
+        });
+        let daa_correction = correction.then(|| {
+            end += dims;
+            end - dims
+        });
         Self {
             dims,
             target_direction,
@@ -85,11 +116,23 @@ impl FrameOffsets {
             neighbor_states,
             neighbor_mask,
             neighbors,
+            daa_active,
+            daa_correction,
+            end,
+        }
+    }
+
+    /// The neighbour segments, for the safety layer's cooperative mode.
+    pub(crate) fn neighbor_slots(&self) -> NeighborSlots {
+        NeighborSlots {
+            states: self.neighbor_states,
+            mask: self.neighbor_mask,
+            count: self.neighbors,
         }
     }
 
     pub(crate) fn frame_dim(&self) -> usize {
-        self.neighbor_mask + self.neighbors
+        self.end
     }
 }
 
@@ -113,6 +156,12 @@ impl ObsLayout {
                 1.0,
             ));
             frame.push(("neighbor_mask", f.neighbor_mask, f.neighbors, 0.0, 1.0));
+        }
+        if let Some(o) = f.daa_active {
+            frame.push(("daa_active", o, 1, 0.0, 1.0));
+        }
+        if let Some(o) = f.daa_correction {
+            frame.push(("daa_correction", o, f.dims, -1.0, 1.0));
         }
         let frame_dim = f.frame_dim();
         let history = cfg.observation.history.max(1) as usize;

@@ -57,6 +57,11 @@ pub struct RewardConfig {
     pub reach_reward: f64,
     /// Charged on each step with a collision.
     pub collision_penalty: f64,
+    /// Charged on each step the safety layer flags the command (`safety.mode` `shield` or
+    /// `monitor`), so a policy can learn not to need the shield. 0 in both presets (and then
+    /// left out when the config is serialized).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub intervention_penalty: f64,
 }
 
 impl Default for RewardConfig {
@@ -81,6 +86,8 @@ pub struct RewardInputs {
     pub reached: bool,
     /// A collision happened on this step.
     pub collided: bool,
+    /// The safety layer flagged the command on this step.
+    pub intervened: bool,
 }
 
 impl RewardConfig {
@@ -99,6 +106,7 @@ impl RewardConfig {
             proximity_includes_walls: false,
             reach_reward: 10.0,
             collision_penalty: 0.0,
+            intervention_penalty: 0.0,
         }
     }
 
@@ -117,6 +125,7 @@ impl RewardConfig {
             proximity_includes_walls: false,
             reach_reward: 10.0,
             collision_penalty: 10.0,
+            intervention_penalty: 0.0,
         }
     }
 
@@ -141,6 +150,7 @@ impl RewardConfig {
             ("reward.proximity_ramp", self.proximity_ramp),
             ("reward.reach_reward", self.reach_reward),
             ("reward.collision_penalty", self.collision_penalty),
+            ("reward.intervention_penalty", self.intervention_penalty),
         ];
         for (path, w) in weights {
             if !w.is_finite() || w.abs() > 1e6 {
@@ -172,6 +182,7 @@ impl RewardConfig {
             + self.proximity(x)
             + self.reach(x)
             + self.collision(x)
+            + self.intervention(x)
     }
 
     /// `+approach_reward` if the distance decreased, `−retreat_penalty` if it increased.
@@ -215,6 +226,15 @@ impl RewardConfig {
         if x.reached { self.reach_reward } else { 0.0 }
     }
 
+    /// `−intervention_penalty` on a step the safety layer flagged the command.
+    pub fn intervention(&self, x: &RewardInputs) -> f64 {
+        if x.intervened {
+            -self.intervention_penalty
+        } else {
+            0.0
+        }
+    }
+
     /// `−collision_penalty` on a collision step.
     pub fn collision(&self, x: &RewardInputs) -> f64 {
         if x.collided {
@@ -223,6 +243,10 @@ impl RewardConfig {
             0.0
         }
     }
+}
+
+fn is_zero(w: &f64) -> bool {
+    *w == 0.0
 }
 
 #[cfg(test)]
@@ -237,6 +261,7 @@ mod tests {
             proximity: 100.0,
             reached: false,
             collided: false,
+            intervened: false,
         }
     }
 
@@ -302,6 +327,7 @@ mod tests {
         let r = RewardConfig::paper();
         let x = RewardInputs {
             collided: true,
+            intervened: false,
             proximity: 0.1,
             ..far()
         };
@@ -326,6 +352,7 @@ mod tests {
         assert!((r.proximity(&near) + 0.75).abs() < 1e-12);
         let hit = RewardInputs {
             collided: true,
+            intervened: false,
             ..far()
         };
         assert_eq!(r.collision(&hit), -10.0);

@@ -60,7 +60,8 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 /// Scenarios that exercise every part of a step: paper-crossing; neighbours and history;
-/// moving obstacles (patrol and bounce) with sensor noise.
+/// moving obstacles (patrol and bounce) with sensor noise; the safety layer (cooperative
+/// shield with its observation segments, monitor under every LiDAR fault, a 3-D shield).
 fn configs() -> Vec<(&'static str, ScenarioConfig)> {
     let paper = scenario::preset("paper-crossing").expect("preset");
     let mut cooperative = paper.clone();
@@ -69,10 +70,27 @@ fn configs() -> Vec<(&'static str, ScenarioConfig)> {
     let mut moving = scenario::benchmark_scenario();
     moving.lidar.noise_std = 0.05;
     moving.lidar.dropout = 0.02;
+    let mut shielded = cooperative.clone();
+    shielded.safety.mode = uav_sim::safety::SafetyMode::Shield;
+    shielded.safety.cooperative = true;
+    shielded.safety.observe = uav_sim::safety::SafetyObservation::Correction;
+    let mut faulty = moving.clone();
+    faulty.safety.mode = uav_sim::safety::SafetyMode::Monitor;
+    faulty.lidar.faults = uav_sim::lidar::LidarFaults {
+        frozen: Some(Default::default()),
+        blackout: Some(Default::default()),
+        blind_sector: Some(Default::default()),
+        stuck: Some(Default::default()),
+    };
+    let mut city = scenario::preset("city-3d").expect("preset");
+    city.safety.mode = uav_sim::safety::SafetyMode::Off;
     vec![
         ("paper-crossing", paper),
         ("neighbors=2, history=3", cooperative),
         ("moving obstacles, noisy lidar", moving),
+        ("cooperative shield, DAA observation", shielded),
+        ("monitor, every LiDAR fault", faulty),
+        ("city-3d, shield", city),
     ]
 }
 

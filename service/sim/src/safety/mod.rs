@@ -1,0 +1,361 @@
+//! The safety layer: detect-and-avoid (DAA) between the policy and the UAV.
+//!
+//! With `safety.mode = shield`, every step each UAV's command (clipped to norm 1, times the
+//! cruise speed) is checked against what that UAV sensed on the previous step — the scan it
+//! reported (noise, dropout and faults included) and, with `cooperative`, the neighbour states
+//! of its observation — and an unsafe command is replaced by the nearest safe velocity
+//! ([`daa`]). `monitor` runs the same check and reports it (metrics, the per-step override
+//! flags, the observation segments) but flies the command. `off` (the default) runs nothing.
+//!
+//! The true world state is never read: a threat the UAV did not sense does not exist for it.
+//!
+//! # Threats
+//! - every ray `k` reading `r < max_range` is a point `r · dirᵏ` (a reading of 0 counts as a
+//!   body touching the sensor in that direction), at rest, inflated by
+//!   `collision.d_limit + margin + v_max · dt`: the collision distance, the configured margin,
+//!   and one step of travel of the fastest mover in the scenario, since what the scan saw may
+//!   have moved by the time the command flies;
+//! - with `cooperative`, every neighbour slot of the observation is the neighbour's centre at
+//!   its relative position, moving at its velocity, inflated by
+//!   `uav.radius + collision.d_limit + margin + uav.speed · dt`; the neighbour is assumed to
+//!   hold its velocity over the horizon (a plain velocity obstacle). The scan hits on the
+//!   neighbour's body stay threats too: they are what keeps two close UAVs from approaching
+//!   each other's last seen surface. (Reciprocal velocity obstacles, which assume the
+//!   neighbour takes half of the avoidance, and dropping the hits that an observed neighbour
+//!   explains, were both tried: with one-step re-planning the first makes pairs oscillate in
+//!   place and the second lets fast pairs collide; `tests/safety.rs` catches both.)
+//!
+//! A velocity is safe when no threat comes within its radius for `horizon` seconds, plus the
+//! time to brake from cruise speed (`uav.speed / uav.max_accel`) when the acceleration is
+//! bounded.
+
+pub mod daa;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ActionMode, Check, MotionSpec, ScenarioConfig};
+use crate::error::ConfigError;
+use crate::geometry::Vec3;
+use crate::metrics::EpisodeMetrics;
+use daa::{DaaLimits, Threat, decide};
+
+/// What the safety layer does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyMode {
+    /// Nothing runs; outputs are byte-identical to a scenario without a `safety` section.
+    #[default]
+    Off,
+    /// Detect and report, change nothing the UAV does.
+    Monitor,
+    /// Replace an unsafe command with the nearest safe velocity.
+    Shield,
+}
+
+/// Which observation segments the safety layer adds (see [`crate::observation`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyObservation {
+    /// None.
+    #[default]
+    None,
+    /// `daa_active`.
+    Active,
+    /// `daa_active` and `daa_correction`.
+    Correction,
+}
+
+/// The `safety` section of a scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Off, monitor or shield.
+    pub mode: SafetyMode,
+    /// Seconds a velocity must stay conflict-free, in `(0, 60]`.
+    pub horizon: f64,
+    /// Separation margin in metres added to `collision.d_limit`, in `[0, 100]`.
+    pub margin: f64,
+    /// Largest heading change (degrees, in `(0, 180]`) from the command the shield may make;
+    /// slowing down and hovering are always allowed.
+    pub max_deviation_deg: f64,
+    /// Also avoid the neighbours of the observation (needs `observation.neighbors > 0`).
+    pub cooperative: bool,
+    /// Observation segments to add.
+    pub observe: SafetyObservation,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            mode: SafetyMode::Off,
+            horizon: 1.0,
+            margin: 0.1,
+            max_deviation_deg: 180.0,
+            cooperative: false,
+            observe: SafetyObservation::None,
+        }
+    }
+}
+
+impl SafetyConfig {
+    /// Whether this is the default section (skipped when a config is serialized, so configs
+    /// without safety serialize as before).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// Checks every field of the section of `cfg`; the error names the first bad one.
+    pub fn validate(&self, cfg: &ScenarioConfig) -> Result<(), ConfigError> {
+        Check::positive("safety.horizon", self.horizon)?;
+        if self.horizon > 60.0 {
+            return Err(ConfigError::new(
+                "safety.horizon",
+                format!("must be <= 60 s, got {}", self.horizon),
+            ));
+        }
+        Check::non_negative("safety.margin", self.margin)?;
+        Check::bounded("safety.margin", self.margin, 100.0)?;
+        Check::positive("safety.max_deviation_deg", self.max_deviation_deg)?;
+        if self.max_deviation_deg > 180.0 {
+            return Err(ConfigError::new(
+                "safety.max_deviation_deg",
+                format!("must be in (0, 180], got {}", self.max_deviation_deg),
+            ));
+        }
+        if self.cooperative && cfg.observation.neighbors == 0 {
+            return Err(ConfigError::new(
+                "safety.cooperative",
+                "needs observation.neighbors > 0: the neighbour states come from the observation",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The fastest speed anything in `cfg` moves at (m/s): UAVs and moving obstacles.
+fn fastest_mover(cfg: &ScenarioConfig) -> f64 {
+    let mut v = cfg.uav.speed;
+    if cfg.obstacles.random.moving_count > 0 {
+        v = v.max(cfg.obstacles.random.speed[1]);
+    }
+    for spec in &cfg.obstacles.fixed {
+        match &spec.motion {
+            MotionSpec::Static => {}
+            MotionSpec::Patrol { speed, .. } => v = v.max(*speed),
+            MotionSpec::Bounce { velocity } => v = v.max(Vec3::from_array(*velocity).length()),
+        }
+    }
+    v
+}
+
+/// What one UAV sensed on the previous step: all the safety layer may read.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Sensed<'a> {
+    /// The pattern's unit ray directions.
+    pub dirs: &'a [Vec3],
+    /// The scan it reported, metres, in ray order.
+    pub scan: &'a [f64],
+    /// The newest frame of its observation.
+    pub frame: &'a [f32],
+    /// Where the neighbour segments are in `frame`.
+    pub slots: NeighborSlots,
+}
+
+/// Where a UAV's neighbour slots sit in its observation frame, and how they are scaled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct NeighborSlots {
+    /// Offset of `neighbor_states` in the frame.
+    pub states: usize,
+    /// Offset of `neighbor_mask` in the frame.
+    pub mask: usize,
+    /// Number of slots.
+    pub count: usize,
+}
+
+/// The safety layer of one arena: parameters, scratch and per-UAV state. Every buffer is
+/// sized at construction, so a step allocates nothing.
+#[derive(Debug, Clone)]
+pub struct SafetyState {
+    mode: SafetyMode,
+    limits: DaaLimits,
+    cooperative: bool,
+    dims: usize,
+    max_range: f64,
+    scan_radius: f64,
+    neighbor_radius: f64,
+    /// Scan points further than this (metres) cannot be reached within the horizon.
+    reach: f64,
+    threats: Vec<Threat>,
+    /// Per UAV: the check flagged its command on the last step.
+    flagged: Vec<bool>,
+    /// Per UAV: `flagged` of the step before (interventions count the starts of runs).
+    was_flagged: Vec<bool>,
+    /// Per UAV: the safe velocity minus the command, m/s, on the last step.
+    correction: Vec<Vec3>,
+}
+
+impl SafetyState {
+    /// The layer for an arena of validated `cfg` with `rays` rays.
+    pub fn new(cfg: &ScenarioConfig, rays: usize) -> Self {
+        let s = &cfg.safety;
+        let u = cfg.uav.count as usize;
+        let brake = cfg.uav.max_accel.map_or(0.0, |a| cfg.uav.speed / a);
+        let horizon = s.horizon + brake;
+        let step = cfg.uav.speed * cfg.dt;
+        let scan_radius = cfg.collision.d_limit + s.margin + fastest_mover(cfg) * cfg.dt;
+        let on = s.mode != SafetyMode::Off;
+        Self {
+            mode: s.mode,
+            limits: DaaLimits {
+                horizon,
+                speed: cfg.uav.speed,
+                max_dv: cfg.uav.max_accel.map(|a| a * cfg.dt),
+                min_cos_deviation: s.max_deviation_deg.to_radians().cos(),
+                spatial: cfg.action == ActionMode::Spatial,
+            },
+            cooperative: s.cooperative,
+            dims: cfg.action.dims(),
+            max_range: cfg.lidar.max_range,
+            scan_radius,
+            neighbor_radius: cfg.uav.radius + cfg.collision.d_limit + s.margin + step,
+            reach: scan_radius + cfg.uav.speed * horizon,
+            threats: Vec::with_capacity(if on {
+                rays + cfg.observation.neighbors as usize
+            } else {
+                0
+            }),
+            flagged: vec![false; u],
+            was_flagged: vec![false; u],
+            correction: vec![Vec3::ZERO; u],
+        }
+    }
+
+    /// Heap bytes [`SafetyState::new`] allocates, each buffer with the allocator's `overhead`
+    /// (the arena's memory estimate).
+    pub fn heap_bytes(cfg: &ScenarioConfig, rays: usize, overhead: u64) -> u64 {
+        let u = u64::from(cfg.uav.count);
+        let threats = if cfg.safety.mode == SafetyMode::Off {
+            0
+        } else {
+            (rays as u64 + u64::from(cfg.observation.neighbors))
+                * std::mem::size_of::<Threat>() as u64
+                + overhead
+        };
+        threats + 2 * (u + overhead) + u * std::mem::size_of::<Vec3>() as u64 + overhead
+    }
+
+    /// Starts a step: every flag moves to the previous step's (a UAV that does not act on
+    /// this step is not flagged on it).
+    pub(crate) fn begin_step(&mut self) {
+        self.was_flagged.copy_from_slice(&self.flagged);
+        self.flagged.fill(false);
+    }
+
+    /// Whether the layer runs at all.
+    pub fn enabled(&self) -> bool {
+        self.mode != SafetyMode::Off
+    }
+
+    /// Whether UAV `i`'s command was flagged on the last step (overridden under `shield`,
+    /// would have been under `monitor`).
+    pub fn flagged(&self, i: usize) -> bool {
+        self.flagged[i]
+    }
+
+    /// Per UAV, whether its command was flagged on the last step.
+    pub fn flags(&self) -> &[bool] {
+        &self.flagged
+    }
+
+    /// Checks UAV `i`'s `cmd` (the clipped action, norm ≤ 1) flying from velocity `vel`, given
+    /// what it `sensed`; returns the action to fly and records the verdict in `metrics`.
+    pub(crate) fn filter(
+        &mut self,
+        i: usize,
+        cmd: Vec3,
+        vel: Vec3,
+        sensed: Sensed<'_>,
+        metrics: &mut EpisodeMetrics,
+    ) -> Vec3 {
+        let speed = self.limits.speed;
+        self.gather(vel, sensed);
+        let want = cmd * speed;
+        let d = decide(&self.limits, vel, want, &self.threats);
+        let was = self.was_flagged[i];
+        self.flagged[i] = d.intervened;
+        self.correction[i] = d.velocity - want;
+        metrics.min_time_to_collision = metrics.min_time_to_collision.min(d.command_ttc);
+        if d.intervened {
+            metrics.intervention_steps += 1;
+            if !was {
+                metrics.interventions += 1;
+            }
+        }
+        if self.mode == SafetyMode::Shield && d.intervened {
+            d.velocity / speed
+        } else {
+            cmd
+        }
+    }
+
+    /// Fills `threats` from a UAV's scan and (cooperative) observation.
+    fn gather(&mut self, vel: Vec3, sensed: Sensed<'_>) {
+        self.threats.clear();
+        for (d, r) in sensed.dirs.iter().zip(sensed.scan) {
+            if *r < self.max_range && *r - self.scan_radius <= self.reach {
+                self.threats.push(Threat {
+                    rel: *d * r.max(1e-6),
+                    vel: Vec3::ZERO,
+                    radius: self.scan_radius,
+                });
+            }
+        }
+        if !self.cooperative {
+            return;
+        }
+        let (frame, n, dims) = (sensed.frame, sensed.slots, self.dims);
+        for slot in 0..n.count {
+            if frame[n.mask + slot] < 0.5 {
+                continue;
+            }
+            let base = n.states + slot * 2 * dims;
+            let (mut rel, mut rv) = (Vec3::ZERO, Vec3::ZERO);
+            for k in 0..dims {
+                rel[k] = f64::from(frame[base + k]) * self.max_range;
+                rv[k] = f64::from(frame[base + dims + k]) * 2.0 * self.limits.speed;
+            }
+            // The neighbour flies at `vel + rv`, assumed held over the horizon.
+            self.threats.push(Threat {
+                rel,
+                vel: vel + rv,
+                radius: self.neighbor_radius,
+            });
+        }
+    }
+
+    /// Writes UAV `i`'s safety segments (at `active` and `correction` in `frame`, when they
+    /// exist); `fresh` (an episode's first observation) clears its state first.
+    pub(crate) fn observe(
+        &mut self,
+        i: usize,
+        fresh: bool,
+        frame: &mut [f32],
+        active: Option<usize>,
+        correction: Option<usize>,
+    ) {
+        if fresh {
+            self.flagged[i] = false;
+            self.was_flagged[i] = false;
+            self.correction[i] = Vec3::ZERO;
+        }
+        if let Some(a) = active {
+            frame[a] = if self.flagged[i] { 1.0 } else { 0.0 };
+        }
+        if let Some(c) = correction {
+            let scale = 2.0 * self.limits.speed;
+            for k in 0..self.dims {
+                frame[c + k] = (self.correction[i][k] / scale).clamp(-1.0, 1.0) as f32;
+            }
+        }
+    }
+}
