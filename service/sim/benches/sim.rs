@@ -6,6 +6,8 @@
 //! - `arena_step`: one arena stepping seeded random actions on one thread; throughput in
 //!   arena-steps.
 //! - `batch_256`: 256 arenas on 1 and 2 rayon threads; the ratio is the scaling figure.
+//! - `safety_step`: one arena on one thread with `safety.mode` `off`, `monitor` and `shield`,
+//!   side by side (the same actions): the safety layer's cost per step.
 //!
 //! `cargo bench -p uav-sim -- --warm-up-time 1 --measurement-time 3`. Figures go to
 //! BENCHMARKS.md.
@@ -31,8 +33,12 @@ fn random_actions(len: usize, steps: usize, seed: u64) -> Vec<Vec<f32>> {
 }
 
 fn batch(num_arenas: usize) -> ArenaBatch {
+    batch_of(scenario::benchmark_scenario(), num_arenas)
+}
+
+fn batch_of(cfg: uav_sim::ScenarioConfig, num_arenas: usize) -> ArenaBatch {
     ArenaBatch::new(
-        scenario::benchmark_scenario(),
+        cfg,
         BatchOptions {
             num_arenas,
             seed: 7,
@@ -109,11 +115,22 @@ fn bench_batch(
     num_arenas: usize,
     threads: usize,
 ) {
+    bench_batch_of(g, name, scenario::benchmark_scenario(), num_arenas, threads);
+}
+
+/// [`bench_batch`] for any scenario.
+fn bench_batch_of(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    cfg: uav_sim::ScenarioConfig,
+    num_arenas: usize,
+    threads: usize,
+) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .expect("thread pool");
-    let mut b = batch(num_arenas);
+    let mut b = batch_of(cfg, num_arenas);
     let t = b.template().clone();
     let mut out = StepBuffers::new(&b);
     b.reset(None, &[], &mut out.obs, &mut out.active)
@@ -151,5 +168,20 @@ fn batch_256(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, planar_lidar, arena_step, batch_256);
+fn safety_step(c: &mut Criterion) {
+    use uav_sim::safety::SafetyMode;
+    let mut g = c.benchmark_group("safety_step");
+    for (name, mode) in [
+        ("off", SafetyMode::Off),
+        ("monitor", SafetyMode::Monitor),
+        ("shield", SafetyMode::Shield),
+    ] {
+        let mut cfg = scenario::benchmark_scenario();
+        cfg.safety.mode = mode;
+        bench_batch_of(&mut g, name, cfg, 1, 1);
+    }
+    g.finish();
+}
+
+criterion_group!(benches, planar_lidar, arena_step, batch_256, safety_step);
 criterion_main!(benches);

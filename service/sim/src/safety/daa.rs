@@ -11,9 +11,9 @@
 //! A velocity is *safe* when its TTC against every threat is at least the horizon: it lies
 //! outside every truncated velocity obstacle (Fiorini & Shiller 1998; the time-truncated form
 //! of van den Berg et al., "Reciprocal n-body collision avoidance", ISRR 2009). Instead of
-//! intersecting the cones exactly, [`decide`] samples candidate velocities around the command
-//! — headings every [`HEADING_STEP_DEG`] at full and half cruise speed — and takes the safe
-//! one nearest the command; with none safe, hovering if it is safe, else the candidate whose
+//! intersecting the cones exactly, [`decide`] tries sampled [`candidates`] around the command
+//! — headings every [`HEADING_STEP_DEG`] at full and half cruise speed, nearest first — and
+//! flies the first safe one; with none safe, hovering if it is safe, else the candidate whose
 //! collision is furthest away. Candidates are scored by the velocity the UAV actually reaches in one step
 //! (the `max_accel` rate limit applied), so the shield never counts on an unreachable escape.
 
@@ -88,10 +88,6 @@ pub struct DaaLimits {
     pub speed: f64,
     /// Largest velocity change per step (m/s), when the acceleration is bounded.
     pub max_dv: Option<f64>,
-    /// Cosine of the largest heading change from the command the shield may make.
-    pub min_cos_deviation: f64,
-    /// Whether candidates may climb or descend (spatial actions).
-    pub spatial: bool,
 }
 
 /// The DAA's verdict on one command.
@@ -118,59 +114,33 @@ pub fn reached(limits: &DaaLimits, v: Vec3, u: Vec3) -> Vec3 {
     v + dv
 }
 
-/// Keeps the safe candidate nearest to the command, or else the one with the latest conflict.
-struct Best {
-    safe: Option<(f64, Vec3)>,
-    fallback: (f64, f64, Vec3),
+/// One candidate velocity, relative to the command: a fraction of the cruise speed, a heading
+/// change and (spatial actions) an elevation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    frac: f64,
+    cos_dev: f64,
+    sin_dev: f64,
+    cos_el: f64,
+    sin_el: f64,
 }
 
-impl Best {
-    fn offer(&mut self, limits: &DaaLimits, v: Vec3, cmd: Vec3, u: Vec3, threats: &[Threat]) {
-        let cost = (u - cmd).length_squared();
-        if self.safe.is_some_and(|(c, _)| cost >= c) {
-            return;
-        }
-        let ttc = min_ttc(reached(limits, v, u), threats, limits.horizon);
-        if ttc >= limits.horizon {
-            self.safe = Some((cost, u));
-        } else if ttc > self.fallback.0 || (ttc == self.fallback.0 && cost < self.fallback.1) {
-            self.fallback = (ttc, cost, u);
-        }
-    }
-}
-
-/// Chooses the velocity to fly for command `cmd` (m/s) from current velocity `v` against
-/// `threats`. Deterministic: candidates are tried in a fixed order (counter-clockwise before
-/// clockwise at equal deviation), and the first of equal cost wins.
-pub fn decide(limits: &DaaLimits, v: Vec3, cmd: Vec3, threats: &[Threat]) -> Decision {
-    let command_ttc = min_ttc(reached(limits, v, cmd), threats, 0.0);
-    if command_ttc >= limits.horizon {
-        return Decision {
-            velocity: cmd,
-            command_ttc,
-            intervened: false,
-        };
-    }
-    let mut best = Best {
-        safe: None,
-        fallback: (command_ttc, 0.0, cmd),
-    };
-    let heading_of = |w: Vec3| (w.x * w.x + w.y * w.y > 1e-18).then(|| w.y.atan2(w.x));
-    let (base, restricted) = match heading_of(cmd) {
-        Some(h) => (h, true),
-        None => (heading_of(v).unwrap_or(0.0), false),
-    };
-    let step = HEADING_STEP_DEG.to_radians();
-    let elevations = if limits.spatial {
+/// The candidates, nearest first: headings every [`HEADING_STEP_DEG`] within
+/// `max_deviation_deg` of the command on either side, at each of [`SPEED_FRACTIONS`] of the
+/// cruise speed (and each of [`ELEVATIONS_DEG`] when `spatial`), ordered by their distance to
+/// a cruise-speed command along the commanded heading; at equal distance counter-clockwise
+/// comes first. Built once per arena.
+pub fn candidates(spatial: bool, max_deviation_deg: f64) -> Vec<Candidate> {
+    let elevations = if spatial {
         &ELEVATIONS_DEG[..]
     } else {
         &ELEVATIONS_DEG[..1]
     };
+    let mut out = Vec::new();
     for frac in SPEED_FRACTIONS {
-        let s = frac * limits.speed;
         for k in 0..=SIDE_HEADINGS {
-            let dev = k as f64 * step;
-            if restricted && dev.cos() < limits.min_cos_deviation - 1e-12 {
+            let dev_deg = k as f64 * HEADING_STEP_DEG;
+            if dev_deg > max_deviation_deg + 1e-9 {
                 break;
             }
             let sides: &[f64] = if k == 0 || k == SIDE_HEADINGS {
@@ -179,26 +149,72 @@ pub fn decide(limits: &DaaLimits, v: Vec3, cmd: Vec3, threats: &[Threat]) -> Dec
                 &[1.0, -1.0]
             };
             for side in sides {
-                let h = base + side * dev;
+                let dev = (side * dev_deg).to_radians();
                 for el in elevations {
                     let el = el.to_radians();
-                    let u = Vec3::new(el.cos() * h.cos(), el.cos() * h.sin(), el.sin()) * s;
-                    best.offer(limits, v, cmd, u, threats);
+                    out.push(Candidate {
+                        frac,
+                        cos_dev: dev.cos(),
+                        sin_dev: dev.sin(),
+                        cos_el: el.cos(),
+                        sin_el: el.sin(),
+                    });
                 }
             }
         }
     }
-    // Hovering is the last resort: when a moving candidate is safe, stopping would only
-    // trade a conflict for a deadlock (two UAVs facing each other would both stop for good).
-    if best.safe.is_none() {
-        best.offer(limits, v, cmd, Vec3::ZERO, threats);
-    }
-    let velocity = best.safe.map_or(best.fallback.2, |(_, u)| u);
-    Decision {
+    // |u − cmd|² / speed² for a cruise-speed horizontal command; a stable sort keeps the
+    // generation order (counter-clockwise first) among equals.
+    let cost = |c: &Candidate| 1.0 + c.frac * c.frac - 2.0 * c.frac * c.cos_dev * c.cos_el;
+    out.sort_by(|a, b| cost(a).total_cmp(&cost(b)));
+    out
+}
+
+/// Chooses the velocity to fly for command `cmd` (m/s) from current velocity `v` against
+/// `threats`: the command when it is safe, else the first safe of `candidates` (see
+/// [`candidates`]), else hovering when that is safe, else the candidate whose conflict is
+/// furthest away. Hovering comes last because two UAVs facing each other would otherwise both
+/// stop for good. Deterministic: a fixed order, and the first of equals wins.
+pub fn decide(
+    limits: &DaaLimits,
+    candidates: &[Candidate],
+    v: Vec3,
+    cmd: Vec3,
+    threats: &[Threat],
+) -> Decision {
+    let command_ttc = min_ttc(reached(limits, v, cmd), threats, 0.0);
+    let verdict = |velocity: Vec3| Decision {
         velocity,
         command_ttc,
         intervened: velocity != cmd,
+    };
+    if command_ttc >= limits.horizon {
+        return verdict(cmd);
     }
+    let unit = |w: Vec3| {
+        let l = (w.x * w.x + w.y * w.y).sqrt();
+        (l > 1e-9).then(|| (w.x / l, w.y / l))
+    };
+    let (hx, hy) = unit(cmd).or_else(|| unit(v)).unwrap_or((1.0, 0.0));
+    let mut fallback = (command_ttc, cmd);
+    for c in candidates {
+        let (x, y) = (
+            hx * c.cos_dev - hy * c.sin_dev,
+            hy * c.cos_dev + hx * c.sin_dev,
+        );
+        let u = Vec3::new(x * c.cos_el, y * c.cos_el, c.sin_el) * (c.frac * limits.speed);
+        let ttc = min_ttc(reached(limits, v, u), threats, limits.horizon);
+        if ttc >= limits.horizon {
+            return verdict(u);
+        }
+        if ttc > fallback.0 {
+            fallback = (ttc, u);
+        }
+    }
+    if min_ttc(reached(limits, v, Vec3::ZERO), threats, limits.horizon) >= limits.horizon {
+        return verdict(Vec3::ZERO);
+    }
+    verdict(fallback.1)
 }
 
 #[cfg(test)]
@@ -246,9 +262,17 @@ mod tests {
             horizon: 1.0,
             speed: 2.0,
             max_dv: None,
-            min_cos_deviation: -1.0,
-            spatial: false,
         }
+    }
+
+    #[test]
+    fn candidates_are_nearest_first_and_counter_clockwise_first() {
+        let c = candidates(false, 180.0);
+        assert_eq!(c.len(), 2 * 24);
+        assert_eq!((c[0].frac, c[0].cos_dev), (1.0, 1.0));
+        assert!(c[1].sin_dev > 0.0 && c[2].sin_dev < 0.0, "{:?}", &c[1..3]);
+        assert_eq!(candidates(true, 180.0).len(), 3 * 2 * 24);
+        assert_eq!(candidates(false, 30.0).len(), 2 * 5);
     }
 
     #[test]
@@ -259,7 +283,13 @@ mod tests {
             radius: 0.6,
         }];
         let cmd = Vec3::new(2.0, 0.0, 0.0);
-        let d = decide(&limits(), Vec3::ZERO, cmd, &threats);
+        let d = decide(
+            &limits(),
+            &candidates(false, 180.0),
+            Vec3::ZERO,
+            cmd,
+            &threats,
+        );
         assert!(!d.intervened);
         assert_eq!(d.velocity, cmd);
     }
@@ -272,7 +302,7 @@ mod tests {
             radius: 0.6,
         }];
         let cmd = Vec3::new(2.0, 0.0, 0.0);
-        let d = decide(&limits(), cmd, cmd, &threats);
+        let d = decide(&limits(), &candidates(false, 180.0), cmd, cmd, &threats);
         assert!(d.intervened);
         assert!((d.command_ttc - 0.45).abs() < 1e-12, "{}", d.command_ttc);
         assert!(min_ttc(d.velocity, &threats, 0.0) >= 1.0);
@@ -291,11 +321,13 @@ mod tests {
             radius: 0.6,
         }];
         let cmd = Vec3::new(2.0, 0.0, 0.0);
-        let l = DaaLimits {
-            min_cos_deviation: 30f64.to_radians().cos(),
-            ..limits()
-        };
-        let d = decide(&l, Vec3::ZERO, cmd, &threats);
+        let d = decide(
+            &limits(),
+            &candidates(false, 30.0),
+            Vec3::ZERO,
+            cmd,
+            &threats,
+        );
         let u = d.velocity;
         assert!(
             u == Vec3::ZERO || u.normalize().dot(Vec3::X) >= 30f64.to_radians().cos() - 1e-9,

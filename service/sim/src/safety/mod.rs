@@ -37,7 +37,7 @@ use crate::config::{ActionMode, Check, MotionSpec, ScenarioConfig};
 use crate::error::ConfigError;
 use crate::geometry::Vec3;
 use crate::metrics::EpisodeMetrics;
-use daa::{DaaLimits, Threat, decide};
+use daa::{Candidate, DaaLimits, Threat, candidates, decide};
 
 /// What the safety layer does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -178,6 +178,8 @@ pub(crate) struct NeighborSlots {
 pub struct SafetyState {
     mode: SafetyMode,
     limits: DaaLimits,
+    /// The candidate velocities, nearest first.
+    candidates: Vec<Candidate>,
     cooperative: bool,
     dims: usize,
     max_range: f64,
@@ -210,8 +212,11 @@ impl SafetyState {
                 horizon,
                 speed: cfg.uav.speed,
                 max_dv: cfg.uav.max_accel.map(|a| a * cfg.dt),
-                min_cos_deviation: s.max_deviation_deg.to_radians().cos(),
-                spatial: cfg.action == ActionMode::Spatial,
+            },
+            candidates: if on {
+                candidates(cfg.action == ActionMode::Spatial, s.max_deviation_deg)
+            } else {
+                Vec::new()
             },
             cooperative: s.cooperative,
             dims: cfg.action.dims(),
@@ -237,9 +242,12 @@ impl SafetyState {
         let threats = if cfg.safety.mode == SafetyMode::Off {
             0
         } else {
+            let spatial = cfg.action == ActionMode::Spatial;
+            let table = candidates(spatial, cfg.safety.max_deviation_deg).capacity();
             (rays as u64 + u64::from(cfg.observation.neighbors))
                 * std::mem::size_of::<Threat>() as u64
-                + overhead
+                + (table * std::mem::size_of::<Candidate>()) as u64
+                + 2 * overhead
         };
         threats + 2 * (u + overhead) + u * std::mem::size_of::<Vec3>() as u64 + overhead
     }
@@ -280,7 +288,7 @@ impl SafetyState {
         let speed = self.limits.speed;
         self.gather(vel, sensed);
         let want = cmd * speed;
-        let d = decide(&self.limits, vel, want, &self.threats);
+        let d = decide(&self.limits, &self.candidates, vel, want, &self.threats);
         let was = self.was_flagged[i];
         self.flagged[i] = d.intervened;
         self.correction[i] = d.velocity - want;
