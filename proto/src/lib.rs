@@ -45,7 +45,7 @@ pub const PROTOCOL_VERSION: &str = "v1";
 /// Protocol minor version of this crate's `.proto` files, as reported in
 /// [`v1::GetServerInfoResponse::protocol_minor`]. Bump it with every
 /// compatible addition to v1.
-pub const PROTOCOL_MINOR: u32 = 2;
+pub const PROTOCOL_MINOR: u32 = 3;
 
 /// Fully qualified gRPC service name.
 pub const SERVICE_NAME: &str = "uav_env.v1.UavEnv";
@@ -66,6 +66,12 @@ pub mod capabilities {
     /// Same-host shared memory for Step tensors: MapSharedMemory and
     /// `StepRequest.shared_memory` (protocol_minor 2).
     pub const SHARED_MEMORY: &str = "shared_memory";
+    /// The scenario's `safety` section (detect-and-avoid: off, monitor, shield),
+    /// `StepResponse.safety_overrides` and the intervention metrics (protocol_minor 3).
+    pub const SAFETY_SHIELD: &str = "safety_shield";
+    /// The scenario's `lidar.faults` section: frozen scans, blind sectors, stuck rays and
+    /// blackouts (protocol_minor 3).
+    pub const LIDAR_FAULTS: &str = "lidar_faults";
 }
 
 impl v1::Vec3 {

@@ -182,6 +182,9 @@ pub fn episode_end(
             path_efficiency: m.path_efficiency(),
             energy: m.energy,
             time_to_goal_s: m.time_to_goal(dt),
+            interventions: m.interventions,
+            intervention_steps: m.intervention_steps,
+            min_time_to_collision_s: m.min_time_to_collision,
         }),
     })
 }
@@ -296,6 +299,8 @@ pub fn server_info(c: &ServerConfig) -> pb::GetServerInfoResponse {
             uav_env_proto::capabilities::MOVING_OBSTACLES,
             uav_env_proto::capabilities::AGENT_VIEW,
             uav_env_proto::capabilities::SHARED_MEMORY,
+            uav_env_proto::capabilities::SAFETY_SHIELD,
+            uav_env_proto::capabilities::LIDAR_FAULTS,
         ]
         .map(str::to_string)
         .to_vec(),

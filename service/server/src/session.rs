@@ -305,6 +305,7 @@ impl SessionState {
             episode_ends,
             step_index: self.step_index,
             shared_memory: true,
+            safety_overrides: self.safety_overrides(),
             ..Default::default()
         })
     }
@@ -399,6 +400,21 @@ impl SessionState {
         Ok(episode_ends)
     }
 
+    /// The UAVs the safety layer flagged on the last step, as flat `arena * U + uav` indices
+    /// (empty, without allocating, when the layer is off).
+    fn safety_overrides(&self) -> Vec<u32> {
+        let u = self.batch.template().uavs();
+        let mut flagged = Vec::new();
+        for (a, arena) in self.batch.arenas().iter().enumerate() {
+            for (i, f) in arena.safety_flags().iter().enumerate() {
+                if *f {
+                    flagged.push((a * u + i) as u32);
+                }
+            }
+        }
+        flagged
+    }
+
     /// Steps the batch with `self.actions` into the session's own buffers and answers with
     /// them as tensors.
     fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
@@ -425,6 +441,7 @@ impl SessionState {
                 pb::Tensor::from_bool(vec![a, u], &o.episode_start).map_err(internal)?,
             ),
             shared_memory: false,
+            safety_overrides: self.safety_overrides(),
         })
     }
 }

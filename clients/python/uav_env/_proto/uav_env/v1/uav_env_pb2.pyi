@@ -161,7 +161,7 @@ class StepRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ...) -> None: ...
 
 class StepResponse(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_ends", "step_index", "episode_start", "shared_memory")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_ends", "step_index", "episode_start", "shared_memory", "safety_overrides")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -172,6 +172,7 @@ class StepResponse(_message.Message):
     STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
     EPISODE_START_FIELD_NUMBER: _ClassVar[int]
     SHARED_MEMORY_FIELD_NUMBER: _ClassVar[int]
+    SAFETY_OVERRIDES_FIELD_NUMBER: _ClassVar[int]
     observations: _tensor_pb2.Tensor
     rewards: _tensor_pb2.Tensor
     terminated: _tensor_pb2.Tensor
@@ -182,7 +183,8 @@ class StepResponse(_message.Message):
     step_index: int
     episode_start: _tensor_pb2.Tensor
     shared_memory: bool
-    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ...) -> None: ...
+    safety_overrides: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ..., safety_overrides: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class EpisodeEnd(_message.Message):
     __slots__ = ("arena", "uav", "terminated", "truncated", "final_observation", "metrics")
@@ -201,7 +203,7 @@ class EpisodeEnd(_message.Message):
     def __init__(self, arena: _Optional[int] = ..., uav: _Optional[int] = ..., terminated: _Optional[bool] = ..., truncated: _Optional[bool] = ..., final_observation: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., metrics: _Optional[_Union[EpisodeMetrics, _Mapping]] = ...) -> None: ...
 
 class EpisodeMetrics(_message.Message):
-    __slots__ = ("episode_return", "length", "reached", "collided", "collision_kind", "collisions", "min_separation_m", "min_clearance_m", "path_length_m", "straight_line_m", "path_efficiency", "energy", "time_to_goal_s")
+    __slots__ = ("episode_return", "length", "reached", "collided", "collision_kind", "collisions", "min_separation_m", "min_clearance_m", "path_length_m", "straight_line_m", "path_efficiency", "energy", "time_to_goal_s", "interventions", "intervention_steps", "min_time_to_collision_s")
     EPISODE_RETURN_FIELD_NUMBER: _ClassVar[int]
     LENGTH_FIELD_NUMBER: _ClassVar[int]
     REACHED_FIELD_NUMBER: _ClassVar[int]
@@ -215,6 +217,9 @@ class EpisodeMetrics(_message.Message):
     PATH_EFFICIENCY_FIELD_NUMBER: _ClassVar[int]
     ENERGY_FIELD_NUMBER: _ClassVar[int]
     TIME_TO_GOAL_S_FIELD_NUMBER: _ClassVar[int]
+    INTERVENTIONS_FIELD_NUMBER: _ClassVar[int]
+    INTERVENTION_STEPS_FIELD_NUMBER: _ClassVar[int]
+    MIN_TIME_TO_COLLISION_S_FIELD_NUMBER: _ClassVar[int]
     episode_return: float
     length: int
     reached: bool
@@ -228,7 +233,10 @@ class EpisodeMetrics(_message.Message):
     path_efficiency: float
     energy: float
     time_to_goal_s: float
-    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., reached: _Optional[bool] = ..., collided: _Optional[bool] = ..., collision_kind: _Optional[_Union[CollisionKind, str]] = ..., collisions: _Optional[int] = ..., min_separation_m: _Optional[float] = ..., min_clearance_m: _Optional[float] = ..., path_length_m: _Optional[float] = ..., straight_line_m: _Optional[float] = ..., path_efficiency: _Optional[float] = ..., energy: _Optional[float] = ..., time_to_goal_s: _Optional[float] = ...) -> None: ...
+    interventions: int
+    intervention_steps: int
+    min_time_to_collision_s: float
+    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., reached: _Optional[bool] = ..., collided: _Optional[bool] = ..., collision_kind: _Optional[_Union[CollisionKind, str]] = ..., collisions: _Optional[int] = ..., min_separation_m: _Optional[float] = ..., min_clearance_m: _Optional[float] = ..., path_length_m: _Optional[float] = ..., straight_line_m: _Optional[float] = ..., path_efficiency: _Optional[float] = ..., energy: _Optional[float] = ..., time_to_goal_s: _Optional[float] = ..., interventions: _Optional[int] = ..., intervention_steps: _Optional[int] = ..., min_time_to_collision_s: _Optional[float] = ...) -> None: ...
 
 class GetArenaStateRequest(_message.Message):
     __slots__ = ("session_id", "arena", "include_trails", "max_trail_points")
