@@ -79,6 +79,32 @@ pub fn min_ttc(u: Vec3, threats: &[Threat], stop: f64) -> f64 {
     best
 }
 
+/// Whether velocity `u` keeps clear of every threat for `horizon` seconds, testing the
+/// threat at `*blocker` first and leaving there the index of the one that failed it:
+/// neighbouring candidates tend to fail on the same threat, so most are rejected by one test.
+#[inline]
+fn clear_for(u: Vec3, threats: &[Threat], horizon: f64, blocker: &mut usize) -> f64 {
+    let ttc = |th: &Threat| time_to_collision(th.rel, u - th.vel, th.radius);
+    if let Some(th) = threats.get(*blocker) {
+        let t = ttc(th);
+        if t < horizon {
+            return t;
+        }
+    }
+    let mut best = f64::INFINITY;
+    for (k, th) in threats.iter().enumerate() {
+        let t = ttc(th);
+        if t < best {
+            best = t;
+            if best < horizon {
+                *blocker = k;
+                break;
+            }
+        }
+    }
+    best
+}
+
 /// What the DAA needs about the UAV and its limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DaaLimits {
@@ -197,13 +223,14 @@ pub fn decide(
     };
     let (hx, hy) = unit(cmd).or_else(|| unit(v)).unwrap_or((1.0, 0.0));
     let mut fallback = (command_ttc, cmd);
+    let mut blocker = usize::MAX;
     for c in candidates {
         let (x, y) = (
             hx * c.cos_dev - hy * c.sin_dev,
             hy * c.cos_dev + hx * c.sin_dev,
         );
         let u = Vec3::new(x * c.cos_el, y * c.cos_el, c.sin_el) * (c.frac * limits.speed);
-        let ttc = min_ttc(reached(limits, v, u), threats, limits.horizon);
+        let ttc = clear_for(reached(limits, v, u), threats, limits.horizon, &mut blocker);
         if ttc >= limits.horizon {
             return verdict(u);
         }

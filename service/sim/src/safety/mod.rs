@@ -286,9 +286,27 @@ impl SafetyState {
         metrics: &mut EpisodeMetrics,
     ) -> Vec3 {
         let speed = self.limits.speed;
-        self.gather(vel, sensed);
         let want = cmd * speed;
-        let d = decide(&self.limits, &self.candidates, vel, want, &self.threats);
+        // The common case, a safe command, needs no threat list: one pass over what was sensed.
+        let flown = daa::reached(&self.limits, vel, want);
+        let mut ttc = f64::INFINITY;
+        self.for_each_threat(vel, sensed, |th| {
+            ttc = ttc.min(daa::time_to_collision(th.rel, flown - th.vel, th.radius));
+        });
+        let d = if ttc >= self.limits.horizon {
+            daa::Decision {
+                velocity: want,
+                command_ttc: ttc,
+                intervened: false,
+            }
+        } else {
+            let mut threats = std::mem::take(&mut self.threats);
+            threats.clear();
+            self.for_each_threat(vel, sensed, |th| threats.push(th));
+            let d = decide(&self.limits, &self.candidates, vel, want, &threats);
+            self.threats = threats;
+            d
+        };
         let was = self.was_flagged[i];
         self.flagged[i] = d.intervened;
         self.correction[i] = d.velocity - want;
@@ -306,12 +324,12 @@ impl SafetyState {
         }
     }
 
-    /// Fills `threats` from a UAV's scan and (cooperative) observation.
-    fn gather(&mut self, vel: Vec3, sensed: Sensed<'_>) {
-        self.threats.clear();
+    /// Calls `f` with every threat of a UAV's scan and (cooperative) observation, in a fixed
+    /// order: the scan's points in ray order, then the neighbour slots.
+    fn for_each_threat(&self, vel: Vec3, sensed: Sensed<'_>, mut f: impl FnMut(Threat)) {
         for (d, r) in sensed.dirs.iter().zip(sensed.scan) {
             if *r < self.max_range && *r - self.scan_radius <= self.reach {
-                self.threats.push(Threat {
+                f(Threat {
                     rel: *d * r.max(1e-6),
                     vel: Vec3::ZERO,
                     radius: self.scan_radius,
@@ -333,7 +351,7 @@ impl SafetyState {
                 rv[k] = f64::from(frame[base + dims + k]) * 2.0 * self.limits.speed;
             }
             // The neighbour flies at `vel + rv`, assumed held over the horizon.
-            self.threats.push(Threat {
+            f(Threat {
                 rel,
                 vel: vel + rv,
                 radius: self.neighbor_radius,
