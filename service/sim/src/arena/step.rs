@@ -6,6 +6,7 @@ use crate::config::ActionMode;
 use crate::geometry::{Vec3, wall_distance};
 use crate::metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd};
 use crate::reward::RewardInputs;
+use crate::safety::Sensed;
 
 /// How close UAV `i` is to every other body once all UAVs have moved.
 struct Contact {
@@ -37,10 +38,11 @@ impl State {
         }
         self.restart_pending_uavs(template, &mut out);
         self.episode_step += 1;
+        self.safety.begin_step();
         self.advance_obstacles(template);
         self.decode_actions(template, actions, out.active);
-        // Commands are final from here on: whatever adjusts them before they move a UAV (a
-        // safety layer, say) runs at this point, on `self.commands` of the active UAVs.
+        // Commands are final from here on (the safety layer has filtered them in
+        // `decode_actions`).
         self.integrate_motion(template, out.active);
         self.judge_outcomes(template, &mut out);
         self.observe_moved(template);
@@ -91,7 +93,8 @@ impl State {
     }
 
     /// Marks who acts this step (in the world, not just respawned) and turns each of their
-    /// actions into a command: clipped to norm 1. Records how much each command changed.
+    /// actions into a command: clipped to norm 1, then through the safety layer when it is on
+    /// (which may replace an unsafe command). Records how much each command changed.
     fn decode_actions(&mut self, template: &Template, actions: &[f32], active: &mut [bool]) {
         let act_dim = template.act_dim();
         for i in 0..template.uavs() {
@@ -108,9 +111,26 @@ impl State {
             if norm > 1.0 {
                 command /= norm;
             }
+            if self.safety.enabled() {
+                command = self.filter_command(template, i, command);
+            }
             self.action_change[i] = (command - self.commands[i]).length();
             self.commands[i] = command;
         }
+    }
+
+    /// The safety layer's command for UAV `i` in place of `command`, judged on what the UAV
+    /// itself sensed: its last scan and observation frame (neighbour slots included).
+    fn filter_command(&mut self, template: &Template, i: usize, command: Vec3) -> Vec3 {
+        let (rays, obs_dim) = (template.rays.len(), template.obs_dim());
+        let sensed = Sensed {
+            dirs: &template.rays.dirs,
+            scan: &self.ranges[i * rays..(i + 1) * rays],
+            frame: &self.observations[i * obs_dim..i * obs_dim + template.layout.frame_dim],
+            slots: template.offsets.neighbor_slots(),
+        };
+        let velocity = self.velocities[i];
+        self.safety.filter(i, command, velocity, sensed, &mut self.metrics[i])
     }
 
     /// Flies every active UAV for `dt`: its velocity moves towards command × cruise speed, by
@@ -160,6 +180,7 @@ impl State {
                 proximity,
                 reached,
                 collided: contact.collision.is_some(),
+                intervened: self.safety.flagged(i),
             });
             self.previous_distance[i] = distance;
             out.reward[i] = reward as f32;
