@@ -234,7 +234,8 @@ impl Tensor {
             });
         }
         // Sized once, then filled chunk by chunk: the loop has no capacity checks, so it
-        // compiles to straight copies (6x faster than pushing element by element).
+        // compiles to straight copies (faster than pushing element by element:
+        // BENCHMARKS.md, "The service over loopback").
         let mut data = vec![0u8; values.len() * T::SIZE];
         for (chunk, &value) in data.chunks_exact_mut(T::SIZE).zip(values) {
             value.write_le(chunk);

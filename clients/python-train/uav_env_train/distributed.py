@@ -258,7 +258,8 @@ class Ranks:
         """Each minibatch's advantages [M, U, 1] standardized per UAV index over that minibatch on
         every rank together (the global minibatch a 1-rank run draws), as the loss's own
         `normalize_advantage` (excluding dim -2) standardizes one. One collective for a whole epoch:
-        gloo's all-reduce costs ~2 ms whatever its size here (BENCHMARKS.md)."""
+        gloo's all-reduce costs about the same whatever its size (BENCHMARKS.md, "Distributed
+        training")."""
         import torch
 
         first = advantages[0]

@@ -75,9 +75,8 @@ class TrainPreset:
 #: The shaped reward as `fast` and `quick` train on it. Over the shaped preset's defaults, a
 #: collision costs 50 (not 10) and every step 0.05 (not 0.01): with the progress term paying
 #: ~5 per metre, a UAV that crashed near its target had kept most of an episode's reward, and
-#: one that hovered lost almost nothing. Measured on paper-crossing (1M agent steps, seed 0,
-#: 100 evaluation episodes): the defaults 94.0% success / 0.13 collisions per episode, -50
-#: alone 95.5% / 0.05, both 95.8% / 0.02 (BENCHMARKS.md, "Training").
+#: one that hovered lost almost nothing. On paper-crossing both changes together scored better
+#: than the defaults and than either alone (BENCHMARKS.md, "Training", the reward tuning table).
 FAST_REWARD: dict[str, Any] = {
     "reward": {"preset": "shaped", "collision_penalty": 50.0, "time_penalty": 0.05}
 }
@@ -132,8 +131,8 @@ PRESETS: dict[str, TrainPreset] = {
         TrainPreset(
             name="quick",
             description="Smoke-sized: `fast`'s reward on a 150k-step budget, for trying the "
-            "commands and for tests. It learns nothing useful on paper-crossing (success "
-            "stays at 0 for the first ~450k agent steps of `fast`).",
+            "commands and for tests. It learns nothing useful on paper-crossing (`fast` "
+            "still succeeds in no episode well past this budget).",
             timesteps=150_000,
             arenas=16,
             hparams=_with(

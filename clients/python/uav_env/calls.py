@@ -1,8 +1,8 @@
 """`CallPool`: calls to several servers at once, on a small thread pool.
 
 A blocking gRPC call releases the GIL while it waits, so one thread per server keeps every
-server's call in flight; measured on 2 cores this beats gRPC's own futures (whose completion
-goes through an extra polling thread) by 20-35% at A = 256.
+server's call in flight; on 2 cores this measured faster than gRPC's own futures (whose
+completion goes through an extra polling thread): BENCHMARKS.md, "The Python client".
 """
 
 from __future__ import annotations

@@ -531,7 +531,7 @@ fn measure_in_process(args: &Args, results: &mut Results) -> anyhow::Result<()> 
 
 // One client task, so a current-thread runtime: the response wakes the
 // stepping task on the thread that read it, without a cross-thread hand-off
-// (that saves ~30-50 µs per round trip on a 2-core machine).
+// (what that saves per round trip: BENCHMARKS.md, "The service over loopback").
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();

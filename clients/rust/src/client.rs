@@ -140,9 +140,10 @@ impl Client {
             // hundred KiB arrives without waiting for WINDOW_UPDATE frames.
             .initial_stream_window_size(Some(8 * 1024 * 1024))
             .initial_connection_window_size(Some(16 * 1024 * 1024))
-            // ... in one DATA frame: with HTTP/2's 16 KiB default a 290 KB response
-            // is 18 frames, each its own writev on the server (measured at 256
-            // arenas: 19.5 → 1.5 writev per step; loopback throughput unchanged).
+            // ... in one DATA frame: with HTTP/2's 16 KiB default a batched response
+            // of a few hundred KiB is many frames, each its own writev on the server
+            // (the writev counts before and after: BENCHMARKS.md, "The service over
+            // loopback").
             .max_frame_size(Some(MAX_FRAME_BYTES));
         if let Some(ca) = &options.tls_ca {
             let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(ca));

@@ -2,15 +2,15 @@
 //! each (`MapSharedMemoryRequest.doorbell`).
 //!
 //! With the tensors in the shared file, what a Step message still costs is the call itself:
-//! HTTP/2 framing and, in Python, grpcio's threads (~350–450 µs of client CPU per message on
-//! this project's VM, against ~5 µs for a byte over a pipe). On the doorbell a Step is one byte
+//! HTTP/2 framing and, in Python, grpcio's threads (far more client CPU per message than a byte
+//! over a pipe: BENCHMARKS.md, "The Python client"). On the doorbell a Step is one byte
 //! in and a length-prefixed `DoorbellReply` out, served by the same step path as a gRPC Step
 //! (a [`Stepper`], the server's `UavEnvService`: same session lock, validation, metrics and errors).
 //!
 //! The reactor reads the bytes, and the pool thread that ran the step writes its reply itself
 //! (on a second descriptor of the socket, non-blocking; the reactor sends whatever the socket's
-//! buffer did not take). That saves the step a wake-up of the reactor before the client's:
-//! 75–80 µs of a 256-arena step on this project's 2-core VM.
+//! buffer did not take). That saves the step a wake-up of the reactor before the client's
+//! (its cost on a 256-arena step: BENCHMARKS.md, "The service over loopback").
 
 use std::sync::Arc;
 use std::time::Duration;

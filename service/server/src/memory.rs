@@ -1,9 +1,9 @@
 //! Giving freed memory back to the operating system.
 //!
 //! glibc keeps the pages of freed allocations in its per-thread arenas, so after a burst of
-//! sessions closes the server's RSS would stay at its peak (measured: 7 → 65 → 65 MiB in the
-//! load test). The reaper calls [`release_free_memory`] about once a second after sessions were
-//! closed, and RSS falls back (BENCHMARKS.md, load test).
+//! sessions closes the server's RSS would stay at its peak. The reaper calls
+//! [`release_free_memory`] about once a second after sessions were closed, and RSS falls back
+//! (before, peak and after: BENCHMARKS.md, "Load").
 
 /// Returns the free pages of every malloc arena to the OS (glibc's `malloc_trim`); a no-op on
 /// other allocators.

@@ -2,9 +2,9 @@
 //!
 //! Every session's calls run on one rayon pool, and rayon has no priorities: a job another
 //! session queued waits until a thread runs out of work, and a large batched step keeps every
-//! thread busy until its last arena is done. Measured before this module: a 1-arena session's
-//! p99 round trip went from 0.6 ms to 96 ms beside one 512-arena `city-3d` session (a 78 ms
-//! step), and no per-session cap helps when one step alone is that long.
+//! thread busy until its last arena is done. Before this module a 1-arena session's p99 round
+//! trip grew by hundreds of times beside one 512-arena `city-3d` session (BENCHMARKS.md, "A
+//! heavy neighbour"), and no per-session cap helps when one step alone is that long.
 //!
 //! So a step is cut into rounds of about one [`Pacer`] quantum of wall time each (the batch
 //! steps a round's arenas in parallel, [`uav_sim::ArenaBatch::step_in_rounds`]), and between two
