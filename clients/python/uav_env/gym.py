@@ -22,10 +22,9 @@ from .connection import DEFAULT_TIMEOUT
 from .errors import InvalidArgument
 from .infos import end_infos
 from .options import ClientOptions
+from .render import RENDER_MODES, check_render_mode
 from .render import render as render_arena_of
 from .vector import Address, VectorClient
-
-_RENDER_MODES = ["rgb_array"]
 
 
 def _render_fps(client: VectorClient) -> int:
@@ -45,7 +44,7 @@ class UavEnv(gymnasium.Env):
         default overrides the same option in it.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": _RENDER_MODES, "render_fps": 10}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": RENDER_MODES, "render_fps": 10}
 
     def __init__(
         self,
@@ -60,8 +59,7 @@ class UavEnv(gymnasium.Env):
         timeout: float = DEFAULT_TIMEOUT,
         options: ClientOptions | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in _RENDER_MODES:
-            raise ValueError(f"render_mode must be one of {_RENDER_MODES} or None")
+        check_render_mode(render_mode)
         opts = ClientOptions.merge(
             options,
             address=address,
@@ -159,7 +157,7 @@ class UavVectorEnv(VectorEnv):
     """
 
     metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": _RENDER_MODES,
+        "render_modes": RENDER_MODES,
         "render_fps": 10,
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
@@ -179,8 +177,7 @@ class UavVectorEnv(VectorEnv):
         timeout: float = DEFAULT_TIMEOUT,
         options: ClientOptions | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in _RENDER_MODES:
-            raise ValueError(f"render_mode must be one of {_RENDER_MODES} or None")
+        check_render_mode(render_mode)
         mode = (
             autoreset_mode
             if isinstance(autoreset_mode, AutoresetMode)

@@ -19,6 +19,7 @@ from .config import Config
 from .connection import DEFAULT_TIMEOUT
 from .infos import end_infos
 from .options import ClientOptions
+from .render import RENDER_MODES, check_render_mode
 from .render import render as render_arena_of
 from .vector import Address
 
@@ -33,7 +34,7 @@ class UavParallelEnv(ParallelEnv):
 
     metadata: ClassVar[dict[str, Any]] = {
         "name": "uav_env_v0",
-        "render_modes": ["rgb_array"],
+        "render_modes": RENDER_MODES,
         "render_fps": 10,
         "is_parallelizable": True,
     }
@@ -51,8 +52,7 @@ class UavParallelEnv(ParallelEnv):
         timeout: float = DEFAULT_TIMEOUT,
         options: ClientOptions | None = None,
     ) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError("render_mode must be 'rgb_array' or None")
+        check_render_mode(render_mode)
         opts = ClientOptions.merge(
             options,
             address=address,

@@ -19,6 +19,16 @@ from ._proto import uav_env_pb2
 if TYPE_CHECKING:
     from .vector import VectorClient
 
+#: The render modes every adapter offers.
+RENDER_MODES = ["rgb_array"]
+
+
+def check_render_mode(render_mode: str | None) -> None:
+    """Refuses a render mode the adapters do not offer (None: no rendering)."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be one of {RENDER_MODES} or None")
+
+
 #: Distinct colours for UAV slots, cycled for more than ten.
 UAV_COLOURS = (
     (31, 119, 180),

@@ -24,6 +24,7 @@ from .config import Config
 from .connection import DEFAULT_TIMEOUT
 from .infos import end_infos
 from .options import ClientOptions
+from .render import check_render_mode
 from .render import render as render_arena_of
 from .results import StepResult
 from .vector import Address
@@ -77,8 +78,7 @@ class UavVecEnv(VecEnv):
         failover: bool = False,
         options: ClientOptions | None = None,
     ) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError("render_mode must be 'rgb_array' or None")
+        check_render_mode(render_mode)
         opts = ClientOptions.merge(
             options,
             address=address,

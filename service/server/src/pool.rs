@@ -61,3 +61,24 @@ impl StepPool {
             .map_err(|_| ServiceError::Internal("the step pool dropped a call".into()))?
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_panicking_call_is_internal_and_the_pool_serves_the_next() {
+        let pool = StepPool::new(Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .expect("a 1-thread pool"),
+        ));
+        let r: Result<u32> = pool.run(None, || panic!("a bug in a session call")).await;
+        assert!(
+            matches!(&r, Err(ServiceError::Internal(m)) if m == "a session call panicked"),
+            "{r:?}"
+        );
+        assert_eq!(pool.run(None, || Ok(7)).await.ok(), Some(7));
+    }
+}
