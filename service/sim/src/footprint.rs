@@ -12,10 +12,11 @@ use parry3d_f64::bounding_volume::Aabb;
 use crate::arena::{Arena, TRAIL_CAPACITY, Template};
 use crate::config::{LidarPattern, MotionSpec, ObstacleSpec, ScenarioConfig};
 use crate::geometry::Vec3;
-use crate::lidar::PlanarSolid;
+use crate::lidar::{FaultState, PlanarSolid};
 use crate::metrics::{EpisodeEnd, EpisodeMetrics};
 use crate::observation::ObsLayout;
 use crate::obstacle::Obstacle;
+use crate::safety::SafetyState;
 
 /// What the allocator adds to each live allocation, on average: glibc's 8-byte chunk header and
 /// the rounding of sizes up to 16 bytes. The memory estimates count it once per buffer.
@@ -99,7 +100,14 @@ pub fn arena_memory_bytes(cfg: &ScenarioConfig) -> u64 {
         + random_patrols * buffer::<Vec3>(2)
         + fixed_patrol_bytes
         + statics * BVH_BYTES_PER_LEAF;
-    size_of::<Arena>() as u64 + per_uav_vectors + sensor + obstacles
+    let safety = SafetyState::heap_bytes(cfg, rays as usize, ALLOCATION_OVERHEAD)
+        + FaultState::heap_bytes(
+            &cfg.lidar.faults,
+            rays as usize,
+            u as usize,
+            ALLOCATION_OVERHEAD,
+        );
+    size_of::<Arena>() as u64 + per_uav_vectors + sensor + obstacles + safety
 }
 
 /// Bytes a batch of `cfg` shares by all its arenas: the template (ray directions and tables,

@@ -176,6 +176,7 @@ impl Arena {
     pub fn reseed(&mut self, seed: u64) {
         self.state.layout_rng = stream(seed, 0);
         self.state.sensor_rng = stream(seed, 1);
+        self.state.fault_rng = stream(seed, 2);
     }
 
     /// Starts a new arena episode: fresh starts, targets and obstacles. Writes `[U, obs_dim]`
@@ -265,6 +266,12 @@ impl Arena {
     /// Obstacles at their current positions.
     pub fn obstacles(&self) -> &[Obstacle] {
         &self.state.obstacles
+    }
+
+    /// Per UAV, whether the safety layer flagged its command on the last step (overridden
+    /// under `shield`, would have been under `monitor`); all false when it is off.
+    pub fn safety_flags(&self) -> &[bool] {
+        self.state.safety.flags()
     }
 
     /// Last measured LiDAR ranges of UAV `i` in metres, in ray order.

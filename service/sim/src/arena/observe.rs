@@ -10,16 +10,17 @@ impl State {
     /// Scans UAV `i`'s LiDAR and writes its observation into the arena's buffer, shifting the
     /// history (or filling every history frame when `fresh`).
     pub(super) fn observe(&mut self, template: &Template, i: usize, fresh: bool) {
-        self.scan_lidar(template, i);
+        self.scan_lidar(template, i, fresh);
         if template.offsets.neighbors > 0 {
             self.find_neighbors(template, i);
         }
         self.write_observation(template, i, fresh);
     }
 
-    /// Casts UAV `i`'s rays into `scratch_ranges`, adds the sensor's noise and dropouts, and
-    /// keeps the result in `ranges`.
-    fn scan_lidar(&mut self, template: &Template, i: usize) {
+    /// Casts UAV `i`'s rays into `scratch_ranges`, adds the sensor's noise and dropouts, then
+    /// its faults when any are configured (`fresh`: the scan starts an episode), and keeps the
+    /// result in `ranges`.
+    fn scan_lidar(&mut self, template: &Template, i: usize, fresh: bool) {
         let origin = self.positions[i];
         let max_range = template.cfg.lidar.max_range;
         if template.rays.planar {
@@ -50,6 +51,11 @@ impl State {
         let ranges = &mut self.scratch_ranges;
         apply_imperfections(&template.cfg.lidar, &mut self.sensor_rng, ranges);
         let rays = template.rays.len();
+        if template.cfg.lidar.faults.any() {
+            let last = &self.ranges[i * rays..(i + 1) * rays];
+            let rng = &mut self.fault_rng;
+            self.faults.apply(i, fresh, rng, max_range, last, ranges);
+        }
         self.ranges[i * rays..(i + 1) * rays].copy_from_slice(ranges);
     }
 
@@ -114,6 +120,10 @@ impl State {
                 frame[base..base + 2 * dims].fill(0.0);
                 frame[f.neighbor_mask + slot] = 0.0;
             }
+        }
+        if self.safety.enabled() {
+            let (active, correction) = (f.daa_active, f.daa_correction);
+            self.safety.observe(i, fresh, frame, active, correction);
         }
         if fresh {
             for h in 1..template.layout.history {

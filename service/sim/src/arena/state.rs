@@ -8,9 +8,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{TRAIL_CAPACITY, Template};
 use crate::geometry::Vec3;
-use crate::lidar::{PlanarSolid, Scene};
+use crate::lidar::{FaultState, PlanarSolid, Scene};
 use crate::metrics::{ArenaEpisodeMetrics, EpisodeEnd, EpisodeMetrics};
 use crate::obstacle::Obstacle;
+use crate::safety::SafetyState;
 use crate::spawn::{Occupancy, place_all_uavs, place_obstacles, place_uav};
 
 /// parry's BVH build scratch, kept so that rebuilding the static BVH at a reset reuses its
@@ -34,6 +35,10 @@ pub(super) struct State {
     pub(super) layout_rng: ChaCha8Rng,
     /// Draws LiDAR noise and dropouts (RNG stream 1).
     pub(super) sensor_rng: ChaCha8Rng,
+    /// Draws LiDAR faults (RNG stream 2; drawn from only when faults are configured).
+    pub(super) fault_rng: ChaCha8Rng,
+    pub(super) faults: FaultState,
+    pub(super) safety: SafetyState,
     pub(super) obstacles: Vec<Obstacle>,
     /// The BVH over the static obstacles' boxes, leaf `j` being `static_ids[j]`.
     pub(super) static_bvh: Bvh,
@@ -118,6 +123,9 @@ impl State {
         Self {
             layout_rng: stream(seed, 0),
             sensor_rng: stream(seed, 1),
+            fault_rng: stream(seed, 2),
+            faults: FaultState::new(&template.cfg.lidar.faults, &template.rays.dirs, uavs),
+            safety: SafetyState::new(&template.cfg, rays),
             obstacles: Vec::with_capacity(max_obstacles),
             static_bvh: Bvh::new(),
             bvh_scratch: BvhScratch::default(),
