@@ -130,7 +130,8 @@ impl State {
             slots: template.offsets.neighbor_slots(),
         };
         let velocity = self.velocities[i];
-        self.safety.filter(i, command, velocity, sensed, &mut self.metrics[i])
+        self.safety
+            .filter(i, command, velocity, sensed, &mut self.metrics[i])
     }
 
     /// Flies every active UAV for `dt`: its velocity moves towards command × cruise speed, by
