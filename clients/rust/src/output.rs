@@ -262,6 +262,7 @@ mod tests {
             episode_ends: Vec::new(),
             step_index: 7,
             shared_memory: false,
+            safety_overrides: Vec::new(),
         };
         let out = decode_step(s, response.clone())?;
         assert_eq!(out.obs(1, 2), &[20.0, 21.0, 22.0, 23.0]);
