@@ -13,7 +13,7 @@
 //! let policy = Policy::load("policy.onnx")?;
 //! policy.check(session.spec())?;
 //! let reset = session.reset(None, &[]).await?;
-//! let actions = policy.act(&reset.obs)?; // one row per UAV of every arena
+//! let actions = policy.act(&reset.observations)?; // one row per UAV of every arena
 //! let _step = session.step(&actions).await?;
 //! # Ok(()) }
 //! ```
