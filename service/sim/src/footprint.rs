@@ -10,13 +10,13 @@
 use parry3d_f64::bounding_volume::Aabb;
 
 use crate::arena::{Arena, TRAIL_CAPACITY, Template};
-use crate::config::{LidarPattern, MotionSpec, ObstacleSpec, ScenarioConfig};
+use crate::config::{ActionMode, LidarPattern, MotionSpec, ObstacleSpec, ScenarioConfig};
 use crate::geometry::Vec3;
 use crate::lidar::{FaultState, PlanarSolid};
 use crate::metrics::{EpisodeEnd, EpisodeMetrics};
 use crate::observation::ObsLayout;
 use crate::obstacle::Obstacle;
-use crate::safety::SafetyState;
+use crate::safety::{self, SafetyState};
 
 /// What the allocator adds to each live allocation, on average: glibc's 8-byte chunk header and
 /// the rounding of sizes up to 16 bytes. The memory estimates count it once per buffer.
@@ -174,5 +174,43 @@ pub fn step_work(cfg: &ScenarioConfig) -> u64 {
             rays * (160 + 2 * statics + 16 * (moving + u)) + 100 * (obstacles + u)
         }
     };
-    u * (scan + obstacles * obstacles * 5 / 2)
+    u * (scan + obstacles * obstacles * 5 / 2 + safety_work(cfg, rays))
+}
+
+/// The safety layer's share of one UAV's step: every candidate velocity (the command itself
+/// first, hovering last) may be checked against every scan hit and every observed neighbour.
+/// Counted at its worst (a step on which every command is flagged), like the rest of
+/// `step_work`.
+fn safety_work(cfg: &ScenarioConfig, rays: u64) -> u64 {
+    if cfg.safety.mode == safety::SafetyMode::Off {
+        return 0;
+    }
+    let spatial = cfg.action == ActionMode::Spatial;
+    let candidates = safety::daa::candidates(spatial, cfg.safety.max_deviation_deg).len() as u64;
+    10 * (candidates + 2) * (rays + u64::from(cfg.observation.neighbors))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::step_work;
+    use crate::safety::SafetyMode;
+    use crate::scenario::preset;
+
+    /// Admission must see the shield's candidate search: a session cannot buy that work for
+    /// the price of an unshielded step.
+    #[test]
+    fn the_safety_layer_adds_its_candidate_checks_to_the_step_work() {
+        for name in ["paper-crossing", "city-3d"] {
+            let mut cfg = preset(name).expect("preset");
+            let off = step_work(&cfg);
+            cfg.safety.mode = SafetyMode::Shield;
+            let shield = step_work(&cfg);
+            let rays = cfg.lidar.pattern.num_rays() as u64;
+            let u = u64::from(cfg.uav.count);
+            // At least one check of the command against every ray, per UAV.
+            assert!(shield >= off + 10 * u * rays, "{name}: {off} -> {shield}");
+            cfg.safety.mode = SafetyMode::Monitor;
+            assert_eq!(step_work(&cfg), shield, "{name}: monitor checks as much");
+        }
+    }
 }
