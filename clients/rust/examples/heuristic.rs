@@ -207,6 +207,30 @@ fn polygon(obstacle: &Obstacle, z: f64) -> Option<Polygon> {
     Some(Polygon::Closed { vertices })
 }
 
+/// A moving obstacle as an ORCA agent at height `z` (`None` when the UAV's plane misses it).
+/// The UAV alone must avoid it: zero responsibility, and a radius such that the radii sum to
+/// the clearance needed.
+fn moving_obstacle(obstacle: &Obstacle, z: f64, uav_radius: f32, p: OrcaParams) -> Option<Agent> {
+    let (shape, c) = (obstacle.shape.as_ref()?, obstacle.position?);
+    let r = cross_section_radius(shape, c.z, z)?;
+    Some(Agent {
+        position: Vec2::new(c.x as f32, c.y as f32),
+        velocity: xy(obstacle.velocity.as_ref()),
+        radius: r as f32 + p.d_limit + SAFETY_MARGIN_M - uav_radius,
+        avoidance_responsibility: 0.0,
+    })
+}
+
+/// Cruise speed toward the target, slowed on the last step so as not to overshoot it.
+fn preferred_velocity(to_target: Vec2, p: OrcaParams) -> Vec2 {
+    let distance = to_target.length();
+    if distance < p.cruise * p.dt {
+        to_target / p.dt
+    } else {
+        to_target / distance * p.cruise
+    }
+}
+
 /// ORCA actions (`U × D` values) of one arena from its state.
 fn orca_actions(state: &GetArenaStateResponse, p: OrcaParams, act_dim: usize, out: &mut [f32]) {
     out.fill(0.0);
@@ -249,32 +273,14 @@ fn orca_actions(state: &GetArenaStateResponse, p: OrcaParams, act_dim: usize, ou
         let mut polygons = vec![Cow::Borrowed(&walls)];
         for obstacle in &state.obstacles {
             if obstacle.moving {
-                let (Some(shape), Some(c)) = (obstacle.shape.as_ref(), obstacle.position) else {
-                    continue;
-                };
-                let Some(r) = cross_section_radius(shape, c.z, z) else {
-                    continue;
-                };
-                // The UAV alone must avoid it: zero responsibility, and a
-                // radius such that the radii sum to the clearance needed.
-                neighbours.push(Cow::Owned(Agent {
-                    position: Vec2::new(c.x as f32, c.y as f32),
-                    velocity: xy(obstacle.velocity.as_ref()),
-                    radius: r as f32 + p.d_limit + SAFETY_MARGIN_M - agent.radius,
-                    avoidance_responsibility: 0.0,
-                }));
+                if let Some(o) = moving_obstacle(obstacle, z, agent.radius, p) {
+                    neighbours.push(Cow::Owned(o));
+                }
             } else if let Some(poly) = polygon(obstacle, z) {
                 polygons.push(Cow::Owned(poly));
             }
         }
-        let to_target = xy(uav.target.as_ref()) - agent.position;
-        let distance = to_target.length();
-        // Slow down on the last step so as not to overshoot the target.
-        let preferred = if distance < p.cruise * p.dt {
-            to_target / p.dt
-        } else {
-            to_target / distance * p.cruise
-        };
+        let preferred = preferred_velocity(xy(uav.target.as_ref()) - agent.position, p);
         let velocity = agent.compute_avoiding_velocity(
             &neighbours,
             &polygons,

@@ -169,7 +169,7 @@ fn batch_256(c: &mut Criterion) {
 }
 
 fn safety_step(c: &mut Criterion) {
-    use uav_sim::safety::SafetyMode;
+    use uav_sim::config::SafetyMode;
     let mut g = c.benchmark_group("safety_step");
     for (name, mode) in [
         ("off", SafetyMode::Off),

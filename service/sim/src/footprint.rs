@@ -10,7 +10,9 @@
 use parry3d_f64::bounding_volume::Aabb;
 
 use crate::arena::{Arena, TRAIL_CAPACITY, Template};
-use crate::config::{ActionMode, LidarPattern, MotionSpec, ObstacleSpec, ScenarioConfig};
+use crate::config::{
+    ActionMode, LidarPattern, MotionSpec, ObstacleSpec, SafetyMode, ScenarioConfig,
+};
 use crate::geometry::Vec3;
 use crate::lidar::{FaultState, PlanarSolid};
 use crate::metrics::{EpisodeEnd, EpisodeMetrics};
@@ -182,7 +184,7 @@ pub fn step_work(cfg: &ScenarioConfig) -> u64 {
 /// Counted at its worst (a step on which every command is flagged), like the rest of
 /// `step_work`.
 fn safety_work(cfg: &ScenarioConfig, rays: u64) -> u64 {
-    if cfg.safety.mode == safety::SafetyMode::Off {
+    if cfg.safety.mode == SafetyMode::Off {
         return 0;
     }
     let spatial = cfg.action == ActionMode::Spatial;
@@ -193,7 +195,7 @@ fn safety_work(cfg: &ScenarioConfig, rays: u64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::step_work;
-    use crate::safety::SafetyMode;
+    use crate::config::SafetyMode;
     use crate::scenario::preset;
 
     /// Admission must see the shield's candidate search: a session cannot buy that work for

@@ -23,7 +23,8 @@
 //! the observation is H frames, newest first; frame h's segments are named `t-h/<name>`.
 
 use crate::config::ScenarioConfig;
-use crate::safety::{NeighborSlots, SafetyMode, SafetyObservation};
+use crate::config::{SafetyMode, SafetyObservation};
+use crate::safety::NeighborSlots;
 
 /// Whether the scenario has the `daa_active` and `daa_correction` segments.
 fn safety_segments(cfg: &ScenarioConfig) -> (bool, bool) {

@@ -71,19 +71,19 @@ fn configs() -> Vec<(&'static str, ScenarioConfig)> {
     moving.lidar.noise_std = 0.05;
     moving.lidar.dropout = 0.02;
     let mut shielded = cooperative.clone();
-    shielded.safety.mode = uav_sim::safety::SafetyMode::Shield;
+    shielded.safety.mode = uav_sim::config::SafetyMode::Shield;
     shielded.safety.cooperative = true;
-    shielded.safety.observe = uav_sim::safety::SafetyObservation::Correction;
+    shielded.safety.observe = uav_sim::config::SafetyObservation::Correction;
     let mut faulty = moving.clone();
-    faulty.safety.mode = uav_sim::safety::SafetyMode::Monitor;
-    faulty.lidar.faults = uav_sim::lidar::LidarFaults {
+    faulty.safety.mode = uav_sim::config::SafetyMode::Monitor;
+    faulty.lidar.faults = uav_sim::config::LidarFaults {
         frozen: Some(Default::default()),
         blackout: Some(Default::default()),
         blind_sector: Some(Default::default()),
         stuck: Some(Default::default()),
     };
     let mut city = scenario::preset("city-3d").expect("preset");
-    city.safety.mode = uav_sim::safety::SafetyMode::Off;
+    city.safety.mode = uav_sim::config::SafetyMode::Off;
     vec![
         ("paper-crossing", paper),
         ("neighbors=2, history=3", cooperative),

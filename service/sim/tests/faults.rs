@@ -4,11 +4,11 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
-use uav_sim::config::LidarPattern;
-use uav_sim::lidar::RayPattern;
-use uav_sim::lidar::faults::{
-    Blackout, BlindSector, EpisodicFault, FaultReading, FaultState, LidarFaults, StuckRays,
+use uav_sim::config::{
+    Blackout, BlindSector, EpisodicFault, FaultReading, LidarFaults, LidarPattern, StuckRays,
 };
+use uav_sim::lidar::RayPattern;
+use uav_sim::lidar::faults::FaultState;
 use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
 
 const MAX: f64 = 10.0;

@@ -6,9 +6,9 @@ use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
+use uav_sim::config::SafetyMode;
 use uav_sim::config::{LayoutConfig, MotionSpec, ObstacleSpec, ScenarioConfig, ShapeSpec};
 use uav_sim::geometry::{Vec3, wall_distance};
-use uav_sim::safety::SafetyMode;
 use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
 
 fn batch(cfg: ScenarioConfig, seed: u64, arenas: usize) -> (ArenaBatch, StepBuffers) {
@@ -339,7 +339,7 @@ fn shield_alone_works_on_every_preset_and_reports_metrics() {
 #[test]
 fn the_observation_carries_the_daa_segments_when_asked() {
     let mut cfg = with_safety(head_on(0.0, 2.0), SafetyMode::Shield);
-    cfg.safety.observe = uav_sim::safety::SafetyObservation::Correction;
+    cfg.safety.observe = uav_sim::config::SafetyObservation::Correction;
     let (mut b, mut out) = batch(cfg, 1, 1);
     let t = b.template().clone();
     let active = t.layout.segment("daa_active").expect("daa_active").offset;

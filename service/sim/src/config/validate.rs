@@ -4,77 +4,6 @@
 use super::*;
 use crate::error::ConfigError;
 
-/// Field checks with paths, accumulated in one place so every message has the same form.
-pub(crate) struct Check;
-
-impl Check {
-    pub(crate) fn finite(path: &str, v: f64) -> Result<(), ConfigError> {
-        if v.is_finite() {
-            Ok(())
-        } else {
-            Err(ConfigError::new(path, format!("must be finite, got {v}")))
-        }
-    }
-    pub(crate) fn positive(path: &str, v: f64) -> Result<(), ConfigError> {
-        Self::finite(path, v)?;
-        if v > 0.0 {
-            Ok(())
-        } else {
-            Err(ConfigError::new(path, format!("must be > 0, got {v}")))
-        }
-    }
-    pub(crate) fn non_negative(path: &str, v: f64) -> Result<(), ConfigError> {
-        Self::finite(path, v)?;
-        if v >= 0.0 {
-            Ok(())
-        } else {
-            Err(ConfigError::new(path, format!("must be >= 0, got {v}")))
-        }
-    }
-    /// Finite and `|v| <= max` (a physical bound, so that no valid config overflows).
-    pub(crate) fn bounded(path: &str, v: f64, max: f64) -> Result<(), ConfigError> {
-        Self::finite(path, v)?;
-        if v.abs() <= max {
-            Ok(())
-        } else {
-            Err(ConfigError::new(
-                path,
-                format!("must be within ±{max}, got {v}"),
-            ))
-        }
-    }
-    pub(crate) fn range(path: &str, v: [f64; 2], min: f64) -> Result<(), ConfigError> {
-        Self::finite(&format!("{path}[0]"), v[0])?;
-        Self::finite(&format!("{path}[1]"), v[1])?;
-        if v[0] < min {
-            return Err(ConfigError::new(
-                format!("{path}[0]"),
-                format!("must be >= {min}, got {}", v[0]),
-            ));
-        }
-        if v[1] < v[0] {
-            return Err(ConfigError::new(
-                path,
-                format!(
-                    "must be [min, max] with min <= max, got [{}, {}]",
-                    v[0], v[1]
-                ),
-            ));
-        }
-        Ok(())
-    }
-    pub(crate) fn count(path: &str, v: u32, min: u32, max: u32) -> Result<(), ConfigError> {
-        if (min..=max).contains(&v) {
-            Ok(())
-        } else {
-            Err(ConfigError::new(
-                path,
-                format!("must be in [{min}, {max}], got {v}"),
-            ))
-        }
-    }
-}
-
 impl ScenarioConfig {
     /// Checks every field; the error names the path of the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -150,86 +79,99 @@ impl ScenarioConfig {
     }
 
     fn validate_layout(&self) -> Result<(), ConfigError> {
-        let [sx, sy, _] = self.world.size;
-        let n = self.uav.count as f64;
-        let wall = self.spawn_wall_margin();
         match self.layout {
-            LayoutConfig::Circle {
-                radius,
-                jitter,
-                random_rotation: _,
-            } => {
-                Check::positive("layout.radius", radius)?;
-                Check::non_negative("layout.jitter", jitter)?;
-                Check::bounded("layout.jitter", jitter, std::f64::consts::TAU)?;
-                let fits = sx.min(sy) / 2.0 - wall;
-                if radius > fits {
-                    return Err(ConfigError::new(
-                        "layout.radius",
-                        format!(
-                            "circle of radius {radius} m does not fit the box: must be <= {fits:.3}"
-                        ),
-                    ));
-                }
-                // Neighbouring starts are 2R sin(π/n) apart; jitter can bring them closer.
-                let gap = if self.uav.count > 1 {
-                    2.0 * radius * ((std::f64::consts::PI / n) - jitter).max(0.0).sin()
-                } else {
-                    f64::INFINITY
-                };
-                if gap < self.spawn_uav_spacing() {
-                    return Err(ConfigError::new(
-                        "uav.count",
-                        format!(
-                            "{} UAVs do not fit on a circle of radius {radius} m with jitter {jitter}: \
-                             neighbours would start {gap:.3} m apart, need >= {:.3}",
-                            self.uav.count,
-                            self.spawn_uav_spacing()
-                        ),
-                    ));
-                }
-                if 2.0 * radius <= self.goal_radius {
-                    return Err(ConfigError::new(
-                        "layout.radius",
-                        "targets would lie inside the goal radius of the start",
-                    ));
-                }
+            LayoutConfig::Circle { radius, jitter, .. } => {
+                self.validate_circle_layout(radius, jitter)
             }
             LayoutConfig::Random {
                 margin,
                 min_spacing,
                 min_travel,
-            } => {
-                Check::non_negative("layout.margin", margin)?;
-                Check::non_negative("layout.min_spacing", min_spacing)?;
-                Check::non_negative("layout.min_travel", min_travel)?;
-                let m = margin.max(wall);
-                let (w, h) = (sx - 2.0 * m, sy - 2.0 * m);
-                if w <= 0.0 || h <= 0.0 {
-                    return Err(ConfigError::new(
-                        "layout.margin",
-                        format!("margin {m} m leaves no room in a {sx} × {sy} m box"),
-                    ));
-                }
-                if min_travel >= (w * w + h * h).sqrt() {
-                    return Err(ConfigError::new(
-                        "layout.min_travel",
-                        format!("{min_travel} m is longer than the usable box diagonal"),
-                    ));
-                }
-                // Random sequential packing reliably reaches ~50% of the densest disc packing.
-                let spacing = min_spacing.max(self.spawn_uav_spacing());
-                let disc = std::f64::consts::PI * (spacing / 2.0).powi(2);
-                if n * disc > 0.4 * w * h {
-                    return Err(ConfigError::new(
-                        "uav.count",
-                        format!(
-                            "{} UAVs spaced {spacing:.3} m apart do not fit the {w:.2} × {h:.2} m spawn area",
-                            self.uav.count
-                        ),
-                    ));
-                }
-            }
+            } => self.validate_random_layout(margin, min_spacing, min_travel),
+        }
+    }
+
+    /// Starts on a circle: it fits the box, neighbours keep their spacing, targets lie outside
+    /// the goal radius of the start.
+    fn validate_circle_layout(&self, radius: f64, jitter: f64) -> Result<(), ConfigError> {
+        let [sx, sy, _] = self.world.size;
+        let n = self.uav.count as f64;
+        let wall = self.spawn_wall_margin();
+        Check::positive("layout.radius", radius)?;
+        Check::non_negative("layout.jitter", jitter)?;
+        Check::bounded("layout.jitter", jitter, std::f64::consts::TAU)?;
+        let fits = sx.min(sy) / 2.0 - wall;
+        if radius > fits {
+            return Err(ConfigError::new(
+                "layout.radius",
+                format!("circle of radius {radius} m does not fit the box: must be <= {fits:.3}"),
+            ));
+        }
+        // Neighbouring starts are 2R sin(π/n) apart; jitter can bring them closer.
+        let gap = if self.uav.count > 1 {
+            2.0 * radius * ((std::f64::consts::PI / n) - jitter).max(0.0).sin()
+        } else {
+            f64::INFINITY
+        };
+        if gap < self.spawn_uav_spacing() {
+            return Err(ConfigError::new(
+                "uav.count",
+                format!(
+                    "{} UAVs do not fit on a circle of radius {radius} m with jitter {jitter}: \
+                     neighbours would start {gap:.3} m apart, need >= {:.3}",
+                    self.uav.count,
+                    self.spawn_uav_spacing()
+                ),
+            ));
+        }
+        if 2.0 * radius <= self.goal_radius {
+            return Err(ConfigError::new(
+                "layout.radius",
+                "targets would lie inside the goal radius of the start",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Random starts and targets: the spawn area exists, the travel fits its diagonal, and the
+    /// UAVs can be packed at their spacing.
+    fn validate_random_layout(
+        &self,
+        margin: f64,
+        min_spacing: f64,
+        min_travel: f64,
+    ) -> Result<(), ConfigError> {
+        let [sx, sy, _] = self.world.size;
+        let n = self.uav.count as f64;
+        let wall = self.spawn_wall_margin();
+        Check::non_negative("layout.margin", margin)?;
+        Check::non_negative("layout.min_spacing", min_spacing)?;
+        Check::non_negative("layout.min_travel", min_travel)?;
+        let m = margin.max(wall);
+        let (w, h) = (sx - 2.0 * m, sy - 2.0 * m);
+        if w <= 0.0 || h <= 0.0 {
+            return Err(ConfigError::new(
+                "layout.margin",
+                format!("margin {m} m leaves no room in a {sx} × {sy} m box"),
+            ));
+        }
+        if min_travel >= (w * w + h * h).sqrt() {
+            return Err(ConfigError::new(
+                "layout.min_travel",
+                format!("{min_travel} m is longer than the usable box diagonal"),
+            ));
+        }
+        // Random sequential packing reliably reaches ~50% of the densest disc packing.
+        let spacing = min_spacing.max(self.spawn_uav_spacing());
+        let disc = std::f64::consts::PI * (spacing / 2.0).powi(2);
+        if n * disc > 0.4 * w * h {
+            return Err(ConfigError::new(
+                "uav.count",
+                format!(
+                    "{} UAVs spaced {spacing:.3} m apart do not fit the {w:.2} × {h:.2} m spawn area",
+                    self.uav.count
+                ),
+            ));
         }
         Ok(())
     }

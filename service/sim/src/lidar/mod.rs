@@ -22,7 +22,7 @@
 pub mod faults;
 pub mod planar;
 
-pub use faults::{FaultState, LidarFaults};
+pub use faults::FaultState;
 pub use planar::{PlanarSolid, PlanarTable, scan_planar, scan_planar_table};
 
 use parry3d_f64::bounding_volume::Aabb;
