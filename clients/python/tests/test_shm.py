@@ -4,6 +4,7 @@ not this host's, and the file's life cycle."""
 from __future__ import annotations
 
 import os
+import socket
 
 import numpy as np
 import pytest
@@ -38,6 +39,28 @@ def test_shared_memory_gives_the_bytes_of_in_message_tensors(address, stream, do
     # Results are copies: the next step (which rewrites the file) did not change them.
     assert got[0].obs.tobytes() == expected[0].obs.tobytes()
     assert not got[-1].obs.flags.writeable
+
+
+def test_a_doorbell_that_breaks_hands_over_to_grpc(address):
+    """The step whose ring fails raises (nothing reached the server, so it did not step); the
+    steps after it go over gRPC, through the same file, and give the bytes of a plain run."""
+    actions = random_actions(8, (2, 4, 2), seed=11)
+    kw = dict(config=SHORT_EPISODES, num_arenas=2, seed=3, done_mode="respawn")
+    with uav_env.VectorClient(address, shared_memory=False, **kw) as plain:
+        _, expected = rollout(plain, actions)
+    with uav_env.VectorClient(address, doorbell=True, **kw) as shared:
+        assert shared.transports == ["doorbell"]
+        shared.reset()
+        got = [shared.step(a) for a in actions[:3]]
+        bell = shared._shards[0].transport.doorbell
+        bell._socket.shutdown(socket.SHUT_RDWR)
+        with pytest.raises(errors.ServerUnavailable, match="doorbell"):
+            shared.step(actions[3])
+        assert bell.broken
+        got += [shared.step(a) for a in actions[3:]]
+        assert shared.shared_memory_servers == [address]
+    for x, y in zip(expected, got, strict=True):
+        assert_same_result(x, y)
 
 
 def test_a_doorbell_reply_larger_than_the_receive_buffer_arrives_whole(address):
