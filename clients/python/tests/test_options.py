@@ -14,11 +14,16 @@ from uav_env.results import EpisodeEnd
 ONE_UAV = {"uav": {"count": 1}}
 
 
-def test_merge_keeps_options_where_an_argument_is_left_at_its_default():
+def test_merge_takes_what_the_caller_named_and_rejects_unknown_names():
     base = ClientOptions(address="a:1", seed=5, doorbell=False, num_arenas=3)
-    merged = ClientOptions.merge(base, address=None, seed=0, num_arenas=4, stream=True)
+    merged = ClientOptions.merge(base, None, num_arenas=4, stream=True)
     assert merged == ClientOptions(address="a:1", seed=5, doorbell=False, num_arenas=4, stream=True)
-    assert ClientOptions.merge(None, seed=2) == ClientOptions(seed=2)
+    # Named, even at the default value: it wins.
+    assert ClientOptions.merge(base, "b:2", seed=0).seed == 0
+    assert ClientOptions.merge(base, "b:2").address == "b:2"
+    assert ClientOptions.merge(None, None, seed=2) == ClientOptions(seed=2)
+    with pytest.raises(TypeError, match=r"unknown client option\(s\) sead, tokn;.*seed"):
+        ClientOptions.merge(None, None, sead=1, tokn="x")
 
 
 #: (the framework the adapter needs, its module, its class): the adapters whose framework is not
@@ -67,6 +72,25 @@ def test_the_one_uav_env_takes_options_and_keeps_its_one_arena(address):
         env.close()
     with pytest.raises(ValueError, match="one arena"):
         UavEnv(options=ClientOptions(address=address, num_arenas=2))
+
+
+@pytest.mark.parametrize("name", ADAPTERS)
+def test_every_client_option_is_a_keyword_of_every_adapter(address, name):
+    """The adapter's keywords win over `options`, including options that were once only
+    reachable through `ClientOptions` (shared memory, doorbell)."""
+    env = adapter(name)(
+        address,
+        seed=4,
+        shared_memory=False,
+        options=ClientOptions(seed=9, shared_memory=True, doorbell=True),
+    )
+    try:
+        assert env.client.seed == 4
+        assert env.client.transports == ["unary"] and env.client.shared_memory_servers == []
+    finally:
+        env.close()
+    with pytest.raises(TypeError, match="unknown client option"):
+        adapter(name)(address, sead=4)
 
 
 def test_keyword_arguments_override_options(address):

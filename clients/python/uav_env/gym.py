@@ -17,8 +17,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .config import Config, load_config
-from .connection import DEFAULT_TIMEOUT
+from .config import load_config
 from .errors import InvalidArgument
 from .infos import end_infos
 from .options import ClientOptions
@@ -39,9 +38,8 @@ class UavEnv(gymnasium.Env):
     (step limit); `step` after the end needs `reset`. `info["metrics"]` holds the episode's
     EpisodeMetrics on the step that ends it.
 
-    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
-        memory, doorbell, credentials, ...); a keyword argument given a value other than its
-        default overrides the same option in it.
+    Client options (`preset`, `config`, `seed`, `num_arenas`, `token`, ...): `options=` and
+    keyword arguments, see `uav_env.options`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": RENDER_MODES, "render_fps": 10}
@@ -50,27 +48,13 @@ class UavEnv(gymnasium.Env):
         self,
         address: Address | Sequence[Address] = None,
         *,
-        preset: str = "paper-crossing",
-        config: Config = None,
-        seed: int = 0,
         render_mode: str | None = None,
         render_width: int = 512,
-        stream: bool = False,
-        timeout: float = DEFAULT_TIMEOUT,
         options: ClientOptions | None = None,
+        **client_options: Any,
     ) -> None:
         check_render_mode(render_mode)
-        opts = ClientOptions.merge(
-            options,
-            address=address,
-            preset=preset,
-            config=config,
-            seed=seed,
-            stream=stream,
-            timeout=timeout,
-        )
-        if opts.num_arenas != 1:
-            raise ValueError(f"UavEnv runs one arena, options ask for {opts.num_arenas}")
+        opts = ClientOptions.merge(options, address, **client_options).one_arena("UavEnv")
         config_preset, overrides = load_config(opts.config)
         overrides = copy.deepcopy(overrides)
         uav = overrides.setdefault("uav", {})
@@ -151,9 +135,8 @@ class UavVectorEnv(VectorEnv):
     Seeds: ``reset(seed=s)`` seeds arena a with s + a; a list gives one seed per arena.
     `render()` returns one frame per arena.
 
-    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
-        memory, doorbell, credentials, ...); a keyword argument given a value other than its
-        default overrides the same option in it.
+    Client options (`preset`, `config`, `seed`, `num_arenas`, `token`, ...): `options=` and
+    keyword arguments, see `uav_env.options`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -166,16 +149,11 @@ class UavVectorEnv(VectorEnv):
         self,
         address: Address | Sequence[Address] = None,
         *,
-        num_arenas: int = 1,
-        preset: str = "paper-crossing",
-        config: Config = None,
-        seed: int = 0,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
         render_width: int = 512,
-        stream: bool = False,
-        timeout: float = DEFAULT_TIMEOUT,
         options: ClientOptions | None = None,
+        **client_options: Any,
     ) -> None:
         check_render_mode(render_mode)
         mode = (
@@ -184,16 +162,7 @@ class UavVectorEnv(VectorEnv):
             else AutoresetMode(autoreset_mode)
         )
         self.autoreset_mode = mode
-        opts = ClientOptions.merge(
-            options,
-            address=address,
-            preset=preset,
-            config=config,
-            num_arenas=num_arenas,
-            seed=seed,
-            stream=stream,
-            timeout=timeout,
-        )
+        opts = ClientOptions.merge(options, address, **client_options)
         self.client = opts.client(
             autoreset={
                 AutoresetMode.NEXT_STEP: "next_step",

@@ -1,8 +1,10 @@
 """`ClientOptions`: every `VectorClient` option an adapter passes through, as one object.
 
-Each adapter (Gymnasium, PettingZoo, SB3, TorchRL) takes ``options=ClientOptions(...)`` next to
-its own keyword arguments and hands the whole object to `VectorClient`, so any client option
-(shared memory, doorbell, credentials, failover, ...) reaches the servers through any adapter.
+Each adapter (Gymnasium, PettingZoo, SB3, TorchRL) takes ``options=ClientOptions(...)`` and,
+as keyword arguments, any of its fields (``preset=``, ``seed=``, ``num_arenas=``, ``token=``,
+...; these win over ``options``), and hands the whole object to `VectorClient`, so any client
+option (shared memory, doorbell, credentials, failover, ...) reaches the servers through any
+adapter. Only what is the adapter's own (render mode, TorchRL device, ...) is in its signature.
 What an adapter's contract fixes (autoreset and done modes, one arena for single-arena
 adapters) it sets itself.
 """
@@ -37,17 +39,28 @@ class ClientOptions:
     credentials: Credentials | None = None
 
     @classmethod
-    def merge(cls, options: ClientOptions | None, **arguments: Any) -> ClientOptions:
-        """`options` (None: the defaults) with each of an adapter's keyword `arguments` that
-        differs from the field's default: an argument left at its default keeps `options`."""
-        base = options if options is not None else cls()
-        defaults = cls()
-        changed = {
-            name: value
-            for name, value in arguments.items()
-            if value is not getattr(defaults, name) and value != getattr(defaults, name)
-        }
-        return replace(base, **changed)
+    def merge(
+        cls, options: ClientOptions | None, address: Address | Sequence[Address], **given: Any
+    ) -> ClientOptions:
+        """`options` (None: the defaults) with an adapter's `address` (when not None) and the
+        client options its caller named (`given`), which win over `options`'. An unknown name
+        raises TypeError listing the known ones."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(given) - known)
+        if unknown:
+            raise TypeError(
+                f"unknown client option(s) {', '.join(unknown)}; "
+                f"the options are ClientOptions' fields: {', '.join(sorted(known))}"
+            )
+        if address is not None:
+            given["address"] = address
+        return replace(options if options is not None else cls(), **given)
+
+    def one_arena(self, adapter: str) -> ClientOptions:
+        """These options, checked to ask for the one arena a single-arena `adapter` runs."""
+        if self.num_arenas != 1:
+            raise ValueError(f"{adapter} runs one arena, options ask for {self.num_arenas}")
+        return self
 
     def client(self, **fixed: Any) -> VectorClient:
         """A `VectorClient` of these options and the adapter's `fixed` ones (autoreset,

@@ -15,8 +15,6 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .config import Config
-from .connection import DEFAULT_TIMEOUT
 from .infos import end_infos
 from .options import ClientOptions
 from .render import RENDER_MODES, check_render_mode
@@ -27,9 +25,8 @@ from .vector import Address
 class UavParallelEnv(ParallelEnv):
     """The UAVs of one arena as a PettingZoo `ParallelEnv` (see the module docstring).
 
-    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
-        memory, doorbell, credentials, ...); a keyword argument given a value other than its
-        default overrides the same option in it.
+    Client options (`preset`, `config`, `seed`, `num_arenas`, `token`, ...): `options=` and
+    keyword arguments, see `uav_env.options`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -43,27 +40,13 @@ class UavParallelEnv(ParallelEnv):
         self,
         address: Address | Sequence[Address] = None,
         *,
-        preset: str = "paper-crossing",
-        config: Config = None,
-        seed: int = 0,
         render_mode: str | None = None,
         render_width: int = 512,
-        stream: bool = False,
-        timeout: float = DEFAULT_TIMEOUT,
         options: ClientOptions | None = None,
+        **client_options: Any,
     ) -> None:
         check_render_mode(render_mode)
-        opts = ClientOptions.merge(
-            options,
-            address=address,
-            preset=preset,
-            config=config,
-            seed=seed,
-            stream=stream,
-            timeout=timeout,
-        )
-        if opts.num_arenas != 1:
-            raise ValueError(f"UavParallelEnv runs one arena, options ask for {opts.num_arenas}")
+        opts = ClientOptions.merge(options, address, **client_options).one_arena("UavParallelEnv")
         self.client = opts.client(autoreset="disabled", done_mode="wait")
         u = self.client.uavs_per_arena
         self.possible_agents = [f"uav_{i}" for i in range(u)]

@@ -20,8 +20,6 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from .agents import AgentView
-from .config import Config
-from .connection import DEFAULT_TIMEOUT
 from .infos import end_infos
 from .options import ClientOptions
 from .render import check_render_mode
@@ -58,38 +56,21 @@ class UavVecEnv(VecEnv):
     `seed(s)` gives slot i the seed s + i for the next reset, as SB3 does; an arena takes the
     seed of its first slot.
 
-    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
-        memory, doorbell, credentials, ...); a keyword argument given a value other than its
-        default overrides the same option in it.
+    Client options (`preset`, `config`, `seed`, `num_arenas`, `token`, ...): `options=` and
+    keyword arguments, see `uav_env.options`.
     """
 
     def __init__(
         self,
         address: Address | Sequence[Address] = None,
         *,
-        num_arenas: int = 1,
-        preset: str = "paper-crossing",
-        config: Config = None,
-        seed: int = 0,
         render_mode: str | None = None,
         render_width: int = 512,
-        stream: bool = False,
-        timeout: float = DEFAULT_TIMEOUT,
-        failover: bool = False,
         options: ClientOptions | None = None,
+        **client_options: Any,
     ) -> None:
         check_render_mode(render_mode)
-        opts = ClientOptions.merge(
-            options,
-            address=address,
-            preset=preset,
-            config=config,
-            num_arenas=num_arenas,
-            seed=seed,
-            stream=stream,
-            timeout=timeout,
-            failover=failover,
-        )
+        opts = ClientOptions.merge(options, address, **client_options)
         self.client = opts.client(autoreset="same_step", done_mode="respawn")
         self.num_arenas = self.client.num_arenas
         self.uavs_per_arena = self.client.uavs_per_arena

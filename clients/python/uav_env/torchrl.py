@@ -23,6 +23,7 @@ episode.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,8 +31,6 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from .config import Config
-from .connection import DEFAULT_TIMEOUT
 from .options import ClientOptions
 from .restarts import ArenaRestarts
 from .vector import Address
@@ -40,38 +39,21 @@ from .vector import Address
 class UavTorchRLEnv(EnvBase):
     """A arenas × U UAVs as a TorchRL environment (see the module docstring).
 
-    options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
-        memory, doorbell, credentials, ...); a keyword argument given a value other than its
-        default overrides the same option in it.
+    Client options (`preset`, `config`, `seed`, `num_arenas`, `token`, ...): `options=` and
+    keyword arguments, see `uav_env.options`.
     """
 
     def __init__(
         self,
         address: Address | Sequence[Address] = None,
         *,
-        num_arenas: int = 1,
-        preset: str = "paper-crossing",
-        config: Config = None,
-        seed: int = 0,
         group: str = "uav",
-        stream: bool = False,
-        timeout: float = DEFAULT_TIMEOUT,
         device: torch.device | str = "cpu",
-        failover: bool = False,
         sync_arenas: bool = False,
         options: ClientOptions | None = None,
+        **client_options: Any,
     ) -> None:
-        opts = ClientOptions.merge(
-            options,
-            address=address,
-            preset=preset,
-            config=config,
-            num_arenas=num_arenas,
-            seed=seed,
-            stream=stream,
-            timeout=timeout,
-            failover=failover,
-        )
+        opts = ClientOptions.merge(options, address, **client_options)
         self.client = opts.client(autoreset="same_step", done_mode="respawn")
         super().__init__(batch_size=torch.Size([self.client.num_arenas]), device=device)
         self.group = group
