@@ -7,43 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from uav_env.testing import ServerRecorder
 
 #: Straight-to-goal UAVs on this scenario collide at the centre at different steps, so arenas
 #: hold UAVs that have respawned while others still fly their first episode.
 STAGGERED = {"max_steps": 40}
 STEPS = 150
-
-
-class ServerRecorder:
-    """Wraps a VectorClient's step (step, or step_async + step_wait) and reset to keep what the
-    server answered."""
-
-    def __init__(self, client):
-        self.client = client
-        self.step_result = None
-        self.reset_obs = None
-        step, step_wait, reset = client.step, client.step_wait, client.reset
-
-        def recording_step(actions):
-            self.step_result = step(actions)
-            return self.step_result
-
-        def recording_step_wait():
-            self.step_result = step_wait()
-            return self.step_result
-
-        def recording_reset(*args, **kwargs):
-            obs, active = reset(*args, **kwargs)
-            self.reset_obs = np.array(obs)
-            return obs, active
-
-        client.step, client.step_wait = recording_step, recording_step_wait
-        client.reset = recording_reset
-
-    def restarted(self) -> np.ndarray:
-        """Arenas the server reset on this step (episode_step 0 after stepping)."""
-        n = self.client.num_arenas
-        return np.array([self.client.arena_state(i).episode_step == 0 for i in range(n)])
 
 
 def straight(client, obs):

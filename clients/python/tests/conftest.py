@@ -6,30 +6,10 @@ import numpy as np
 import pytest
 
 import uav_env
-from uav_env.server import find_server_binary
+from uav_env.testing import address, server, server_binary  # noqa: F401
 
 #: A scenario whose episodes end quickly by the step limit, for autoreset tests.
 SHORT_EPISODES = {"max_steps": 4}
-
-
-@pytest.fixture(scope="session")
-def server_binary():
-    try:
-        return find_server_binary()
-    except FileNotFoundError as e:
-        pytest.skip(f"uav-env-server not available: {e}")
-
-
-@pytest.fixture(scope="session")
-def server(server_binary):
-    """The session's real server (release build when present, else debug, or UAV_ENV_SERVER)."""
-    with uav_env.LocalServer(server_binary) as s:
-        yield s
-
-
-@pytest.fixture(scope="session")
-def address(server) -> str:
-    return server.address
 
 
 @pytest.fixture(scope="session")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from uav_env.restarts import ArenaRestarts
+from uav_env.testing import ServerRecorder
 
 #: Straight-to-goal UAVs on this scenario collide at the centre at different steps, so arenas
 #: hold UAVs that have respawned while others still fly their first episode.
@@ -53,38 +54,6 @@ def test_schedule_is_reproducible_and_spread_over_the_episode():
     a = cutoffs(0)
     np.testing.assert_array_equal(a, cutoffs(0))
     assert a.min() >= 1 and a.max() <= 300 and len(set(a.tolist())) > 32
-
-
-class ServerRecorder:
-    """Wraps a VectorClient's step (step, or step_async + step_wait) and reset to keep what the
-    server answered."""
-
-    def __init__(self, client):
-        self.client = client
-        self.step_result = None
-        self.reset_obs = None
-        step, step_wait, reset = client.step, client.step_wait, client.reset
-
-        def recording_step(actions):
-            self.step_result = step(actions)
-            return self.step_result
-
-        def recording_step_wait():
-            self.step_result = step_wait()
-            return self.step_result
-
-        def recording_reset(*args, **kwargs):
-            obs, active = reset(*args, **kwargs)
-            self.reset_obs = np.array(obs)
-            return obs, active
-
-        client.step, client.step_wait = recording_step, recording_step_wait
-        client.reset = recording_reset
-
-    def restarted(self) -> np.ndarray:
-        """Arenas the server reset on this step (episode_step 0 after stepping)."""
-        n = self.client.num_arenas
-        return np.array([self.client.arena_state(i).episode_step == 0 for i in range(n)])
 
 
 def straight(client, obs):
