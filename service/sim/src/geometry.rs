@@ -246,10 +246,15 @@ pub fn ray_rect_inv(
     (t_near <= t_far).then_some(t_near)
 }
 
-/// Distance along the unit direction `d` from `o` (inside the box `[0, size]`) to the walls.
-/// 0 when `o` is on or outside a wall it is heading out of.
+/// Distance along the unit direction `d` from `o` to the walls of the box `[0, size]`, which
+/// are solid from both sides. From inside (or on) the box: to the wall the ray leaves through,
+/// 0 when `o` is on a wall it is heading out of. From outside: to where the ray enters the box,
+/// infinite when it misses it (nothing out there to see).
 #[inline]
 pub fn ray_walls(size: Vec3, o: Vec3, d: Vec3) -> f64 {
+    if !in_box(size, o) {
+        return ray_box_entry(size, o, d).unwrap_or(f64::INFINITY);
+    }
     let mut t = f64::INFINITY;
     for k in 0..3 {
         if d[k] > 0.0 {
@@ -259,6 +264,34 @@ pub fn ray_walls(size: Vec3, o: Vec3, d: Vec3) -> f64 {
         }
     }
     t.max(0.0)
+}
+
+/// Whether `p` is inside or on the box `[0, size]`.
+#[inline]
+pub fn in_box(size: Vec3, p: Vec3) -> bool {
+    (0..3).all(|k| p[k] >= 0.0 && p[k] <= size[k])
+}
+
+/// Where the ray from `o` outside the box `[0, size]` along `d` enters it (slab method), if it
+/// does.
+fn ray_box_entry(size: Vec3, o: Vec3, d: Vec3) -> Option<f64> {
+    let mut t_near = 0.0_f64;
+    let mut t_far = f64::INFINITY;
+    for k in 0..3 {
+        if d[k] == 0.0 {
+            if o[k] < 0.0 || o[k] > size[k] {
+                return None;
+            }
+        } else {
+            let (mut t0, mut t1) = (-o[k] / d[k], (size[k] - o[k]) / d[k]);
+            if t0 > t1 {
+                std::mem::swap(&mut t0, &mut t1);
+            }
+            t_near = t_near.max(t0);
+            t_far = t_far.min(t1);
+        }
+    }
+    (t_near <= t_far).then_some(t_near)
 }
 
 #[cfg(test)]
@@ -417,5 +450,45 @@ mod tests {
         assert!((ray_walls(size, o, -Vec3::Z) - 2.0).abs() < 1e-12);
         let diag = Vec3::new(1.0, 1.0, 0.0).normalize();
         assert!((ray_walls(size, o, diag) - 15.0 * 2f64.sqrt()).abs() < 1e-9);
+    }
+
+    /// Against marching along the ray in 1 mm steps: the first point on the other side of the
+    /// box surface (leaving it from inside, entering it from outside), or none within 60 m.
+    #[test]
+    fn ray_walls_matches_marching_from_inside_and_outside() {
+        let size = Vec3::new(20.0, 15.0, 10.0);
+        let inside = |p: Vec3| (0..3).all(|k| p[k] >= 0.0 && p[k] <= size[k]);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (step, horizon) = (1e-3, 60.0);
+        for case in 0..200 {
+            let o = Vec3::new(
+                rng.random_range(-5.0..25.0),
+                rng.random_range(-5.0..20.0),
+                rng.random_range(-3.0..13.0),
+            );
+            let d = Vec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                if case % 2 == 0 {
+                    0.0
+                } else {
+                    rng.random_range(-1.0..1.0)
+                },
+            )
+            .normalize();
+            let start = inside(o);
+            let marched = (1..)
+                .map(|i| i as f64 * step)
+                .take_while(|t| *t <= horizon)
+                .find(|t| inside(o + d * *t) != start);
+            let got = ray_walls(size, o, d);
+            match marched {
+                Some(t) => assert!(
+                    (got - t).abs() <= step,
+                    "{o:?} {d:?}: {got} vs marched {t} (from inside: {start})"
+                ),
+                None => assert!(got > horizon - step, "{o:?} {d:?}: {got}, marched nothing"),
+            }
+        }
     }
 }

@@ -451,12 +451,11 @@ fn the_lidar_is_64_planar_rays_of_10_metres() {
     }
 }
 
-/// Our reading (until the LiDAR of a UAV outside the box is decided): the walls are seen from
-/// inside only, so a UAV outside the box (when collisions do not end the episode) sees the box
-/// as open on that side: a ray back into the box passes the near wall and reads the far one
-/// (or the range), a ray heading further out reads 0.
+/// Our reading: the walls are solid from both sides. A UAV outside the box (possible only when
+/// collisions do not end the episode) sees the box's surface from outside: a ray back into the
+/// box reads the near wall, a ray that misses the box reads the range.
 #[test]
-fn outside_the_box_the_near_wall_is_not_seen() {
+fn outside_the_box_the_walls_are_seen_from_outside() {
     let mut cfg = open(1);
     cfg.collision.ends_episode = false;
     let max_range = cfg.lidar.max_range;
@@ -472,10 +471,18 @@ fn outside_the_box_the_near_wall_is_not_seen() {
     assert!(!out.terminated[0] && out.active[0], "still flying");
     let ranges = b.arena(0).expect("arena").ranges(0);
     assert_eq!(ranges.len(), 64);
-    // Ray 0 points along +x, into the box: a solid wall would read 1 m; the far wall is 21 m.
-    assert_eq!(ranges[0], max_range, "+x: the near wall is not seen");
-    // Ray 32 points along −x, further out: 0.
-    assert_eq!(ranges[32], 0.0, "−x: reads 0");
+    // Ray 0 points along +x, into the box: the wall x = 0 is 1 m away.
+    assert!((ranges[0] - 1.0).abs() < 1e-12, "+x: {}", ranges[0]);
+    // Ray 8 at 45°: it enters the box through x = 0 after 1 / cos 45° m.
+    assert!(
+        (ranges[8] - 2.0_f64.sqrt()).abs() < 1e-9,
+        "45°: {}",
+        ranges[8]
+    );
+    // Rays along ±y run beside the box and the ray along −x leads away: nothing to see.
+    for k in [16, 32, 48] {
+        assert_eq!(ranges[k], max_range, "ray {k}");
+    }
 }
 
 /// §V-A "a 20-meter by 20-meter delimited area": the box of `paper-crossing` is 20 × 20 m (and

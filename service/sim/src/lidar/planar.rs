@@ -4,7 +4,7 @@
 //! the per-ray arithmetic is the original's, so the ranges are bit-identical to a plain
 //! `atan2`/`asin` scan (unit-tested against one).
 
-use crate::geometry::{Section, Vec3, circle_entry, ray_rect_inv, ray_walls};
+use crate::geometry::{Section, Vec3, circle_entry, in_box, ray_rect_inv, ray_walls};
 
 /// Planar scan from `o` against the walls and the horizontal `sections` of every other solid.
 /// `dirs` must be a planar pattern (horizontal, azimuth `2πk/N`). Writes true ranges, clipped
@@ -164,6 +164,13 @@ impl PlanarRays for PlanarTable {
     /// every quotient that may matter is computed exactly as `ray_walls` does. An axis the ray
     /// is parallel to has a NaN reciprocal, which fails the test, as `ray_walls` skips it.
     fn walls(&self, size: Vec3, o: Vec3, max_range: f64, out: &mut [f64]) {
+        if !in_box(size, o) {
+            // Seen from outside (rare: only when collisions do not end episodes).
+            for (r, d) in out.iter_mut().zip(&self.dir) {
+                *r = ray_walls(size, o, Vec3::new(d[0], d[1], 0.0)).min(max_range);
+            }
+            return;
+        }
         let far = max_range * (1.0 + QUOTIENT_SLACK);
         let (ahead_x, behind_x) = (size.x - o.x, -o.x);
         let (ahead_y, behind_y) = (size.y - o.y, -o.y);
