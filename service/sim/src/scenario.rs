@@ -8,8 +8,9 @@
 use serde_json::Value;
 
 use crate::config::{
-    ActionMode, LayoutConfig, LidarConfig, LidarPattern, ObstaclesConfig, RandomObstacles,
-    ScenarioConfig, ShapeKind, UavConfig, WorldConfig,
+    ActionMode, CollisionConfig, DistanceTo, LayoutConfig, LidarConfig, LidarPattern, MotionSpec,
+    ObstacleSpec, ObstaclesConfig, RandomObstacles, ScenarioConfig, ShapeKind, ShapeSpec,
+    UavConfig, WorldConfig,
 };
 use crate::error::ConfigError;
 use crate::reward::RewardConfig;
@@ -52,6 +53,11 @@ pub const PRESETS: &[Preset] = &[
         name: "open",
         description: "paper-crossing without obstacles: the crossing problem alone.",
     },
+    Preset {
+        name: "paper-literal",
+        description: "The paper read literally: paper-crossing's UAVs at fixed starts and targets, \
+                      4 fixed cylinders, distances centre to centre, a constant −0.1 per step.",
+    },
 ];
 
 /// The scenario config of a preset.
@@ -64,6 +70,7 @@ pub fn preset(name: &str) -> Option<ScenarioConfig> {
         "dynamic" => dynamic(base),
         "swarm-16" => swarm_16(base),
         "city-3d" => city_3d(base),
+        "paper-literal" => paper_literal(base),
         _ => return None,
     })
 }
@@ -177,6 +184,49 @@ fn city_3d(base: ScenarioConfig) -> ScenarioConfig {
             ..base.lidar.clone()
         },
         max_steps: 400,
+        ..base
+    }
+}
+
+/// The `paper-literal` preset (described in [`PRESETS`]), from the default config `base`. The
+/// paper gives no coordinates: the starts are `paper-crossing`'s circle unrotated (east, north,
+/// west, south of the centre, 8 m out), each target opposite, and each cylinder stands 1 m
+/// beside one of the four straight paths, 3.6 m before the crossing.
+fn paper_literal(base: ScenarioConfig) -> ScenarioConfig {
+    let z = base.uav.altitude[0];
+    let [cx, cy] = [base.world.size[0] / 2.0, base.world.size[1] / 2.0];
+    let compass = [[8.0, 0.0], [0.0, 8.0], [-8.0, 0.0], [0.0, -8.0]];
+    let cylinder = |x: f64, y: f64| ObstacleSpec {
+        shape: ShapeSpec::Cylinder {
+            radius: 0.6,
+            half_height: 3.0,
+        },
+        center: [x, y, 3.0],
+        motion: MotionSpec::Static,
+    };
+    ScenarioConfig {
+        name: "paper-literal".into(),
+        layout: LayoutConfig::Fixed {
+            starts: compass.map(|[dx, dy]| [cx + dx, cy + dy, z]).to_vec(),
+            targets: compass.map(|[dx, dy]| [cx - dx, cy - dy, z]).to_vec(),
+        },
+        obstacles: ObstaclesConfig {
+            fixed: vec![
+                cylinder(cx + 4.5, cy - 1.0),
+                cylinder(cx + 1.0, cy + 4.5),
+                cylinder(cx - 4.5, cy + 1.0),
+                cylinder(cx - 1.0, cy - 4.5),
+            ],
+            random: RandomObstacles {
+                static_count: 0,
+                ..RandomObstacles::default()
+            },
+        },
+        collision: CollisionConfig {
+            distance_to: DistanceTo::Centre,
+            ..base.collision.clone()
+        },
+        reward: RewardConfig::paper_literal(),
         ..base
     }
 }

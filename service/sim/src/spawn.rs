@@ -53,7 +53,7 @@ fn margin(
 ) -> f64 {
     let spacing = match cfg.layout {
         LayoutConfig::Random { min_spacing, .. } => min_spacing.max(cfg.spawn_uav_spacing()),
-        LayoutConfig::Circle { .. } => cfg.spawn_uav_spacing(),
+        LayoutConfig::Circle { .. } | LayoutConfig::Fixed { .. } => cfg.spawn_uav_spacing(),
     };
     let mut m = f64::INFINITY;
     for (j, ((p, t), here)) in occ
@@ -87,9 +87,13 @@ pub(crate) fn place_uav(
     slot_angle: Option<f64>,
     occ: &Occupancy<'_>,
 ) -> (Vec3, Vec3) {
+    if matches!(cfg.layout, LayoutConfig::Fixed { .. }) {
+        // Its one candidate, whatever the occupancy: the UAV's own start and target.
+        return candidate(cfg, rng, index, slot_angle);
+    }
     let mut best = (Vec3::ZERO, Vec3::ZERO, f64::NEG_INFINITY);
     for _ in 0..TRIES {
-        let (start, target) = candidate(cfg, rng, slot_angle);
+        let (start, target) = candidate(cfg, rng, index, slot_angle);
         let m = margin(cfg, start, target, occ, index);
         if m >= 0.0 {
             return (start, target);
@@ -101,7 +105,12 @@ pub(crate) fn place_uav(
     (best.0, best.1)
 }
 
-fn candidate(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng, slot_angle: Option<f64>) -> (Vec3, Vec3) {
+fn candidate(
+    cfg: &ScenarioConfig,
+    rng: &mut ChaCha8Rng,
+    index: usize,
+    slot_angle: Option<f64>,
+) -> (Vec3, Vec3) {
     let alt = cfg.uav.altitude;
     match cfg.layout {
         LayoutConfig::Circle { radius, jitter, .. } => {
@@ -139,6 +148,14 @@ fn candidate(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng, slot_angle: Option<f64>
             }
             (start, target)
         }
+        // Validation checked one start and one target per UAV; nothing is drawn.
+        LayoutConfig::Fixed {
+            ref starts,
+            ref targets,
+        } => (
+            Vec3::from_array(starts[index]),
+            Vec3::from_array(targets[index]),
+        ),
     }
 }
 

@@ -2,7 +2,7 @@
 
 use super::state::State;
 use super::{ArenaOutput, AutoresetMode, DoneMode, Template};
-use crate::config::ActionMode;
+use crate::config::{ActionMode, DistanceTo};
 use crate::geometry::{Vec3, wall_distance};
 use crate::metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd};
 use crate::reward::RewardInputs;
@@ -16,8 +16,11 @@ struct Contact {
     obstacle: f64,
     /// Distance between centres to the nearest other UAV in the world.
     separation: f64,
-    /// Distance to the nearest other UAV's body (`separation` less the UAV radius).
-    uav_body: f64,
+    /// Distance to the nearest obstacle as `collision.distance_to` measures it (to its surface,
+    /// or to its centre): what collisions and proximity are judged on.
+    obstacle_judged: f64,
+    /// Distance to the nearest other UAV as `collision.distance_to` measures it.
+    uav_judged: f64,
     /// The nearest body within the collision threshold, if one is.
     collision: Option<CollisionKind>,
 }
@@ -170,7 +173,7 @@ impl State {
             let contact = self.contact(template, i);
             let distance = (self.targets[i] - self.positions[i]).length();
             let reached = contact.collision.is_none() && distance < cfg.goal_radius;
-            let mut proximity = contact.obstacle.min(contact.uav_body);
+            let mut proximity = contact.obstacle_judged.min(contact.uav_judged);
             if cfg.reward.proximity_includes_walls {
                 proximity = proximity.min(contact.wall);
             }
@@ -197,9 +200,14 @@ impl State {
     /// nearest of them within the collision threshold.
     fn contact(&self, template: &Template, i: usize) -> Contact {
         let p = self.positions[i];
+        let centres = template.cfg.collision.distance_to == DistanceTo::Centre;
         let mut obstacle = f64::INFINITY;
+        let mut obstacle_centre = f64::INFINITY;
         for ob in &self.obstacles {
             obstacle = obstacle.min(ob.shape.distance(ob.center, p));
+            if centres {
+                obstacle_centre = obstacle_centre.min((ob.center - p).length());
+            }
         }
         let wall = wall_distance(template.size, p);
         let mut separation = f64::INFINITY;
@@ -209,11 +217,16 @@ impl State {
             }
         }
         let uav_body = separation - template.cfg.uav.radius;
+        let (obstacle_judged, uav_judged) = if centres {
+            (obstacle_centre, separation)
+        } else {
+            (obstacle, uav_body)
+        };
         let d_limit = template.cfg.collision.d_limit;
         let collision = [
             (wall, CollisionKind::Wall),
-            (obstacle, CollisionKind::Obstacle),
-            (uav_body, CollisionKind::Uav),
+            (obstacle_judged, CollisionKind::Obstacle),
+            (uav_judged, CollisionKind::Uav),
         ]
         .into_iter()
         .filter(|(d, _)| *d < d_limit)
@@ -223,7 +236,8 @@ impl State {
             wall,
             obstacle,
             separation,
-            uav_body,
+            obstacle_judged,
+            uav_judged,
             collision,
         }
     }

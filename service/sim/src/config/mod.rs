@@ -118,6 +118,15 @@ pub enum LayoutConfig {
         /// Rotate the whole circle by a uniformly random angle at each reset.
         random_rotation: bool,
     },
+    /// Given starts and targets, the same at every reset: UAV `i` starts at `starts[i]` and
+    /// flies to `targets[i]` (world frame, metres; one of each per UAV). A UAV that respawns
+    /// starts again from its own start.
+    Fixed {
+        /// Start positions `[x, y, z]`.
+        starts: Vec<[f64; 3]>,
+        /// Target positions `[x, y, z]`.
+        targets: Vec<[f64; 3]>,
+    },
     /// Starts and targets uniform in the box (minus `margin`), with spacing constraints.
     Random {
         /// Distance in metres kept from every wall.
@@ -295,6 +304,10 @@ impl LidarPattern {
 pub struct CollisionConfig {
     /// Threshold distance in metres.
     pub d_limit: f64,
+    /// What the distance to an obstacle or another UAV is measured to, for collisions and for
+    /// the reward's proximity terms. Walls are planes: their distance is always to the plane.
+    #[serde(skip_serializing_if = "DistanceTo::is_surface")]
+    pub distance_to: DistanceTo,
     /// Whether a collision ends the UAV's episode (terminated). If false the UAV flies on and
     /// every collision step is counted.
     pub ends_episode: bool,
@@ -383,10 +396,31 @@ impl Default for LidarConfig {
     }
 }
 
+/// What a distance between a UAV and another body is measured to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DistanceTo {
+    /// The body's surface: an obstacle's solid (0 inside it), another UAV's sphere of
+    /// `uav.radius`.
+    #[default]
+    Surface,
+    /// The body's centre (its pose): §III of the paper read literally, "the Euclidean distance
+    /// [...] between the UAV pose and the obstacle pose".
+    Centre,
+}
+
+impl DistanceTo {
+    /// Whether this is the default (skipped when a config is serialized).
+    pub fn is_surface(&self) -> bool {
+        *self == Self::Surface
+    }
+}
+
 impl Default for CollisionConfig {
     fn default() -> Self {
         Self {
             d_limit: 0.3,
+            distance_to: DistanceTo::Surface,
             ends_episode: true,
         }
     }

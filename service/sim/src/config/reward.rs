@@ -86,11 +86,25 @@ impl RewardConfig {
         }
     }
 
+    /// The paper's terms read literally (see [`crate::reward`]): a constant −0.1 on every step
+    /// instead of −0.1 × ‖Δa‖, and nothing else changed. Centre-to-centre distances for the
+    /// proximity term are `collision.distance_to = centre` (the `paper-literal` scenario sets
+    /// both).
+    pub fn paper_literal() -> Self {
+        Self {
+            preset: "paper-literal".into(),
+            smoothness_weight: 0.0,
+            time_penalty: 0.1,
+            ..Self::paper()
+        }
+    }
+
     /// A preset by name.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "shaped" => Some(Self::shaped()),
+            "paper-literal" => Some(Self::paper_literal()),
             _ => None,
         }
     }

@@ -88,7 +88,72 @@ impl ScenarioConfig {
                 min_spacing,
                 min_travel,
             } => self.validate_random_layout(margin, min_spacing, min_travel),
+            LayoutConfig::Fixed {
+                ref starts,
+                ref targets,
+            } => self.validate_fixed_layout(starts, targets),
         }
+    }
+
+    /// Given starts and targets: one of each per UAV, inside the box clear of the walls, starts
+    /// and targets spaced as spawned UAVs are, each target outside its start's goal radius.
+    fn validate_fixed_layout(
+        &self,
+        starts: &[[f64; 3]],
+        targets: &[[f64; 3]],
+    ) -> Result<(), ConfigError> {
+        let wall = self.spawn_wall_margin();
+        let spacing = self.spawn_uav_spacing();
+        for (name, points) in [("layout.starts", starts), ("layout.targets", targets)] {
+            if points.len() != self.uav.count as usize {
+                return Err(ConfigError::new(
+                    name,
+                    format!(
+                        "needs one point per UAV: {} for uav.count {}",
+                        points.len(),
+                        self.uav.count
+                    ),
+                ));
+            }
+            for (i, p) in points.iter().enumerate() {
+                for (k, c) in p.iter().enumerate() {
+                    let path = format!("{name}[{i}][{k}]");
+                    Check::finite(&path, *c)?;
+                    let side = self.world.size[k];
+                    if *c < wall || *c > side - wall {
+                        return Err(ConfigError::new(
+                            path,
+                            format!(
+                                "{c} m is not inside the box clear of the walls:                                  must be in [{wall:.3}, {:.3}]",
+                                side - wall
+                            ),
+                        ));
+                    }
+                }
+                for (j, q) in points[..i].iter().enumerate() {
+                    let d = distance(p, q);
+                    if d < spacing {
+                        return Err(ConfigError::new(
+                            format!("{name}[{i}]"),
+                            format!("{d:.3} m from {name}[{j}]: must be >= {spacing:.3}"),
+                        ));
+                    }
+                }
+            }
+        }
+        for (i, (s, t)) in starts.iter().zip(targets).enumerate() {
+            let d = distance(s, t);
+            if d < self.goal_radius {
+                return Err(ConfigError::new(
+                    format!("layout.targets[{i}]"),
+                    format!(
+                        "{d:.3} m from its start, within goal_radius {}",
+                        self.goal_radius
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Starts on a circle: it fits the box, neighbours keep their spacing, targets lie outside
@@ -316,6 +381,15 @@ fn validate_shape(path: &str, shape: &ShapeSpec) -> Result<(), ConfigError> {
         }
     }
     Ok(())
+}
+
+/// Euclidean distance between two points.
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
 }
 
 #[cfg(test)]
