@@ -1,4 +1,5 @@
-"""Console scripts ``uav-env-train`` and ``uav-env-eval`` (argument parsing only)."""
+"""Console scripts ``uav-env-train``, ``uav-env-eval``, ``uav-env-export`` and ``uav-env-bench``
+(argument parsing only)."""
 
 from __future__ import annotations
 
@@ -314,6 +315,13 @@ def export_main(argv: Sequence[str] | None = None) -> int:
     from .export import export_cli
 
     return export_cli(argv)
+
+
+def bench_main(argv: Sequence[str] | None = None) -> int:
+    """``uav-env-bench``: the benchmark suite (see `uav_env_train.bench`)."""
+    from .bench import bench_cli
+
+    return bench_cli(argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from uav_env.spaces import layout_signature
 
-from .run import HelpFormatter
+from .run import HelpFormatter, model_file
 from .scenario import SCENARIO_FILE, Scenario, load_resolved
 
 METADATA_FORMAT = "1"
@@ -203,18 +203,7 @@ def check_metadata(metadata: dict[str, str], spec: Any, *, source: str) -> None:
 
 def run_files(model: Path) -> tuple[str, list[tuple[Path, str]]]:
     """(framework, [(model file, source)]) of a run directory or a model file."""
-    model = Path(model)
-    if model.is_dir():
-        for name in ("independent.json", "final_model.zip", "final_model.pt"):
-            if (model / name).exists():
-                model = model / name
-                break
-        else:
-            raise FileNotFoundError(
-                f"{model}: no final_model.zip, final_model.pt or independent.json"
-            )
-    if not model.exists():
-        raise FileNotFoundError(f"no model at {model}")
+    model = model_file(model)
     if model.suffix == ".json":
         manifest = json.loads(model.read_text())
         models = manifest["models"]

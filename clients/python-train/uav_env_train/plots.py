@@ -148,3 +148,42 @@ def sweep(rows: list[dict[str, Any]], path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def bench_figure(rows: list[tuple[str, str, dict[str, Any]]], path: Path) -> Path:
+    """Success against collisions per episode, one panel per preset, a point per policy with
+    its interval (one run) or its spread over runs (several): `uav_env_train.bench`'s rows."""
+    plt = _pyplot()
+    presets = list(dict.fromkeys(preset for preset, _, _ in rows))
+    policies = list(dict.fromkeys(label for _, label, _ in rows))
+    cols = min(3, len(presets))
+    fig, axes = plt.subplots(
+        -(-len(presets) // cols), cols, figsize=(4.2 * cols, 3.6 * -(-len(presets) // cols))
+    )
+    flat = [axes] if len(presets) == 1 else list(getattr(axes, "flat", axes))
+    for ax, preset in zip(flat, presets, strict=False):
+        for preset_, label, agg in rows:
+            if preset_ != preset or "error" in agg:
+                continue
+            s, c = agg["success"], agg["collisions"]
+            x, y = c["value"], 100 * s["value"]
+            xerr = [[max(0.0, x - c["low"])], [max(0.0, c["high"] - x)]]
+            yerr = [[max(0.0, y - 100 * s["low"])], [max(0.0, 100 * s["high"] - y)]]
+            k = policies.index(label)
+            # Markers shrink down the legend, so policies on the same point all show.
+            ax.errorbar(
+                x, y, xerr=xerr, yerr=yerr, fmt="osD^vP"[k % 6], capsize=3, label=label,
+                color=_colour(k), markersize=max(3, 10 - 1.5 * k), alpha=0.85,
+            )  # fmt: skip
+        ax.set_title(preset)
+        ax.set_xlabel("collisions per episode")
+        ax.set_ylabel("success %")
+        ax.grid(alpha=0.3)
+    for ax in flat[len(presets) :]:
+        ax.set_visible(False)
+    handles, labels = flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)))
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

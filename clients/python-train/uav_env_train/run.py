@@ -37,6 +37,24 @@ def latest_checkpoint(run_dir: Path, suffix: str) -> tuple[Path, int] | None:
     return max(((p, n) for p, n in found if n is not None), key=lambda f: f[1], default=None)
 
 
+#: What a finished run directory holds, by trainer: the first found is the run's model.
+MODEL_FILES = ("independent.json", "final_model.zip", "final_model.pt")
+
+
+def model_file(path: Path) -> Path:
+    """The model of a run directory (``independent.json``, ``final_model.zip`` or
+    ``final_model.pt``), or `path` itself when it is a file."""
+    path = Path(path)
+    if path.is_dir():
+        for name in MODEL_FILES:
+            if (path / name).exists():
+                return path / name
+        raise FileNotFoundError(f"{path}: no {', '.join(MODEL_FILES)}")
+    if not path.exists():
+        raise FileNotFoundError(f"no model at {path}")
+    return path
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """argparse's defaults formatter, without the defaults that say nothing: none where the help
     already names its default, and none of None or of a flag's False."""
