@@ -29,6 +29,14 @@ def test_policies_parse_and_name_their_rows():
         bench.parse_policy("ppo=")
 
 
+def test_scenarios_are_presets_then_labelled_specs():
+    got = bench.parse_scenarios("open, swarm-16", ['c16={"preset": "open", "uav": {"count": 16}}'])
+    assert [label for label, _ in got] == ["open", "swarm-16", "c16"]
+    assert got[2][1].preset == "open" and got[2][1].overrides == {"uav": {"count": 16}}
+    with pytest.raises(ValueError, match="LABEL=SPEC"):
+        bench.parse_scenarios("", ["open"])
+
+
 def test_several_runs_give_their_mean_and_spread_one_run_its_interval():
     agg = bench.aggregate([_cell(0.9, 0.2), _cell(0.96, 0.0), {"error": "layout"}])
     assert agg["runs"] == 2

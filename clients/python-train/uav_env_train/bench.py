@@ -1,5 +1,6 @@
 """``uav-env-bench``: the benchmark suite — presets × policies × training seeds, on the fixed
-evaluation episodes of `uav_env_train.episodes`, as one table and one figure.
+evaluation episodes of `uav_env_train.episodes`, as one table and one figure. More columns
+(``--scenario LABEL=SPEC``) test what training never saw, e.g. more UAVs than trained.
 
 A policy is a heuristic (``straight``, ``apf``, ``orca``) or a learned one given as
 ``NAME=RUN[,RUN...]``: several runs (one per training seed) form one row, whose figures are the
@@ -27,7 +28,7 @@ from typing import Any
 from .episodes import DEFAULT_EVAL_SEED, run_episodes
 from .eval_stats import Estimate, statistics
 from .run import HelpFormatter, model_file, save_atomically
-from .scenario import parse_scenario
+from .scenario import Scenario, parse_scenario
 
 PRESETS = ("paper-crossing", "dense-static", "dynamic", "swarm-16", "city-3d", "open")
 HEURISTICS = ("straight", "apf", "orca")
@@ -78,9 +79,22 @@ def _key(preset: str, policy: Policy, cell: str) -> str:
     return f"{preset}|{policy.label}|{cell}"
 
 
-def run_cell(preset: str, policy: Policy, cell: str, args: argparse.Namespace) -> dict[str, Any]:
-    """One (preset, policy, run): its statistics, or why it could not fly there."""
-    scenario = parse_scenario(preset)
+def parse_scenarios(presets: str, extra: Sequence[str]) -> list[tuple[str, Scenario]]:
+    """The suite's columns: each comma-separated preset, then each ``LABEL=SPEC`` (SPEC: what
+    ``--scenario`` takes, e.g. ``'{"preset": "paper-crossing", "uav": {"count": 16}}'``)."""
+    out = [(p.strip(), parse_scenario(p.strip())) for p in presets.split(",") if p.strip()]
+    for text in extra:
+        label, sep, spec = text.partition("=")
+        if not sep or not label or not spec:
+            raise ValueError(f"--scenario {text!r}: give LABEL=SPEC")
+        out.append((label, parse_scenario(spec)))
+    return out
+
+
+def run_cell(
+    scenario: Scenario, policy: Policy, cell: str, args: argparse.Namespace
+) -> dict[str, Any]:
+    """One (scenario, policy, run): its statistics, or why it could not fly there."""
     if policy.safety:
         scenario = scenario.with_overrides({"safety": {"mode": policy.safety}})
     try:
@@ -148,6 +162,15 @@ def bench_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--presets", default=",".join(PRESETS), help="comma-separated presets")
     p.add_argument(
+        "--scenario",
+        action="append",
+        default=[],
+        metavar="LABEL=SPEC",
+        help="another column: a preset, .json/.toml file or JSON text under LABEL (e.g. more "
+        'UAVs than trained: crossing-16=\'{"preset": "paper-crossing", "uav": '
+        '{"count": 16}}\'); repeatable',
+    )
+    p.add_argument(
         "--policy",
         action="append",
         default=None,
@@ -169,7 +192,7 @@ def bench_cli(argv: Sequence[str] | None = None) -> int:
     from tqdm import tqdm
 
     args = bench_parser().parse_args(argv)
-    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    scenarios = parse_scenarios(args.presets, args.scenario)
     policies = [parse_policy(t) for t in (args.policy or HEURISTICS)]
     if args.safety:
         policies += [Policy(p.name, p.runs, args.safety) for p in policies]
@@ -177,18 +200,18 @@ def bench_cli(argv: Sequence[str] | None = None) -> int:
     path = args.out / RESULTS
     done: dict[str, Any] = json.loads(path.read_text())["cells"] if path.exists() else {}
     setting = {"episodes": args.episodes, "seed": args.seed}
-    todo = [(pr, po, c) for pr in presets for po in policies for c in po.cells()]
+    todo = [(sc, po, c) for sc in scenarios for po in policies for c in po.cells()]
     bar = tqdm(todo, desc="uav-env-bench", unit="cell", file=sys.stderr)
-    for preset, policy, cell in bar:
-        key = _key(preset, policy, cell)
-        bar.set_postfix_str(f"{preset} {policy.label}")
+    for (label, scenario), policy, cell in bar:
+        key = _key(label, policy, cell)
+        bar.set_postfix_str(f"{label} {policy.label}")
         if done.get(key, {}).get("setting") == setting:
             continue
-        done[key] = {"setting": setting, **run_cell(preset, policy, cell, args)}
+        done[key] = {"setting": setting, **run_cell(scenario, policy, cell, args)}
         save_atomically(path, lambda p: Path(p).write_text(json.dumps({"cells": done}, indent=1)))
     rows = [
-        (pr, po.label, aggregate([done[_key(pr, po, c)] for c in po.cells()]))
-        for pr in presets
+        (label, po.label, aggregate([done[_key(label, po, c)] for c in po.cells()]))
+        for label, _ in scenarios
         for po in policies
     ]
     text = table(rows)
