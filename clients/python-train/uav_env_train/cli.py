@@ -55,6 +55,15 @@ def train_parser() -> argparse.ArgumentParser:
         help='JSON object merged onto the scenario, e.g. \'{"lidar": {"noise_std": 0.1}}\'',
     )
     p.add_argument(
+        "--mix",
+        action="append",
+        default=[],
+        metavar="SCENARIO",
+        help="sb3: also train on this scenario (as --scenario takes it; repeatable), one shared "
+        "policy over all at once with the arenas split evenly; the preset's patch and "
+        "--override apply to each",
+    )
+    p.add_argument(
         "--hparams", default=None, help="JSON object overriding hyperparameters of the preset"
     )
     p.add_argument(
@@ -179,9 +188,9 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
             cfg.resume, cfg.progress, cfg.verbose = True, not args.no_progress, args.verbose
             return cfg
     preset = get_preset(args.preset)
-    scenario = parse_scenario(args.scenario).with_overrides(
-        preset.scenario_overrides, parse_json_object(args.override, "--override")
-    )
+    patches = (preset.scenario_overrides, parse_json_object(args.override, "--override"))
+    scenario = parse_scenario(args.scenario).with_overrides(*patches)
+    mix = [parse_scenario(m).with_overrides(*patches) for m in args.mix]
     framework = args.framework or "sb3"
     name = scenario.preset or "custom"
     kind = f"{framework}-independent" if args.independent else framework
@@ -190,6 +199,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         preset=preset.name,
         framework=framework,
         scenario=scenario,
+        mix=mix,
         hparams=preset.resolved_hparams(parse_json_object(args.hparams, "--hparams")),
         timesteps=args.timesteps or preset.timesteps,
         arenas=args.arenas or preset.arenas,
@@ -228,6 +238,8 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
         )
     if cfg.independent and cfg.framework != "sb3":
         raise SystemExit("uav-env-train: --independent trains with sb3")
+    if cfg.mix and (cfg.framework != "sb3" or cfg.independent):
+        raise SystemExit("uav-env-train: --mix trains one shared SB3 policy (--framework sb3)")
     if cfg.distributed and not launched_by_torchrun():
         raise SystemExit(
             "uav-env-train: --distributed runs as one rank of a torchrun group; start it with "
@@ -281,11 +293,12 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     threads = _threads(cfg, ranks.local_world)
     if ranks.main:
         layout = f"{ranks.world} rank{'s' if ranks.world > 1 else ''}"
+        scenarios = " and ".join(s.describe() for s in [cfg.scenario, *cfg.mix])
         if ranks.distributed:
             layout += f" ({ranks.local_world} on this machine)"
         print(
             f"uav-env-train: {cfg.framework}{' MAPPO' if cfg.mappo else ''} preset {cfg.preset}, "
-            f"scenario {cfg.scenario.describe()}, {cfg.arenas} arenas, {cfg.timesteps} agent "
+            f"scenario {scenarios}, {cfg.arenas} arenas, {cfg.timesteps} agent "
             f"steps, {layout} x {threads} torch thread{'s' if threads > 1 else ''} "
             f"({usable_cpus()} CPUs) -> {cfg.out}",
             file=sys.stderr,

@@ -74,6 +74,9 @@ class RunConfig:
     preset: str
     framework: str = "sb3"
     scenario: Scenario = field(default_factory=Scenario)
+    mix: list[Scenario] = field(default_factory=list)
+    """More scenarios trained at once with `scenario` (``--mix``; SB3), the arenas split
+    evenly among them all."""
     hparams: dict[str, Any] = field(default_factory=dict)
     timesteps: int = 1_000_000
     arenas: int = 16
@@ -105,7 +108,8 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["out"] = str(self.out)
-        d["scenario"] = {"preset": self.scenario.preset, "overrides": self.scenario.overrides}
+        d["scenario"] = self.scenario.to_dict()
+        d["mix"] = [m.to_dict() for m in self.mix]
         for transient in ("distributed", "resume", "progress", "verbose"):
             d.pop(transient)
         return d
@@ -114,8 +118,8 @@ class RunConfig:
     def from_dict(cls, d: dict[str, Any]) -> RunConfig:
         d = dict(d)
         d["out"] = Path(d["out"])
-        s = d.get("scenario") or {}
-        d["scenario"] = Scenario(s.get("preset"), s.get("overrides") or {})
+        d["scenario"] = Scenario.from_dict(d.get("scenario") or {})
+        d["mix"] = [Scenario.from_dict(m) for m in d.get("mix") or []]
         known = cls.__dataclass_fields__
         return cls(**{k: v for k, v in d.items() if k in known})
 

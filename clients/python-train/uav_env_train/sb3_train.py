@@ -24,6 +24,7 @@ from uav_env.sb3 import UavVecEnv
 
 from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
 from .distributed import resolve_device
+from .mixture import ScenarioMix, split_arenas
 from .presets import activation_class
 from .run import (
     CHECKPOINTS,
@@ -51,16 +52,42 @@ class LinearSchedule:
         return self.initial * progress_remaining
 
 
-def make_env(cfg: RunConfig) -> UavVecEnv:
-    """The VecEnv of A·U slots (RESPAWN) for `cfg`, spread over every server given."""
-    return UavVecEnv(
-        cfg.address(),
-        num_arenas=cfg.arenas,
-        seed=cfg.seed,
-        stream=cfg.stream,
-        failover=cfg.failover,
-        **cfg.scenario.client_kwargs(),
-    )
+def make_envs(cfg: RunConfig) -> list[UavVecEnv]:
+    """One VecEnv of A·U slots (RESPAWN) per scenario of `cfg` (its scenario, then its
+    ``--mix``), the arenas split among them, each spread over every server given; scenario k
+    starts at seed ``seed + (arenas before it)``, so no two arenas share a layout stream."""
+    scenarios = [cfg.scenario, *cfg.mix]
+    envs: list[UavVecEnv] = []
+    first = 0
+    try:
+        for scenario, arenas in zip(
+            scenarios, split_arenas(cfg.arenas, len(scenarios)), strict=True
+        ):
+            envs.append(
+                UavVecEnv(
+                    cfg.address(),
+                    num_arenas=arenas,
+                    seed=cfg.seed + first,
+                    stream=cfg.stream,
+                    failover=cfg.failover,
+                    **scenario.client_kwargs(),
+                )
+            )
+            first += arenas
+    except BaseException:
+        for env in envs:
+            env.close()
+        raise
+    return envs
+
+
+def _training_env(cfg: RunConfig, raws: list[UavVecEnv]):
+    """The scenarios' VecEnvs, each with arena restarts when asked for, as one VecEnv."""
+    synced = [SyncedArenas(raw, cfg.seed) if cfg.hparams["sync_arenas"] else raw for raw in raws]
+    if len(synced) == 1:
+        return EpisodeInfo(synced[0])
+    names = [s.describe() for s in [cfg.scenario, *cfg.mix]]
+    return EpisodeInfo(ScenarioMix(synced, names))
 
 
 def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
@@ -95,12 +122,19 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     if cfg.resume and resume_from is None and not (out / FINAL_MODEL).exists():
         raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
     started = time.monotonic()
-    raw = make_env(cfg)
-    env = EpisodeInfo(SyncedArenas(raw, cfg.seed) if h["sync_arenas"] else raw)
+    raws = make_envs(cfg)
+    try:
+        env = _training_env(cfg, raws)
+    except BaseException:
+        for raw in raws:
+            raw.close()
+        raise
     normalize = h["normalize_obs"] or h["normalize_reward"]
     try:
         cfg.save()
-        save_resolved(raw.client.spec.scenario_json, out)
+        save_resolved(raws[0].client.spec.scenario_json, out)
+        for k, raw in enumerate(raws[1:], start=1):
+            save_resolved(raw.client.spec.scenario_json, out, name=f"scenario_mix{k}.json")
         if resume_from is None and cfg.resume:
             resume_from = (out / FINAL_MODEL, -1)  # finished run: continue from its final model
         if normalize:

@@ -36,6 +36,15 @@ class Scenario:
                 deep_merge(merged, patch)
         return Scenario(self.preset, merged)
 
+    def to_dict(self) -> dict[str, Any]:
+        """As saved in train_config.json."""
+        return {"preset": self.preset, "overrides": self.overrides}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Scenario:
+        """What `to_dict` saved."""
+        return cls(d.get("preset"), dict(d.get("overrides") or {}))
+
     def client_kwargs(self) -> dict[str, Any]:
         """`preset` and `config` arguments of `VectorClient` and the adapters."""
         return {"preset": self.preset or "", "config": copy.deepcopy(self.overrides) or None}
@@ -81,9 +90,9 @@ def parse_json_object(text: str | None, what: str) -> dict[str, Any]:
     return data
 
 
-def save_resolved(scenario_json: str, directory: Path) -> Path:
-    """Writes the server's resolved scenario as ``scenario.json`` (pretty-printed)."""
-    path = directory / SCENARIO_FILE
+def save_resolved(scenario_json: str, directory: Path, name: str = SCENARIO_FILE) -> Path:
+    """Writes the server's resolved scenario as ``scenario.json`` (or `name`), pretty-printed."""
+    path = directory / name
     path.write_text(json.dumps(json.loads(scenario_json), indent=2) + "\n")
     return path
 
