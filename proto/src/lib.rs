@@ -67,7 +67,8 @@ pub mod capabilities {
     /// `StepRequest.shared_memory` (protocol_minor 2).
     pub const SHARED_MEMORY: &str = "shared_memory";
     /// The scenario's `safety` section (detect-and-avoid: off, monitor, shield),
-    /// `StepResponse.safety_overrides` and the intervention metrics (protocol_minor 3).
+    /// `StepResponse.safety_overrides`, `AgentStepResponse.safety_overrides`,
+    /// `UavState.safety_override` and the intervention metrics (protocol_minor 3).
     pub const SAFETY_SHIELD: &str = "safety_shield";
     /// The scenario's `lidar.faults` section: frozen scans, blind sectors, stuck rays and
     /// blackouts (protocol_minor 3).

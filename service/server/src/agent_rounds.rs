@@ -175,9 +175,47 @@ pub fn step_view(outcome: &Outcome, uav: usize) -> Result<pb::AgentStepResponse>
             .collect(),
         step_index: r.step_index,
         hovered_uavs: hovered.clone(),
+        safety_overrides: uav_overrides(r, uav)?,
     })
+}
+
+/// The arenas, ascending, whose flat `arena * U + uav` index is among the step's
+/// `safety_overrides` (themselves ascending, so the arenas come out in order).
+fn uav_overrides(r: &pb::StepResponse, uav: usize) -> Result<Vec<u32>> {
+    let uavs = match r.active.as_ref().map(|t| t.shape.as_slice()) {
+        Some([_, u]) if *u > 0 => *u as usize,
+        _ => {
+            return Err(ServiceError::Internal(
+                "step response's active tensor is not [A, U]".into(),
+            ));
+        }
+    };
+    Ok(r.safety_overrides
+        .iter()
+        .filter(|&&flat| flat as usize % uavs == uav)
+        .map(|&flat| (flat as usize / uavs) as u32)
+        .collect())
 }
 
 fn outcome_mismatch() -> ServiceError {
     ServiceError::Internal("an agent round produced the other kind of outcome".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_uav_sees_the_arenas_where_it_was_overridden() {
+        // A = 3, U = 2: flat 1 = (arena 0, uav 1), 2 = (1, 0), 5 = (2, 1).
+        let r = pb::StepResponse {
+            active: Some(pb::Tensor::from_bool(vec![3, 2], &[true; 6]).expect("tensor")),
+            safety_overrides: vec![1, 2, 5],
+            ..Default::default()
+        };
+        assert_eq!(uav_overrides(&r, 0).expect("uav 0"), vec![1]);
+        assert_eq!(uav_overrides(&r, 1).expect("uav 1"), vec![0, 2]);
+        let no_active = pb::StepResponse::default();
+        assert!(uav_overrides(&no_active, 0).is_err());
+    }
 }

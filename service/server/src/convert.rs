@@ -231,6 +231,7 @@ pub fn arena_state(
             target: Some(vec3(arena.targets()[i])),
             active: arena.present()[i],
             radius_m: t.cfg.uav.radius,
+            safety_override: arena.safety_flags()[i],
         })
         .collect();
     let lidar = (0..n)

@@ -273,18 +273,20 @@ class GetArenaStateResponse(_message.Message):
     def __init__(self, arena: _Optional[int] = ..., world_size_m: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., uavs: _Optional[_Iterable[_Union[UavState, _Mapping]]] = ..., obstacles: _Optional[_Iterable[_Union[Obstacle, _Mapping]]] = ..., lidar: _Optional[_Iterable[_Union[LidarScan, _Mapping]]] = ..., trails: _Optional[_Iterable[_Union[Trail, _Mapping]]] = ..., episode_step: _Optional[int] = ..., step_index: _Optional[int] = ..., arena_done: _Optional[bool] = ...) -> None: ...
 
 class UavState(_message.Message):
-    __slots__ = ("position", "velocity", "target", "active", "radius_m")
+    __slots__ = ("position", "velocity", "target", "active", "radius_m", "safety_override")
     POSITION_FIELD_NUMBER: _ClassVar[int]
     VELOCITY_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
     ACTIVE_FIELD_NUMBER: _ClassVar[int]
     RADIUS_M_FIELD_NUMBER: _ClassVar[int]
+    SAFETY_OVERRIDE_FIELD_NUMBER: _ClassVar[int]
     position: _geometry_pb2.Vec3
     velocity: _geometry_pb2.Vec3
     target: _geometry_pb2.Vec3
     active: bool
     radius_m: float
-    def __init__(self, position: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., velocity: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., target: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., active: _Optional[bool] = ..., radius_m: _Optional[float] = ...) -> None: ...
+    safety_override: bool
+    def __init__(self, position: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., velocity: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., target: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., active: _Optional[bool] = ..., radius_m: _Optional[float] = ..., safety_override: _Optional[bool] = ...) -> None: ...
 
 class Obstacle(_message.Message):
     __slots__ = ("box", "cylinder", "sphere", "position", "velocity", "moving")
@@ -401,7 +403,7 @@ class AgentStepRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., attachment_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
 
 class AgentStepResponse(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "episode_start", "arena_done", "episode_ends", "step_index", "hovered_uavs")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "episode_start", "arena_done", "episode_ends", "step_index", "hovered_uavs", "safety_overrides")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -412,6 +414,7 @@ class AgentStepResponse(_message.Message):
     EPISODE_ENDS_FIELD_NUMBER: _ClassVar[int]
     STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
     HOVERED_UAVS_FIELD_NUMBER: _ClassVar[int]
+    SAFETY_OVERRIDES_FIELD_NUMBER: _ClassVar[int]
     observations: _tensor_pb2.Tensor
     rewards: _tensor_pb2.Tensor
     terminated: _tensor_pb2.Tensor
@@ -422,7 +425,8 @@ class AgentStepResponse(_message.Message):
     episode_ends: _containers.RepeatedCompositeFieldContainer[EpisodeEnd]
     step_index: int
     hovered_uavs: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., hovered_uavs: _Optional[_Iterable[int]] = ...) -> None: ...
+    safety_overrides: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., hovered_uavs: _Optional[_Iterable[int]] = ..., safety_overrides: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class DetachAgentRequest(_message.Message):
     __slots__ = ("session_id", "attachment_id")
