@@ -41,7 +41,7 @@ def test_uav_env_episode_and_errors(address):
         env.reset(seed=3)
         for _ in range(3):
             *_, terminated, truncated, info = env.step(np.zeros(2, np.float32))
-            assert not (terminated or truncated) and info == {}
+            assert not (terminated or truncated) and info == {"safety_override": False}
         *_, terminated, truncated, info = env.step(np.zeros(2, np.float32))
         assert truncated and not terminated and info["metrics"]["length"] == 4
         with pytest.raises(errors.FailedPrecondition):

@@ -7,7 +7,7 @@ import numpy as np
 import uav_env
 from uav_env._proto import geometry_pb2, uav_env_pb2
 from uav_env.gym import UavEnv
-from uav_env.render import UAV_COLOURS, render, render_arena, tile
+from uav_env.render import SAFETY_RING, SAFETY_RING_GAP_M, UAV_COLOURS, render, render_arena, tile
 
 
 def vec(x, y, z=0.0):
@@ -88,3 +88,60 @@ def test_tile():
     grid = tile(frames, columns=2)
     assert grid.shape == (8, 12, 3)
     assert grid[5, 1, 0] == 2 and grid[5, 7, 0] == 255
+
+
+def ring_check(state, uav: int, width: int, margin: int) -> None:
+    """The frame of `state` with UAV `uav` flagged differs from the one without exactly on a
+    ring SAFETY_RING_GAP_M outside the UAV's disc, drawn in SAFETY_RING."""
+    flagged = uav_env_pb2.GetArenaStateResponse()
+    flagged.CopyFrom(state)
+    plain = uav_env_pb2.GetArenaStateResponse()
+    plain.CopyFrom(state)
+    for k, u in enumerate(flagged.uavs):
+        u.safety_override = k == uav
+    for u in plain.uavs:
+        u.safety_override = False
+    with_ring = render_arena(flagged, width=width, margin=margin)
+    without = render_arena(plain, width=width, margin=margin)
+    p = state.uavs[uav].position
+    on_ring = state.uavs[uav].radius_m + SAFETY_RING_GAP_M
+    for dx, dy in [(on_ring, 0), (-on_ring, 0), (0, on_ring), (0, -on_ring)]:
+        x, y = p.x + dx, p.y + dy
+        assert tuple(pixel(with_ring, x, y, width, margin, state.world_size_m.x)) == SAFETY_RING
+        assert tuple(pixel(without, x, y, width, margin, state.world_size_m.x)) != SAFETY_RING
+    # Every changed pixel lies on the ring (within its width and a pixel of anti-aliasing).
+    scale = (width - 2 * margin) / state.world_size_m.x
+    rows, cols = np.nonzero((with_ring != without).any(axis=2))
+    assert rows.size > 0
+    cx, cy = margin + p.x * scale, with_ring.shape[0] - margin - p.y * scale
+    dist_m = np.hypot(cols - cx, rows - cy) / scale
+    half = max(2, round(0.12 * scale)) / scale
+    assert np.all(np.abs(dist_m - on_ring) <= half + 1.5 / scale), dist_m.max()
+    # The UAV itself keeps its colour.
+    centre = pixel(with_ring, p.x, p.y, width, margin, state.world_size_m.x)
+    assert tuple(centre) == UAV_COLOURS[uav]
+
+
+def test_a_flagged_uav_gets_a_ring_on_a_synthetic_state():
+    ring_check(synthetic_state(), 0, 420, 10)
+
+
+def test_a_uav_the_shield_overrides_is_ringed_in_the_live_frame(address):
+    head_on = {
+        "uav": {"count": 2},
+        "layout": {"type": "circle", "radius": 8, "jitter": 0, "random_rotation": False},
+        "safety": {"mode": "shield"},
+    }
+    with uav_env.VectorClient(address, preset="open", config=head_on, seed=7) as env:
+        toward = env.layout["target_direction"]
+        obs, _ = env.reset()
+        ringed = 0
+        for _ in range(120):
+            r = env.step(np.ascontiguousarray(obs[..., toward][..., :2]))
+            obs = r.obs
+            state = env.arena_state(0)
+            assert [u.safety_override for u in state.uavs] == r.safety_override[0].tolist()
+            for uav in np.flatnonzero(r.safety_override[0]):
+                ring_check(state, int(uav), 512, 8)
+                ringed += 1
+        assert ringed > 0

@@ -32,7 +32,7 @@ def test_same_step_autoreset_with_terminal_observation(address):
         hover = np.zeros((8, 2), np.float32)
         for _ in range(3):
             previous, _, dones, infos = env.step(hover)
-            assert not dones.any() and infos == [{}] * 8
+            assert not dones.any() and infos == [{"safety_override": False}] * 8
         obs, rewards, dones, infos = env.step(hover)
         assert dones.all() and rewards.dtype == np.float32
         for i, info in enumerate(infos):

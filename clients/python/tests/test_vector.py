@@ -11,7 +11,16 @@ from uav_env import errors
 
 from .conftest import SHORT_EPISODES, random_actions
 
-FIELDS = ("obs", "reward", "terminated", "truncated", "active", "episode_start", "arena_done")
+FIELDS = (
+    "obs",
+    "reward",
+    "terminated",
+    "truncated",
+    "active",
+    "episode_start",
+    "arena_done",
+    "safety_override",
+)
 
 
 def assert_same_result(a: uav_env.StepResult, b: uav_env.StepResult) -> None:

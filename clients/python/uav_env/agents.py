@@ -31,7 +31,7 @@ from gymnasium import spaces
 from . import tensors
 from ._proto import spec_pb2, tensor_pb2, uav_env_pb2
 from .connection import Connection
-from .results import EpisodeEnd, episode_end
+from .results import EpisodeEnd, episode_end, override_flags
 from .spaces import action_space, observation_space
 
 ON_MISSING = {
@@ -87,6 +87,9 @@ class AgentStepResult:
     """bool [A]."""
     arena_done: np.ndarray
     """bool [A]."""
+    safety_override: np.ndarray
+    """bool [A]: the safety layer flagged this UAV's command on this step, per arena
+    (AgentStepResponse.safety_overrides; see `uav_env.results.StepResult.safety_override`)."""
     episode_ends: list[EpisodeEnd] = field(default_factory=list)
     """This UAV's episodes that ended on this step, by arena."""
     hovered: tuple[int, ...] = ()
@@ -154,6 +157,7 @@ class AgentView:
             active=tensors.decode_bool(r.active),
             episode_start=tensors.decode_bool(r.episode_start),
             arena_done=tensors.decode_bool(r.arena_done),
+            safety_override=override_flags(r.safety_overrides, (self.num_arenas,)),
             episode_ends=[episode_end(e) for e in r.episode_ends],
             hovered=tuple(r.hovered_uavs),
             step_index=int(r.step_index),

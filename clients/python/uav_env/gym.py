@@ -37,7 +37,8 @@ class UavEnv(gymnasium.Env):
     The scenario is `preset` with `config` overrides; unless the overrides set `uav.count`, it
     is set to 1. Episodes end with terminated (target reached or fatal collision) or truncated
     (step limit); `step` after the end needs `reset`. `info["metrics"]` holds the episode's
-    EpisodeMetrics on the step that ends it.
+    EpisodeMetrics on the step that ends it; every step's `info["safety_override"]` says whether
+    the scenario's safety layer flagged the UAV's command (`StepResult.safety_override`).
 
     options: every `VectorClient` option at once (`uav_env.options.ClientOptions`: shared
         memory, doorbell, credentials, ...); a keyword argument given a value other than its
@@ -114,7 +115,8 @@ class UavEnv(gymnasium.Env):
                 message=f"action.shape: expected {self.action_space.shape}, got {action.shape}"
             )
         result = self.client.step(action.reshape(1, 1, -1))
-        info = end_infos(result.episode_ends, lambda e: 0, "metrics").get(0, {})
+        info = {"safety_override": bool(result.safety_override[0, 0])}
+        info.update(end_infos(result.episode_ends, lambda e: 0, "metrics").get(0, {}))
         return (
             np.array(result.obs[0, 0]),
             float(result.reward[0, 0]),
@@ -145,7 +147,8 @@ class UavVectorEnv(VectorEnv):
       and reports reward 0 and no flags until its arena is reset with
       ``reset(options={"reset_mask": mask})``; an arena is reset if any of its slots is
       selected, and must be once ``infos["arena_done"]`` is set for it.
-    Every step's ``infos["active"]`` says which slots acted; ``infos["metrics"]`` holds
+    Every step's ``infos["active"]`` says which slots acted and ``infos["safety_override"]``
+    which ones the scenario's safety layer flagged; ``infos["metrics"]`` holds
     EpisodeMetrics fields for slots whose episode ended.
 
     Seeds: ``reset(seed=s)`` seeds arena a with s + a; a list gives one seed per arena.
@@ -254,6 +257,8 @@ class UavVectorEnv(VectorEnv):
         infos: dict[str, Any] = {
             "active": r.active.reshape(n).copy(),
             "_active": np.ones(n, dtype=bool),
+            "safety_override": r.safety_override.reshape(n).copy(),
+            "_safety_override": np.ones(n, dtype=bool),
         }
         if self.autoreset_mode == AutoresetMode.DISABLED:
             infos["arena_done"] = np.repeat(r.arena_done, self.uavs_per_arena)

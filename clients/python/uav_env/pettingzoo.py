@@ -3,7 +3,8 @@
 The arena runs in WAIT mode without autoreset: an agent whose episode ends (target reached,
 fatal collision, or the step limit) leaves the world and `agents`; the episode is over when
 `agents` is empty, and `reset` starts the next one. Infos of an agent on its last step hold its
-EpisodeMetrics under ``"metrics"``.
+EpisodeMetrics under ``"metrics"``; every step's ``"safety_override"`` says whether the
+scenario's safety layer flagged the agent's command (`uav_env.results.StepResult`).
 """
 
 from __future__ import annotations
@@ -121,7 +122,7 @@ class UavParallelEnv(ParallelEnv):
             rewards[agent] = float(r.reward[0, i])
             terminations[agent] = bool(r.terminated[0, i])
             truncations[agent] = bool(r.truncated[0, i])
-            infos[agent] = {}
+            infos[agent] = {"safety_override": bool(r.safety_override[0, i])}
         for uav, info in end_infos(r.episode_ends, lambda e: e.uav, "metrics").items():
             agent = self.possible_agents[uav]
             if agent in infos:

@@ -3,8 +3,10 @@
 North (+y) is up, east (+x) right; heights are ignored. Drawn back to front: the world box, the
 UAVs' trails, the obstacles (boxes as rectangles, cylinders and spheres as circles; moving ones
 darker), the LiDAR rays (which end on the surfaces they hit, marked red), each UAV's target (a
-cross in the UAV's colour) and the UAVs (filled discs of their collision radius; hollow once
-out of the world).
+cross in the UAV's colour), the UAVs (filled discs of their collision radius; hollow once
+out of the world) and, around each UAV whose command the scenario's safety layer flagged on the
+arena's latest step (`UavState.safety_override`), an amber ring (`SAFETY_RING`) centred
+`SAFETY_RING_GAP_M` outside its disc.
 """
 
 from __future__ import annotations
@@ -48,6 +50,10 @@ _STATIC_OBSTACLE = (120, 120, 120)
 _MOVING_OBSTACLE = (70, 70, 95)
 _RAY = (205, 215, 230)
 _RAY_HIT = (230, 60, 60)
+#: Colour of the ring around a UAV the safety layer overrode (no UAV colour is this).
+SAFETY_RING = (255, 176, 0)
+#: Distance in metres from a UAV's disc to the centre line of its safety ring.
+SAFETY_RING_GAP_M = 0.35
 
 
 def _lighten(colour: tuple[int, int, int], amount: float) -> tuple[int, int, int]:
@@ -125,6 +131,12 @@ def render_arena(
             circle(uav.position.x, uav.position.y, uav.radius_m, fill=colour, outline=_BORDER)
         else:
             circle(uav.position.x, uav.position.y, uav.radius_m, outline=colour, width=2)
+    ring_width = max(2, round(0.12 * scale))
+    for uav in state.uavs:
+        if uav.safety_override:
+            # PIL draws an outline inward from the box, so the box reaches half a width out.
+            reach = uav.radius_m + SAFETY_RING_GAP_M + 0.5 * ring_width / scale
+            circle(uav.position.x, uav.position.y, reach, outline=SAFETY_RING, width=ring_width)
 
     return np.asarray(image, dtype=np.uint8)
 

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import grpc
 import numpy as np
 
 from . import tensors
 from ._proto import uav_env_pb2
+from .errors import UavEnvError
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,10 @@ class StepResult:
     """bool [A, U]: obs[a, u] is the first observation of an episode started by this step."""
     arena_done: np.ndarray
     """bool [A]: the arena's episode ended on this step (WAIT mode only)."""
+    safety_override: np.ndarray
+    """bool [A, U]: the scenario's safety layer flagged the UAV's command on this step
+    (StepResponse.safety_overrides): under safety.mode "shield" the UAV flew the nearest safe
+    velocity instead of its action, under "monitor" it would have. All False when it is off."""
     episode_ends: list[EpisodeEnd] = field(default_factory=list)
     """One entry per UAV episode that ended on this step, ordered by (arena, uav)."""
 
@@ -100,6 +107,24 @@ def decode_outputs(r: uav_env_pb2.StepResponse) -> dict[str, np.ndarray]:
     out["observations"] = tensors.decode(r.observations)
     out["rewards"] = tensors.decode(r.rewards)
     return out
+
+
+def override_flags(indices: Sequence[int], shape: tuple[int, ...]) -> np.ndarray:
+    """Read-only bool flags of `shape` set at the flat `indices` of a response's
+    safety_overrides (StepResponse: arena * U + uav into [A, U]; AgentStepResponse: arenas
+    into [A]); an index outside `shape` is the server's bug (INTERNAL)."""
+    flags = np.zeros(int(np.prod(shape)), dtype=bool)
+    flat = np.asarray(indices, dtype=np.int64)
+    if flat.size and (flat.min() < 0 or flat.max() >= flags.size):
+        raise UavEnvError(
+            grpc.StatusCode.INTERNAL,
+            f"safety_overrides lists {flat.max()}, beyond the {flags.size} entries"
+            f" of {list(shape)}",
+        )
+    flags[flat] = True
+    flags = flags.reshape(shape)
+    flags.flags.writeable = False
+    return flags
 
 
 def concat(arrays: list[np.ndarray]) -> np.ndarray:

@@ -5,6 +5,8 @@ when a slot's episode ends, `step_wait` already returns the next episode's first
 ``done`` is True, and the ended episode's last observation is in
 ``infos[i]["terminal_observation"]``, with ``infos[i]["TimeLimit.truncated"]`` telling a
 step-limit cut-off from a true terminal state (``infos[i]["metrics"]`` holds EpisodeMetrics).
+Every step's ``infos[i]["safety_override"]`` says whether the scenario's safety layer flagged
+the slot's command (`uav_env.results.StepResult.safety_override`).
 
 SB3 calls `get_attr`, `set_attr` and `env_method` on individual sub-environments. Here the slots
 share one remote batch, so each slot is represented by a small `UavSlot` object carrying its
@@ -145,10 +147,12 @@ class UavVecEnv(VecEnv):
         """SB3's (obs, rewards, dones, infos) of the batch's step."""
         n = self.num_envs
         dones = (r.terminated | r.truncated).reshape(n)
-        infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        infos: list[dict[str, Any]] = [
+            {"safety_override": flagged} for flagged in r.safety_override.reshape(n).tolist()
+        ]
         u = self.uavs_per_arena
         for slot, info in end_infos(r.episode_ends, lambda e: e.arena * u + e.uav, "sb3").items():
-            infos[slot] = info
+            infos[slot].update(info)
         return np.array(r.obs.reshape(n, -1)), r.reward.reshape(n).copy(), dones, infos
 
     def close(self) -> None:
@@ -215,9 +219,11 @@ class AgentVecEnv(VecEnv):
             raise RuntimeError("step_wait() without step_async()")
         r = self.view.step(self._actions)
         self._actions = None
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        infos: list[dict[str, Any]] = [
+            {"safety_override": flagged} for flagged in r.safety_override.tolist()
+        ]
         for slot, info in end_infos(r.episode_ends, lambda e: e.arena, "sb3").items():
-            infos[slot] = info
+            infos[slot].update(info)
         return np.array(r.obs), r.reward.copy(), r.terminated | r.truncated, infos
 
     def close(self) -> None:

@@ -17,7 +17,7 @@ import numpy as np
 from ._proto import spec_pb2, uav_env_pb2
 from .connection import Connection
 from .errors import InvalidArgument, UavEnvError
-from .results import EpisodeEnd, StepResult, concat, episode_end
+from .results import EpisodeEnd, StepResult, concat, episode_end, override_flags
 from .transport import Transport
 
 U64 = 1 << 64
@@ -91,7 +91,7 @@ def merge_specs(shards: list[Shard], num_arenas: int, seed: int) -> spec_pb2.Env
 def combine(shards: list[Shard], responses: list[uav_env_pb2.StepResponse]) -> StepResult:
     """The batch's StepResult from each shard's StepResponse (in shard order); records each
     shard's new observations and active flags."""
-    obs, reward, terminated, truncated, active, start, arena_done = ([] for _ in range(7))
+    obs, reward, terminated, truncated, active, start, arena_done, flagged = ([] for _ in range(8))
     ends: list[EpisodeEnd] = []
     for shard, r in zip(shards, responses, strict=True):
         out = shard.transport.outputs(r)
@@ -104,6 +104,7 @@ def combine(shards: list[Shard], responses: list[uav_env_pb2.StepResponse]) -> S
         truncated.append(out["truncated"])
         start.append(out["episode_start"])
         arena_done.append(out["arena_done"])
+        flagged.append(override_flags(r.safety_overrides, shard.active.shape))
         ends.extend(episode_end(e, shard.offset) for e in r.episode_ends)
     return StepResult(
         obs=concat(obs),
@@ -113,6 +114,7 @@ def combine(shards: list[Shard], responses: list[uav_env_pb2.StepResponse]) -> S
         active=concat(active),
         episode_start=concat(start),
         arena_done=concat(arena_done),
+        safety_override=concat(flagged),
         episode_ends=ends,
     )
 

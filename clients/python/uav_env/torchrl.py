@@ -2,7 +2,9 @@
 
 Every per-agent entry lives under the group, shaped [A, U, ...]:
 ``("uav", "observation")`` [A, U, O], ``("uav", "action")`` [A, U, D], ``("uav", "reward")``,
-``("uav", "done")``, ``("uav", "terminated")`` and ``("uav", "truncated")`` [A, U, 1].
+``("uav", "done")``, ``("uav", "terminated")`` and ``("uav", "truncated")`` [A, U, 1], and
+``("uav", "safety_override")`` [A, U, 1] bool: the scenario's safety layer flagged the agent's
+command on this step (`uav_env.results.StepResult.safety_override`; False after a reset).
 
 The arenas run in RESPAWN mode with SAME_STEP autoreset, which maps onto TorchRL's per-agent
 partial resets without extra round trips: a step on which an agent's episode ends returns that
@@ -109,7 +111,9 @@ class UavTorchRLEnv(EnvBase):
             )
 
         flag = Categorical(n=2, shape=(*agent_shape, 1), dtype=torch.bool, device=self.device)
-        self.observation_spec = group(observation=box(self.client.observation_space))
+        self.observation_spec = group(
+            observation=box(self.client.observation_space), safety_override=flag.clone()
+        )
         self.action_spec = group(action=box(self.client.action_space))
         self.reward_spec = group(reward=Unbounded(shape=(*agent_shape, 1), device=self.device))
         self.done_spec = group(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone())
@@ -153,7 +157,11 @@ class UavTorchRLEnv(EnvBase):
         shape = (self.num_arenas, self.uavs_per_arena, 1)
         no = np.zeros(shape, dtype=bool)
         return self._agent_td(
-            observation=self._server_obs.copy(), done=no, terminated=no.copy(), truncated=no.copy()
+            observation=self._server_obs.copy(),
+            safety_override=no.copy(),
+            done=no,
+            terminated=no.copy(),
+            truncated=no.copy(),
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -176,6 +184,7 @@ class UavTorchRLEnv(EnvBase):
         self._respawned |= done
         return self._agent_td(
             observation=obs,
+            safety_override=r.safety_override[..., None].copy(),
             reward=r.reward[..., None].copy(),
             done=done[..., None].copy(),
             terminated=r.terminated[..., None].copy(),
