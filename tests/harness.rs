@@ -178,6 +178,7 @@ pub fn step_bytes(r: &pb::StepResponse) -> Vec<u8> {
             b.extend_from_slice(&f.data);
         }
     }
+    b.extend(r.safety_overrides.iter().flat_map(|i| i.to_le_bytes()));
     b
 }
 
@@ -225,6 +226,7 @@ pub fn output_bytes(out: &uav_env_client::StepOutput) -> Vec<u8> {
         &out.active,
         &out.episode_start,
         &out.arena_done,
+        &out.safety_overrides,
     ] {
         b.extend(flags.iter().map(|&f| u8::from(f)));
     }

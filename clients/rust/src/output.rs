@@ -128,6 +128,11 @@ pub struct StepOutput {
     pub episode_ends: Vec<EpisodeEnd>,
     /// Session step counter including this step (the first Step returns 1).
     pub step_index: u64,
+    /// `[A, U]`: the scenario's safety layer flagged the UAV's command on
+    /// this step (`StepResponse.safety_overrides`): under `safety.mode`
+    /// `"shield"` it flew the nearest safe velocity instead of its action,
+    /// under `"monitor"` it would have. All false when the layer is off.
+    pub safety_overrides: Vec<bool>,
 }
 
 impl StepOutput {
@@ -167,6 +172,21 @@ fn bools(field: &'static str, tensor: Option<&Tensor>, shape: &[u64]) -> Result<
         .map_err(|source| ClientError::Tensor { field, source })
 }
 
+/// `StepResponse.safety_overrides` (flat `arena * U + uav` indices) as `[A, U]` flags.
+pub(crate) fn override_flags(shape: BatchShape, flat: &[u32]) -> Result<Vec<bool>> {
+    let mut flags = vec![false; shape.num_agents()];
+    for &i in flat {
+        let slot = flags.get_mut(i as usize).ok_or_else(|| {
+            ClientError::Protocol(format!(
+                "safety_overrides lists UAV {i}, beyond A x U = {}",
+                shape.num_agents()
+            ))
+        })?;
+        *slot = true;
+    }
+    Ok(flags)
+}
+
 pub(crate) fn decode_reset(shape: BatchShape, r: &ResetResponse) -> Result<ResetOutput> {
     Ok(ResetOutput {
         shape,
@@ -191,6 +211,7 @@ pub(crate) fn decode_step(shape: BatchShape, r: StepResponse) -> Result<StepOutp
             r.arena_done.as_ref(),
             &[shape.num_arenas as u64],
         )?,
+        safety_overrides: override_flags(shape, &r.safety_overrides)?,
         episode_ends: r.episode_ends,
         step_index: r.step_index,
     })
@@ -262,12 +283,22 @@ mod tests {
             episode_ends: Vec::new(),
             step_index: 7,
             shared_memory: false,
-            safety_overrides: Vec::new(),
+            safety_overrides: vec![1, 3],
         };
         let out = decode_step(s, response.clone())?;
         assert_eq!(out.obs(1, 2), &[20.0, 21.0, 22.0, 23.0]);
         assert_eq!(out.arena_done, vec![false, true]);
         assert_eq!(out.step_index, 7);
+        // Flat 1 = (arena 0, uav 1), 3 = (arena 1, uav 0).
+        let flagged = [false, true, false, true, false, false];
+        assert_eq!(out.safety_overrides, flagged);
+
+        response.safety_overrides = vec![6];
+        assert!(matches!(
+            decode_step(s, response.clone()),
+            Err(ClientError::Protocol(m)) if m.contains("safety_overrides")
+        ));
+        response.safety_overrides.clear();
 
         response.rewards = Some(Tensor::from_f32(vec![6], &[1.0; 6])?);
         let err = decode_step(s, response.clone()).err();

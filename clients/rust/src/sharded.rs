@@ -234,6 +234,7 @@ impl ShardedSession {
             active: Vec::with_capacity(agents),
             episode_start: Vec::with_capacity(agents),
             arena_done: Vec::with_capacity(self.shape.num_arenas),
+            safety_overrides: Vec::with_capacity(agents),
             episode_ends: Vec::new(),
             step_index: outputs.first().map_or(0, |o| o.step_index),
         };
@@ -245,6 +246,7 @@ impl ShardedSession {
             out.active.extend_from_slice(&o.active);
             out.episode_start.extend_from_slice(&o.episode_start);
             out.arena_done.extend_from_slice(&o.arena_done);
+            out.safety_overrides.extend_from_slice(&o.safety_overrides);
             out.episode_ends
                 .extend(o.episode_ends.into_iter().map(|mut end| {
                     end.arena += shard.offset as u32;

@@ -18,7 +18,7 @@ use uav_env_proto::v1::{
 };
 
 use crate::error::{ClientError, Result};
-use crate::output::{BatchShape, StepOutput};
+use crate::output::{BatchShape, StepOutput, override_flags};
 
 /// One region of the file, checked against the session's shape.
 #[derive(Debug, Clone, Copy)]
@@ -200,6 +200,7 @@ impl SharedMemory {
             active: self.bools("active", r.active)?,
             episode_start: self.bools("episode_start", r.episode_start)?,
             arena_done: self.bools("arena_done", r.arena_done)?,
+            safety_overrides: override_flags(self.shape, &response.safety_overrides)?,
             episode_ends: response.episode_ends,
             step_index: response.step_index,
         })
