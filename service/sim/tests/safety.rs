@@ -424,3 +424,73 @@ fn the_intervention_penalty_is_charged_on_flagged_steps() {
     }
     assert!(charged > 0);
 }
+
+/// The override of an episode's last step is reported for that step, also when the UAV (or
+/// its whole arena) starts a new episode at the end of it; a fresh episode's first
+/// observation shows no intervention, and an explicit reset reports none.
+#[test]
+fn the_last_steps_override_is_reported_when_a_new_episode_starts_on_it() {
+    // Two UAVs 4 m apart flying head on, truncated after 6 steps: the shield acts throughout.
+    let mut cfg = with_safety(head_on(0.0, 2.0), SafetyMode::Shield);
+    cfg.layout = LayoutConfig::Circle {
+        radius: 2.0,
+        jitter: 0.0,
+        random_rotation: false,
+    };
+    cfg.max_steps = 6;
+    cfg.safety.observe = uav_sim::config::SafetyObservation::Active;
+    let flags_per_step = |done_mode, autoreset| {
+        let mut b = ArenaBatch::new(
+            cfg.clone(),
+            BatchOptions {
+                num_arenas: 1,
+                seed: 3,
+                done_mode,
+                autoreset,
+            },
+        )
+        .expect("batch");
+        let mut out = StepBuffers::new(&b);
+        b.reset(None, &[], &mut out.obs, &mut out.active)
+            .expect("reset");
+        let active = b
+            .template()
+            .layout
+            .segment("daa_active")
+            .expect("seg")
+            .offset;
+        let mut flags = Vec::new();
+        for _ in 0..6 {
+            let a = toward_targets(&b, &out);
+            b.step(&a, out.outputs()).expect("step");
+            flags.push(b.arenas()[0].safety_flags().to_vec());
+            if out.episode_start.iter().any(|s| *s) {
+                let o = b.template().obs_dim();
+                for (u, start) in out.episode_start.iter().enumerate() {
+                    if *start {
+                        assert_eq!(out.obs[u * o + active], 0.0, "a fresh episode shows none");
+                    }
+                }
+            }
+        }
+        (b, out, flags)
+    };
+    let (_, _, reference) = flags_per_step(DoneMode::Wait, AutoresetMode::Disabled);
+    assert!(
+        reference[5].iter().any(|f| *f),
+        "the shield acts on the last step: {reference:?}"
+    );
+    for (done_mode, autoreset) in [
+        (DoneMode::Respawn, AutoresetMode::SameStep),
+        (DoneMode::Wait, AutoresetMode::SameStep),
+    ] {
+        let (mut b, mut out, flags) = flags_per_step(done_mode, autoreset);
+        assert_eq!(flags, reference, "{done_mode:?} {autoreset:?}");
+        b.reset(None, &[], &mut out.obs, &mut out.active)
+            .expect("reset");
+        assert!(
+            b.arenas()[0].safety_flags().iter().all(|f| !f),
+            "after Reset"
+        );
+    }
+}

@@ -186,6 +186,7 @@ impl Arena {
         // so they are still reported for the step that ended them.
         self.state.episode_ends.fill(None);
         self.state.finished_arena_metrics = None;
+        self.state.safety.clear_reports();
         self.state.reset_episode(&self.template);
         obs.copy_from_slice(&self.state.observations);
     }

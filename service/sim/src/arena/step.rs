@@ -35,13 +35,13 @@ impl State {
         mut out: ArenaOutput<'_>,
     ) -> bool {
         self.clear_step_records(&mut out);
+        self.safety.begin_step();
         if self.arena_reset_pending {
             self.step_as_reset(template, &mut out);
             return false;
         }
         self.restart_pending_uavs(template, &mut out);
         self.episode_step += 1;
-        self.safety.begin_step();
         self.advance_obstacles(template);
         self.decode_actions(template, actions, out.active);
         // Commands are final from here on (the safety layer has filtered them in

@@ -96,6 +96,11 @@ pub struct SafetyState {
     flagged: Vec<bool>,
     /// Per UAV: `flagged` of the step before (interventions count the starts of runs).
     was_flagged: Vec<bool>,
+    /// Per UAV: flagged on the arena's last step, as reported to clients. Unlike `flagged`
+    /// (the UAV's own state, cleared when it starts an episode, so its first observation
+    /// shows no intervention), a respawn or an arena autoreset on the same step keeps it: the
+    /// override of an episode's last step is reported for that step.
+    reported: Vec<bool>,
     /// Per UAV: the safe velocity minus the command, m/s, on the last step.
     correction: Vec<Vec3>,
 }
@@ -135,6 +140,7 @@ impl SafetyState {
             }),
             flagged: vec![false; u],
             was_flagged: vec![false; u],
+            reported: vec![false; u],
             correction: vec![Vec3::ZERO; u],
         }
     }
@@ -153,7 +159,7 @@ impl SafetyState {
                 + (table * std::mem::size_of::<Candidate>()) as u64
                 + 2 * overhead
         };
-        threats + 2 * (u + overhead) + u * std::mem::size_of::<Vec3>() as u64 + overhead
+        threats + 3 * (u + overhead) + u * std::mem::size_of::<Vec3>() as u64 + overhead
     }
 
     /// Starts a step: every flag moves to the previous step's (a UAV that does not act on
@@ -161,6 +167,12 @@ impl SafetyState {
     pub(crate) fn begin_step(&mut self) {
         self.was_flagged.copy_from_slice(&self.flagged);
         self.flagged.fill(false);
+        self.reported.fill(false);
+    }
+
+    /// An explicit reset: nothing of the last step is reported any more.
+    pub(crate) fn clear_reports(&mut self) {
+        self.reported.fill(false);
     }
 
     /// Whether the layer runs at all.
@@ -174,9 +186,10 @@ impl SafetyState {
         self.flagged[i]
     }
 
-    /// Per UAV, whether its command was flagged on the last step.
+    /// Per UAV, whether its command was flagged on the arena's last step (also when the UAV
+    /// started a new episode at the end of that step).
     pub fn flags(&self) -> &[bool] {
-        &self.flagged
+        &self.reported
     }
 
     /// Checks UAV `i`'s `cmd` (the clipped action, norm ≤ 1) flying from velocity `vel`, given
@@ -213,6 +226,7 @@ impl SafetyState {
         };
         let was = self.was_flagged[i];
         self.flagged[i] = d.intervened;
+        self.reported[i] = d.intervened;
         self.correction[i] = d.velocity - want;
         metrics.min_time_to_collision = metrics.min_time_to_collision.min(d.command_ttc);
         if d.intervened {
