@@ -21,7 +21,7 @@ from uav_env_train.baselines import StraightController
 from uav_env_train.cli import eval_main, train_main, train_parser
 from uav_env_train.episodes import run_episodes
 from uav_env_train.eval_stats import mean_interval, statistics, wilson
-from uav_env_train.evaluation import eval_parser
+from uav_env_train.evaluation import SWEEP_FAULTS, eval_parser
 from uav_env_train.orca import OrcaController
 from uav_env_train.run import save_atomically
 from uav_env_train.scenario import parse_scenario
@@ -159,8 +159,10 @@ def test_eval_prints_the_table_and_writes_plots(address, tmp_path, capsys):
         assert (plots / name).stat().st_size > 0, name
     report = json.loads((plots / "eval.json").read_text())
     assert set(report["results"]) == {"ppo", "straight", "apf", "orca"}
-    # 4 policies x 4 noise levels x 3 dropout levels.
-    assert len(report["sweep"]) == 48
+    # 4 policies x (4 noise levels x 3 dropout levels, then the 4 LiDAR faults alone).
+    assert len(report["sweep"]) == 64
+    assert [r["fault"] for r in report["sweep"][48::4]] == list(SWEEP_FAULTS)
+    assert (plots / "faults.png").stat().st_size > 0
     assert report["results"]["ppo"]["success"]["n"] == 6 * 4
 
 

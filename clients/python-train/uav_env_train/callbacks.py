@@ -24,7 +24,8 @@ def summarize(episodes: Iterable[Mapping[str, Any]]) -> dict[str, float]:
     success_rate, collision_rate (episodes with a collision), collisions_per_episode (collision
     steps per UAV episode), return_mean, length_mean, path_efficiency (over reached episodes),
     min_separation_m and min_clearance_m (over episodes where they are finite), per-kind
-    collision rates.
+    collision rates, and the safety layer's interventions_per_episode and
+    intervention_steps_per_episode (0 without a `safety` section).
     """
     items = list(episodes)
     if not items:
@@ -45,6 +46,10 @@ def summarize(episodes: Iterable[Mapping[str, Any]]) -> dict[str, float]:
         "path_efficiency": mean(m["path_efficiency"] for m in reached),
         "min_separation_m": mean(m["min_separation_m"] for m in items),
         "min_clearance_m": mean(m["min_clearance_m"] for m in items),
+        "interventions_per_episode": mean(float(m.get("interventions", 0)) for m in items),
+        "intervention_steps_per_episode": mean(
+            float(m.get("intervention_steps", 0)) for m in items
+        ),
     }
     for kind in ("uav", "obstacle", "wall"):
         out[f"collided_{kind}_rate"] = mean(float(m["collision_kind"] == kind) for m in items)

@@ -41,6 +41,8 @@ class EvalResult:
     wall_s: float
     recording: list[Any] = field(default_factory=list)
     """GetArenaState of episode 0's arena after reset and after every step (with trails)."""
+    safety: str | None = None
+    """The scenario's safety layer mode ("shield", "monitor"), None when it is off."""
 
 
 def run_episodes(
@@ -114,4 +116,11 @@ def run_episodes(
         if close is not None:
             close()
     ordered = [done[k] for k in sorted(done)]
-    return EvalResult(controller.name, ordered, time.monotonic() - started, recording)
+    wall_s = time.monotonic() - started
+    return EvalResult(controller.name, ordered, wall_s, recording, safety_mode(scenario))
+
+
+def safety_mode(scenario: Scenario) -> str | None:
+    """The mode of the scenario's `safety` section, None when absent or "off"."""
+    mode = (scenario.overrides.get("safety") or {}).get("mode", "off")
+    return None if mode == "off" else mode

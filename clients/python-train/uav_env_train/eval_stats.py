@@ -9,7 +9,10 @@ n = evaluation episodes; UAV episodes are U per evaluation episode:
   one-sided "rule of three" bound [0, 3/n];
 - path efficiency, time to goal (s) and energy (Σ‖v‖²dt, m²/s): means over UAV episodes that
   reached their target, mean ± t·s/√n;
-- min separation (m): the closest approach of two UAVs per evaluation episode, mean ± t·s/√n.
+- min separation (m): the closest approach of two UAVs per evaluation episode, mean ± t·s/√n;
+- with the safety layer on (`EvalResult.safety`): interventions/episode, the runs of consecutive
+  overridden (shield) or flagged (monitor) steps per evaluation episode, summed over its UAVs,
+  and the steps they lasted, mean ± t·s/√n (rule of three when none); "—" for other rows.
 """
 
 from __future__ import annotations
@@ -82,6 +85,11 @@ COLUMNS = {
     "min_separation_m": ("min sep. m", 2, 1.0),
     "energy": ("energy m²/s", 1, 1.0),
 }
+#: Columns of rows evaluated with the safety layer on, shown when a table has such a row.
+SAFETY_COLUMNS = {
+    "interventions": ("DAA interventions/ep", 2, 1.0),
+    "intervention_steps": ("DAA steps/ep", 1, 1.0),
+}
 
 
 def statistics(result: EvalResult) -> dict[str, Estimate]:
@@ -105,6 +113,17 @@ def statistics(result: EvalResult) -> dict[str, Estimate]:
         "time_to_goal_s": mean_interval([m["time_to_goal_s"] for m in reached]),
         "min_separation_m": mean_interval(separations),
         "energy": mean_interval([m["energy"] for m in reached]),
+        **(_safety_statistics(result) if result.safety else {}),
+    }
+
+
+def _safety_statistics(result: EvalResult) -> dict[str, Estimate]:
+    def per_episode(key: str) -> Estimate:
+        return mean_interval([sum(m[key] for m in ep.uavs) for ep in result.episodes], counts=True)
+
+    return {
+        "interventions": per_episode("interventions"),
+        "intervention_steps": per_episode("intervention_steps"),
     }
 
 
@@ -132,10 +151,15 @@ def format_failures(results: list[EvalResult]) -> str:
 
 
 def format_table(rows: list[tuple[str, dict[str, Estimate]]], *, markdown: bool = False) -> str:
-    """Rows of (policy, statistics) as aligned text, or a Markdown table."""
-    header = ["policy", *(c[0] for c in COLUMNS.values())]
+    """Rows of (policy, statistics) as aligned text, or a Markdown table (with the safety
+    columns when a row has them)."""
+    columns = dict(COLUMNS)
+    if any(k in stats for _, stats in rows for k in SAFETY_COLUMNS):
+        columns.update(SAFETY_COLUMNS)
+    header = ["policy", *(c[0] for c in columns.values())]
     body = [
-        [name, *(stats[k].format(d, s) for k, (_, d, s) in COLUMNS.items())] for name, stats in rows
+        [name, *(stats[k].format(d, s) if k in stats else "—" for k, (_, d, s) in columns.items())]
+        for name, stats in rows
     ]
     if markdown:
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]

@@ -1,5 +1,10 @@
 """`uav-env-eval`: a policy and the baselines on the same evaluation episodes (`episodes`),
-the table of their statistics (`eval_stats`), the figures (`plots`) and the LiDAR sweep."""
+the table of their statistics (`eval_stats`), the figures (`plots`) and the LiDAR sweep.
+
+With ``--safety shield|monitor`` every policy gets a second row, ``<name>+DAA`` (or
+``<name>+DAA(monitor)``), flown on the same episodes with ``{"safety": {"mode": ...}}`` merged
+into the scenario: the server's detect-and-avoid layer between the policy and the UAVs.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +12,13 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from .baselines import Controller, PotentialFieldController, StraightController
 from .episodes import DEFAULT_EVAL_SEED, EvalResult, run_episodes
-from .eval_stats import failures, format_failures, format_table, statistics
+from .eval_stats import Estimate, failures, format_failures, format_table, statistics
 from .orca import OrcaController
 from .run import HelpFormatter, json_safe
 from .scenario import SCENARIO_FILE, Scenario, load_resolved, parse_scenario
@@ -20,6 +26,52 @@ from .scenario import SCENARIO_FILE, Scenario, load_resolved, parse_scenario
 BASELINES = ("straight", "apf", "orca")
 SWEEP_NOISE = (0.0, 0.05, 0.1, 0.2)
 SWEEP_DROPOUT = (0.0, 0.1, 0.2)
+#: LiDAR faults of the sweep, each alone (no noise, no dropout) at its documented defaults.
+SWEEP_FAULTS = ("frozen", "blackout", "blind_sector", "stuck")
+#: ``--safety`` modes of the server's detect-and-avoid layer.
+SAFETY_MODES = ("shield", "monitor")
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One row of the table: a controller (made for a perception noise) and the safety mode
+    merged into the scenario (None: the scenario as given)."""
+
+    make: Callable[[float], Controller]
+    safety: str | None = None
+
+
+def with_safety(scenario: Scenario, mode: str | None) -> Scenario:
+    """`scenario` with ``{"safety": {"mode": mode}}`` merged in (unchanged for None)."""
+    return scenario.with_overrides({"safety": {"mode": mode}}) if mode else scenario
+
+
+def row_name(name: str, mode: str | None) -> str:
+    """The table's name of a policy flown under safety mode `mode`."""
+    if mode is None:
+        return name
+    return f"{name}+DAA" if mode == "shield" else f"{name}+DAA({mode})"
+
+
+def sweep_conditions() -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """(row keys, scenario patch) of every sweep point: the noise × dropout grid, then each
+    LiDAR fault alone at its defaults (``lidar.faults.<name>: {}``)."""
+    out = [
+        ({"noise_std": n, "dropout": d, "fault": None}, _lidar(n, d))
+        for d in SWEEP_DROPOUT
+        for n in SWEEP_NOISE
+    ]
+    for fault in SWEEP_FAULTS:
+        patch = {"lidar": {"noise_std": 0.0, "dropout": 0.0, "faults": {fault: {}}}}
+        out.append(({"noise_std": 0.0, "dropout": 0.0, "fault": fault}, patch))
+    return out
+
+
+def fly(entry: Entry, scenario: Scenario, noise: float, **kwargs: Any) -> EvalResult:
+    """`run_episodes` of one entry, its result named as the table names it."""
+    controller = entry.make(noise)
+    result = run_episodes(controller, scenario=with_safety(scenario, entry.safety), **kwargs)
+    return replace(result, name=row_name(result.name, entry.safety))
 
 
 # -- the command -----------------------------------------------------------------------------------
@@ -80,9 +132,17 @@ def eval_parser() -> argparse.ArgumentParser:
         "--sweep",
         action="store_true",
         help="robustness sweep over LiDAR noise σ ∈ {0, 0.05, 0.1, 0.2} × dropout ∈ "
-        "{0, 0.1, 0.2} (ORCA gets position noise σ instead)",
+        "{0, 0.1, 0.2} (ORCA gets position noise σ instead), then each LiDAR fault alone at "
+        f"its defaults: {', '.join(SWEEP_FAULTS)}",
     )
     p.add_argument("--sweep-episodes", type=int, default=None, help="default: --episodes")
+    p.add_argument(
+        "--safety",
+        choices=SAFETY_MODES,
+        default=None,
+        help="beside every policy's row, a <name>+DAA row flown with the server's "
+        "detect-and-avoid layer in this mode (scenario section safety.mode), in the sweep too",
+    )
     return p
 
 
@@ -118,6 +178,8 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
     for name in names:
         make_baseline(name)  # fail early on a bad name
         factories.append(lambda noise, n=name: make_baseline(n, noise=noise, seed=args.seed))
+    modes = [None, args.safety] if args.safety else [None]
+    entries = [Entry(make, mode) for make in factories for mode in modes]
     plot_dir = None
     if not args.no_plot:
         plot_dir = args.plot or (args.model.parent / "eval" if args.model is not None else None)
@@ -129,13 +191,12 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         file=sys.stderr,
     )
     results: list[EvalResult] = []
-    noise = args.noise or 0.0
-    for make in factories:
-        controller = make(noise)
-        result = run_episodes(
-            controller,
+    for entry in entries:
+        result = fly(
+            entry,
+            scenario,
+            args.noise or 0.0,
             address=address,
-            scenario=scenario,
             episodes=args.episodes,
             arenas=args.arenas,
             seed=args.seed,
@@ -151,18 +212,20 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         "episodes": args.episodes,
         "seed": args.seed,
         "model": str(args.model) if args.model else None,
+        "safety": args.safety,
         "results": {name: {k: e.to_dict() for k, e in s.items()} for name, s in rows},
         "failures": {r.name: failures(r) for r in results},
     }
     if args.sweep:
         report["sweep"] = run_sweep(
-            factories,
+            entries,
             address=address,
             scenario=scenario,
             episodes=args.sweep_episodes or args.episodes,
             arenas=args.arenas,
             seed=args.seed,
         )
+        print(format_sweep(report["sweep"]))
     if plot_dir is not None:
         from . import plots
 
@@ -171,17 +234,27 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
             plots.trajectories(results, plot_dir / "trajectories.png"),
             plots.animation(results[0], plot_dir / "episode.gif"),
         ]
+        markdown = format_table(rows, markdown=True) + "\n"
         if args.sweep:
             written.append(plots.sweep(report["sweep"], plot_dir / "sweep.png"))
-        (plot_dir / "eval.md").write_text(format_table(rows, markdown=True) + "\n")
+            written.append(plots.faults(report["sweep"], plot_dir / "faults.png"))
+            markdown += "\n" + format_sweep(report["sweep"], markdown=True) + "\n"
+        (plot_dir / "eval.md").write_text(markdown)
         (plot_dir / "eval.json").write_text(json.dumps(json_safe(report), indent=2) + "\n")
         written += [plot_dir / "eval.md", plot_dir / "eval.json"]
         print("wrote " + ", ".join(str(p) for p in written if p is not None), file=sys.stderr)
     return 0
 
 
+def condition(row: dict[str, Any]) -> str:
+    """A sweep row's LiDAR condition as text: the fault, else σ and dropout."""
+    if row.get("fault"):
+        return f"{row['fault']} fault"
+    return f"σ={row['noise_std']:.2f} dropout={row['dropout']:.1f}"
+
+
 def run_sweep(
-    factories: list[Callable[[float], Controller]],
+    entries: list[Entry],
     *,
     address: Any,
     scenario: Scenario,
@@ -189,33 +262,41 @@ def run_sweep(
     arenas: int,
     seed: int,
 ) -> list[dict[str, Any]]:
-    """Every controller at every (noise, dropout) of the sweep grid; rows for `plots.sweep`."""
+    """Every entry at every sweep point (`sweep_conditions`); rows for `plots.sweep` and
+    `plots.faults`."""
     rows = []
-    for dropout in SWEEP_DROPOUT:
-        for noise in SWEEP_NOISE:
-            varied = scenario.with_overrides(_lidar(noise, dropout))
-            for make in factories:
-                result = run_episodes(
-                    make(noise),
-                    address=address,
-                    scenario=varied,
-                    episodes=episodes,
-                    arenas=arenas,
-                    seed=seed,
-                )
-                stats = statistics(result)
-                rows.append(
-                    {
-                        "policy": result.name,
-                        "noise_std": noise,
-                        "dropout": dropout,
-                        **{k: e.to_dict() for k, e in stats.items()},
-                    }
-                )
-                print(
-                    f"  sweep σ={noise:.2f} dropout={dropout:.1f} {result.name:<10} "
-                    f"success {stats['success'].format(1, 100)}  "
-                    f"collisions/ep {stats['collisions'].format(3)}",
-                    file=sys.stderr,
-                )
+    for keys, patch in sweep_conditions():
+        varied = scenario.with_overrides(patch)
+        for entry in entries:
+            result = fly(
+                entry,
+                varied,
+                keys["noise_std"],
+                address=address,
+                episodes=episodes,
+                arenas=arenas,
+                seed=seed,
+            )
+            stats = statistics(result)
+            rows.append(
+                {"policy": result.name, **keys, **{k: e.to_dict() for k, e in stats.items()}}
+            )
+            print(
+                f"  sweep {condition(keys):<22} {result.name:<16} "
+                f"success {stats['success'].format(1, 100)}  "
+                f"collisions/ep {stats['collisions'].format(3)}",
+                file=sys.stderr,
+            )
     return rows
+
+
+def format_sweep(rows: list[dict[str, Any]], *, markdown: bool = False) -> str:
+    """The sweep's rows as `format_table` prints the main table, one row per policy and point."""
+    table = [
+        (
+            f"{r['policy']}, {condition(r)}",
+            {k: Estimate(**v) for k, v in r.items() if isinstance(v, dict)},
+        )
+        for r in rows
+    ]
+    return format_table(table, markdown=markdown)

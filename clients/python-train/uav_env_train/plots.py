@@ -1,4 +1,5 @@
-"""Figures of an evaluation: trajectories (PNG), an episode animation (GIF), the noise sweep.
+"""Figures of an evaluation: trajectories (PNG), an episode animation (GIF), the noise sweep and
+the LiDAR faults.
 
 All three are drawn from what `evaluation` recorded: GetArenaState snapshots of evaluation
 episode 0 (the same seed for every controller) and the sweep's statistics rows.
@@ -116,6 +117,7 @@ def animation(
 def sweep(rows: list[dict[str, Any]], path: Path) -> Path:
     """Success and collisions/episode vs LiDAR noise σ, one column per dropout level."""
     plt = _pyplot()
+    rows = [r for r in rows if not r.get("fault")]
     dropouts = sorted({r["dropout"] for r in rows})
     policies = list(dict.fromkeys(r["policy"] for r in rows))
     fig, axes = plt.subplots(
@@ -144,6 +146,41 @@ def sweep(rows: list[dict[str, Any]], path: Path) -> Path:
         axes[1, col].set_ylim(bottom=0)
     axes[0, 0].legend(loc="lower left")
     fig.suptitle("Robustness to LiDAR noise and dropout (95% intervals shaded)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def faults(rows: list[dict[str, Any]], path: Path) -> Path | None:
+    """Success and collisions/episode under each LiDAR fault (bars with 95% intervals), the
+    fault-free point of the sweep first; None when the sweep has no fault rows."""
+    clean = [r for r in rows if not r.get("fault") and r["noise_std"] == 0 and r["dropout"] == 0]
+    faulty = [r for r in rows if r.get("fault")]
+    if not faulty:
+        return None
+    plt = _pyplot()
+    conditions = ["none", *dict.fromkeys(r["fault"] for r in faulty)]
+    policies = list(dict.fromkeys(r["policy"] for r in faulty))
+    width = 0.8 / len(policies)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for k, policy in enumerate(policies):
+        by = {r.get("fault") or "none": r for r in clean + faulty if r["policy"] == policy}
+        x = np.arange(len(conditions)) + (k - (len(policies) - 1) / 2) * width
+        for ax, key, scale in ((axes[0], "success", 100.0), (axes[1], "collisions", 1.0)):
+            est = [by[c][key] if c in by else None for c in conditions]
+            y = np.array([e["value"] if e else np.nan for e in est], dtype=float) * scale
+            lo = np.array([e["low"] if e else np.nan for e in est], dtype=float) * scale
+            hi = np.array([e["high"] if e else np.nan for e in est], dtype=float) * scale
+            err = np.nan_to_num(np.stack([y - lo, hi - y]))
+            ax.bar(x, y, width, yerr=err, capsize=2, color=f"C{k}", label=policy)
+    for ax, label in ((axes[0], "success % (UAV episodes)"), (axes[1], "collisions / episode")):
+        ax.set_xticks(np.arange(len(conditions)), conditions)
+        ax.set_ylabel(label)
+        ax.set_xlabel("LiDAR fault (documented defaults)")
+    axes[0].set_ylim(0, 102)
+    axes[0].legend(loc="lower left", fontsize="small")
+    fig.suptitle("Robustness to LiDAR faults (95% intervals)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
