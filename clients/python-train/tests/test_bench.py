@@ -25,6 +25,7 @@ def test_policies_parse_and_name_their_rows():
     assert p.cells() == ["runs/a", "runs/b"]
     assert bench.parse_policy("runs/fast-s0").name == "fast-s0"
     assert bench.Policy("apf", safety="shield").label == "apf+DAA"
+    assert bench.Policy("apf", safety="monitor").label == "apf+DAA(monitor)"
     with pytest.raises(ValueError, match="heuristic"):
         bench.parse_policy("ppo=")
 

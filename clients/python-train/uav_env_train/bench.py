@@ -47,7 +47,10 @@ class Policy:
 
     @property
     def label(self) -> str:
-        return f"{self.name}+DAA" if self.safety else self.name
+        """The row's name, as `uav-env-eval --safety` names its rows."""
+        if not self.safety:
+            return self.name
+        return f"{self.name}+DAA" + ("" if self.safety == "shield" else f"({self.safety})")
 
     def cells(self) -> list[str]:
         """One cell key per run (a heuristic has one)."""
