@@ -494,3 +494,52 @@ fn the_last_steps_override_is_reported_when_a_new_episode_starts_on_it() {
         );
     }
 }
+
+/// A LiDAR that blacks out (reading max range) or freezes on every scan after an episode's
+/// first: the shield flies on the first scan's hits, dead-reckoned by the UAV's own motion, so
+/// a UAV flying at the wall it saw never hits it; without the shield it does.
+#[test]
+fn a_blacked_out_or_frozen_lidar_does_not_hide_the_wall_from_the_shield() {
+    use uav_sim::config::{Blackout, EpisodicFault, LidarFaults};
+    let forever = 1_000_000;
+    let faults = [
+        LidarFaults {
+            blackout: Some(Blackout {
+                probability: 1.0,
+                steps: forever,
+                ..Blackout::default()
+            }),
+            ..LidarFaults::default()
+        },
+        LidarFaults {
+            frozen: Some(EpisodicFault {
+                probability: 1.0,
+                steps: forever,
+            }),
+            ..LidarFaults::default()
+        },
+    ];
+    for fault in faults {
+        for k in -4..=4 {
+            let heading = std::f64::consts::PI + f64::from(k) * 0.25;
+            let mut cfg = scenario::preset("open").expect("preset");
+            cfg.uav.count = 1;
+            cfg.goal_radius = 1e-3;
+            cfg.layout = LayoutConfig::Fixed {
+                starts: vec![[3.0, 10.0, 2.5]],
+                targets: vec![[17.0, 10.0, 2.5]],
+            };
+            cfg.lidar.faults = fault.clone();
+            let at_wall = move |_: &ArenaBatch, _: &StepBuffers| {
+                vec![heading.cos() as f32, heading.sin() as f32]
+            };
+            let (off, _) = fly(cfg.clone(), 0, at_wall);
+            assert!(
+                off > 0,
+                "{fault:?} heading {heading}: without the shield it hits"
+            );
+            let (on, _) = fly(with_safety(cfg, SafetyMode::Shield), 0, at_wall);
+            assert_eq!(on, 0, "{fault:?} heading {heading}");
+        }
+    }
+}

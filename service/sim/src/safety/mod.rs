@@ -30,11 +30,28 @@
 //! bounded.
 
 pub mod daa;
+mod held;
 
-use crate::config::{ActionMode, MotionSpec, SafetyMode, ScenarioConfig};
+use crate::config::{ActionMode, LidarPattern, MotionSpec, SafetyMode, ScenarioConfig};
 use crate::geometry::Vec3;
 use crate::metrics::EpisodeMetrics;
 use daa::{Candidate, DaaLimits, Threat, candidates, decide};
+use held::HeldScans;
+
+/// The largest angle between neighbouring rays of `pattern`, radians.
+fn ray_gap(pattern: &LidarPattern) -> f64 {
+    match *pattern {
+        LidarPattern::Planar { rays } => std::f64::consts::TAU / f64::from(rays.max(1)),
+        LidarPattern::Volumetric {
+            rows,
+            cols,
+            vfov_deg,
+        } => {
+            let elevation = (vfov_deg[1] - vfov_deg[0]).to_radians() / f64::from(rows.max(2) - 1);
+            (std::f64::consts::TAU / f64::from(cols.max(1))).max(elevation)
+        }
+    }
+}
 
 /// The fastest speed anything in `cfg` moves at (m/s): UAVs and moving obstacles.
 fn fastest_mover(cfg: &ScenarioConfig) -> f64 {
@@ -92,6 +109,9 @@ pub struct SafetyState {
     /// Scan points further than this (metres) cannot be reached within the horizon.
     reach: f64,
     threats: Vec<Threat>,
+    /// The last trusted scans, for scans that cannot be true (see [`held`]).
+    held: HeldScans,
+    dt: f64,
     /// Per UAV: the check flagged its command on the last step.
     flagged: Vec<bool>,
     /// Per UAV: `flagged` of the step before (interventions count the starts of runs).
@@ -138,6 +158,14 @@ impl SafetyState {
             } else {
                 0
             }),
+            held: HeldScans::new(
+                u,
+                rays,
+                cfg.lidar.max_range,
+                ray_gap(&cfg.lidar.pattern),
+                on,
+            ),
+            dt: cfg.dt,
             flagged: vec![false; u],
             was_flagged: vec![false; u],
             reported: vec![false; u],
@@ -159,7 +187,12 @@ impl SafetyState {
                 + (table * std::mem::size_of::<Candidate>()) as u64
                 + 2 * overhead
         };
-        threats + 3 * (u + overhead) + u * std::mem::size_of::<Vec3>() as u64 + overhead
+        let held = if cfg.safety.mode == SafetyMode::Off {
+            HeldScans::heap_bytes(0, 0, overhead)
+        } else {
+            HeldScans::heap_bytes(u, rays as u64, overhead)
+        };
+        threats + held + 3 * (u + overhead) + u * std::mem::size_of::<Vec3>() as u64 + overhead
     }
 
     /// Starts a step: every flag moves to the previous step's (a UAV that does not act on
@@ -206,8 +239,9 @@ impl SafetyState {
         let want = cmd * speed;
         // The common case, a safe command, needs no threat list: one pass over what was sensed.
         let flown = daa::reached(&self.limits, vel, want);
+        let trusted = self.held.judge(i, sensed.dirs, sensed.scan, vel * self.dt);
         let mut ttc = f64::INFINITY;
-        self.for_each_threat(vel, sensed, |th| {
+        self.for_each_threat(i, trusted, vel, sensed, |th| {
             ttc = ttc.min(daa::time_to_collision(th.rel, flown - th.vel, th.radius));
         });
         let d = if ttc >= self.limits.horizon {
@@ -219,7 +253,7 @@ impl SafetyState {
         } else {
             let mut threats = std::mem::take(&mut self.threats);
             threats.clear();
-            self.for_each_threat(vel, sensed, |th| threats.push(th));
+            self.for_each_threat(i, trusted, vel, sensed, |th| threats.push(th));
             let d = decide(&self.limits, &self.candidates, vel, want, &threats);
             self.threats = threats;
             d
@@ -242,16 +276,38 @@ impl SafetyState {
         }
     }
 
-    /// Calls `f` with every threat of a UAV's scan and (cooperative) observation, in a fixed
-    /// order: the scan's points in ray order, then the neighbour slots.
-    fn for_each_threat(&self, vel: Vec3, sensed: Sensed<'_>, mut f: impl FnMut(Threat)) {
-        for (d, r) in sensed.dirs.iter().zip(sensed.scan) {
-            if *r < self.max_range && *r - self.scan_radius <= self.reach {
-                f(Threat {
-                    rel: *d * r.max(1e-6),
-                    vel: Vec3::ZERO,
-                    radius: self.scan_radius,
-                });
+    /// Calls `f` with every threat of UAV `i`'s scan (when `trusted`, else its held hits) and
+    /// (cooperative) observation, in a fixed order: the points in ray order, then the neighbour
+    /// slots.
+    fn for_each_threat(
+        &self,
+        i: usize,
+        trusted: bool,
+        vel: Vec3,
+        sensed: Sensed<'_>,
+        mut f: impl FnMut(Threat),
+    ) {
+        let hit = |rel: Vec3| Threat {
+            rel,
+            vel: Vec3::ZERO,
+            radius: self.scan_radius,
+        };
+        if trusted {
+            for (d, r) in sensed.dirs.iter().zip(sensed.scan) {
+                if *r < self.max_range && *r - self.scan_radius <= self.reach {
+                    f(hit(*d * r.max(1e-6)));
+                }
+            }
+        } else {
+            for (p, spread) in self.held.points(i) {
+                let radius = self.scan_radius + spread;
+                if p.length() - radius <= self.reach {
+                    f(Threat {
+                        rel: if p == Vec3::ZERO { Vec3::X * 1e-6 } else { p },
+                        vel: Vec3::ZERO,
+                        radius,
+                    });
+                }
             }
         }
         if !self.cooperative {
@@ -288,6 +344,7 @@ impl SafetyState {
         correction: Option<usize>,
     ) {
         if fresh {
+            self.held.start_episode(i);
             self.flagged[i] = false;
             self.was_flagged[i] = false;
             self.correction[i] = Vec3::ZERO;

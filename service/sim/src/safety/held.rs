@@ -1,0 +1,206 @@
+//! Scans the safety layer does not trust, and the hits it holds instead.
+//!
+//! A failing LiDAR can report a scan that cannot be true of a world the UAV just saw: a
+//! *blank* scan (no return on any ray) while something it saw a moment ago must still be in
+//! range, or a *frozen* one (byte for byte the scan before, with returns, although the UAV
+//! moved). For such a scan the shield judges the command against the last scan it trusted
+//! instead, each of its points moved by the UAV's own displacement since (its velocity × dt,
+//! step by step: a point of the world, dead-reckoned): its hits, and where each ray that saw
+//! nothing stopped seeing (the ray at `max_range`: what lies beyond was never seen, so the UAV
+//! stays inside what it knows to be free until its sensor is believable again). Hits of moving
+//! bodies go stale this way; static ones stay exact. A scan that reads 0 on
+//! every ray (a blackout reading "touching") is trusted: it already makes every direction
+//! unsafe.
+//!
+//! Nothing here runs with the safety layer off; `monitor` judges with the same threats.
+
+use crate::geometry::Vec3;
+
+/// Per UAV: the last trusted scan's hits and how far the UAV has moved since.
+#[derive(Debug, Clone)]
+pub(crate) struct HeldScans {
+    rays: usize,
+    max_range: f64,
+    /// Largest angle between neighbouring rays, radians.
+    ray_gap: f64,
+    /// `[U, rays]`: half the gap from each held point to its neighbours' (metres): what a
+    /// point must also cover, since no new ray fills the gaps while the UAV flies on.
+    spread: Vec<f64>,
+    /// `[U, rays]`: the points of the last trusted scan, relative to the UAV then: its hits
+    /// first, then each no-return ray's end at `max_range`.
+    points: Vec<Vec3>,
+    /// Per UAV: how many of its `points` are set, and how many of those are hits.
+    count: Vec<(usize, usize)>,
+    /// Per UAV: its displacement since the last trusted scan.
+    shift: Vec<Vec3>,
+    /// `[U, rays]`: the scan judged last.
+    previous: Vec<f64>,
+    /// Per UAV: no scan judged yet this episode.
+    fresh: Vec<bool>,
+}
+
+impl HeldScans {
+    /// Empty when `on` is false (nothing is ever judged then).
+    pub(crate) fn new(uavs: usize, rays: usize, max_range: f64, ray_gap: f64, on: bool) -> Self {
+        let (u, r) = if on { (uavs, rays) } else { (0, 0) };
+        Self {
+            rays,
+            max_range,
+            ray_gap,
+            spread: vec![0.0; u * r],
+            points: vec![Vec3::ZERO; u * r],
+            count: vec![(0, 0); u],
+            shift: vec![Vec3::ZERO; u],
+            previous: vec![0.0; u * r],
+            fresh: vec![true; u],
+        }
+    }
+
+    /// Heap bytes of [`HeldScans::new`] with `on`, each buffer with the allocator's `overhead`.
+    pub(crate) fn heap_bytes(uavs: u64, rays: u64, overhead: u64) -> u64 {
+        let per_ray = (std::mem::size_of::<Vec3>() + 2 * std::mem::size_of::<f64>()) as u64;
+        let per_uav = (2 * std::mem::size_of::<usize>() + std::mem::size_of::<Vec3>() + 1) as u64;
+        uavs * rays * per_ray + uavs * per_uav + 6 * overhead
+    }
+
+    /// UAV `i` starts an episode: nothing is held.
+    pub(crate) fn start_episode(&mut self, i: usize) {
+        if let Some(f) = self.fresh.get_mut(i) {
+            *f = true;
+            self.count[i] = (0, 0);
+        }
+    }
+
+    /// Judges UAV `i`'s `scan` (ray directions `dirs`), taken after it moved by
+    /// `displacement` since the scan judged before; returns whether it is trusted, and holds
+    /// its hits when it is.
+    pub(crate) fn judge(
+        &mut self,
+        i: usize,
+        dirs: &[Vec3],
+        scan: &[f64],
+        displacement: Vec3,
+    ) -> bool {
+        let r = self.rays;
+        let previous = &mut self.previous[i * r..(i + 1) * r];
+        let fresh = std::mem::replace(&mut self.fresh[i], false);
+        self.shift[i] += displacement;
+        let returns = scan.iter().any(|x| *x < self.max_range);
+        let touching = scan.iter().all(|x| *x == 0.0);
+        let frozen = returns && !touching && displacement != Vec3::ZERO && scan == &previous[..];
+        let blank = !returns && {
+            let shift = self.shift[i];
+            let held = &self.points[i * r..i * r + self.count[i].1];
+            held.iter().any(|p| (*p - shift).length() < self.max_range)
+        };
+        previous.copy_from_slice(scan);
+        let trusted = fresh || !(frozen || blank);
+        if trusted {
+            self.hold(i, dirs, scan);
+        }
+        trusted
+    }
+
+    /// Holds UAV `i`'s trusted `scan`: its hits first, then the no-return rays' ends, each
+    /// with half the larger gap to its neighbouring rays' points (a surface seen at a grazing
+    /// angle has hits far apart), at most `GRAZING` times what a surface facing the sensor
+    /// gives, so a depth jump between two bodies does not fill the space between them.
+    fn hold(&mut self, i: usize, dirs: &[Vec3], scan: &[f64]) {
+        const GRAZING: f64 = 4.0;
+        let r = self.rays;
+        let point = |k: usize| dirs[k] * scan[k].min(self.max_range);
+        let half_gap = |k: usize| {
+            let cap = GRAZING * scan[k].min(self.max_range) * self.ray_gap;
+            let gap = [(k + r - 1) % r, (k + 1) % r]
+                .iter()
+                .map(|&j| (point(j) - point(k)).length())
+                .filter(|g| *g <= cap)
+                .fold(scan[k].min(self.max_range) * self.ray_gap, f64::max);
+            0.5 * gap
+        };
+        let mut n = 0;
+        for hits in [true, false] {
+            for k in (0..r).filter(|&k| (scan[k] < self.max_range) == hits) {
+                self.points[i * r + n] = point(k);
+                self.spread[i * r + n] = half_gap(k);
+                n += 1;
+            }
+            if hits {
+                self.count[i].1 = n;
+            }
+        }
+        self.count[i].0 = n;
+        self.shift[i] = Vec3::ZERO;
+    }
+
+    /// UAV `i`'s held points: each relative to where the UAV is now, and its spread.
+    pub(crate) fn points(&self, i: usize) -> impl Iterator<Item = (Vec3, f64)> + '_ {
+        let shift = self.shift[i];
+        let held = i * self.rays..i * self.rays + self.count[i].0;
+        self.points[held.clone()]
+            .iter()
+            .zip(&self.spread[held])
+            .map(move |(p, spread)| (*p - shift, *spread))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dirs() -> Vec<Vec3> {
+        vec![Vec3::X, Vec3::Y, -Vec3::X, -Vec3::Y]
+    }
+
+    #[test]
+    fn a_blank_scan_after_hits_in_range_is_not_trusted_and_the_hits_move_with_the_uav() {
+        let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, true);
+        let d = dirs();
+        assert!(h.judge(0, &d, &[3.0, 10.0, 10.0, 10.0], Vec3::ZERO));
+        let step = Vec3::new(0.5, 0.0, 0.0);
+        assert!(
+            !h.judge(0, &d, &[10.0; 4], step),
+            "the wall 3 m ahead cannot vanish"
+        );
+        assert!(!h.judge(0, &d, &[10.0; 4], step));
+        let held: Vec<(Vec3, f64)> = h.points(0).collect();
+        let shift = Vec3::new(1.0, 0.0, 0.0);
+        assert_eq!(
+            held[0].0,
+            Vec3::new(3.0, 0.0, 0.0) - shift,
+            "3 m less 2 × 0.5 m"
+        );
+        // Its spread: half the larger gap to the neighbouring rays' points, (0, ±10) m, within
+        // the grazing cap (4 × 3 m × 90°).
+        let gap = (Vec3::new(0.0, 10.0, 0.0) - Vec3::new(3.0, 0.0, 0.0)).length();
+        assert!((held[0].1 - gap / 2.0).abs() < 1e-12, "{}", held[0].1);
+        // The rays that saw nothing end the known free space, 10 m out when seen.
+        let edges: Vec<Vec3> = held[1..].iter().map(|(p, _)| *p).collect();
+        let seen = [Vec3::Y * 10.0, -Vec3::X * 10.0, -Vec3::Y * 10.0];
+        assert_eq!(edges, seen.map(|p| p - shift).to_vec());
+        // Flying away until the held hit is out of range: a blank scan is then believable.
+        assert!(h.judge(0, &d, &[10.0; 4], Vec3::new(-12.0, 0.0, 0.0)));
+        assert!(h.points(0).all(|(p, _)| (p.length() - 10.0).abs() < 1e-12));
+    }
+
+    #[test]
+    fn a_repeated_scan_while_moving_is_not_trusted_a_repeated_one_at_rest_is() {
+        let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, true);
+        let d = dirs();
+        let scan = [3.0, 4.0, 10.0, 10.0];
+        assert!(h.judge(0, &d, &scan, Vec3::ZERO));
+        assert!(
+            h.judge(0, &d, &scan, Vec3::ZERO),
+            "at rest the world looks the same"
+        );
+        assert!(!h.judge(0, &d, &scan, Vec3::new(0.2, 0.0, 0.0)), "frozen");
+        let moved = [2.8, 4.0, 10.0, 10.0];
+        assert!(h.judge(0, &d, &moved, Vec3::new(0.2, 0.0, 0.0)));
+        // A scan reading 0 everywhere is trusted (it already forbids every direction), and a
+        // new episode trusts its first scan whatever it is.
+        assert!(h.judge(0, &d, &[0.0; 4], Vec3::new(0.2, 0.0, 0.0)));
+        assert!(h.judge(0, &d, &[0.0; 4], Vec3::new(0.2, 0.0, 0.0)));
+        h.start_episode(0);
+        assert!(h.judge(0, &d, &[10.0; 4], Vec3::ZERO));
+    }
+}
