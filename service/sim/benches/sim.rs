@@ -9,6 +9,10 @@
 //! - `safety_step`: one arena on one thread with `safety.mode` `off`, `monitor` and `shield`,
 //!   side by side (the same actions): the safety layer's cost per step.
 //!
+//! - `mapping_step`: one arena on one thread with `mapping` off and on (0.25 m cells over the
+//!   20 × 20 m floor, share every step, no loss, no latency), side by side (the same actions):
+//!   the mapping's cost per step.
+//!
 //! `cargo bench -p uav-sim -- --warm-up-time 1 --measurement-time 3`. Figures go to
 //! BENCHMARKS.md.
 
@@ -183,5 +187,25 @@ fn safety_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, planar_lidar, arena_step, batch_256, safety_step);
+fn mapping_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("mapping_step");
+    for (name, on) in [("off", false), ("on", true)] {
+        let mut cfg = scenario::benchmark_scenario();
+        cfg.mapping.enabled = on;
+        cfg.mapping.cell_size = 0.25;
+        cfg.mapping.share_every = 1;
+        cfg.mapping.comm_range = 30.0;
+        bench_batch_of(&mut g, name, cfg, 1, 1);
+    }
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    planar_lidar,
+    arena_step,
+    batch_256,
+    safety_step,
+    mapping_step
+);
 criterion_main!(benches);

@@ -15,6 +15,7 @@ use crate::config::{
 };
 use crate::geometry::Vec3;
 use crate::lidar::{FaultState, PlanarSolid};
+use crate::mapping::MapState;
 use crate::metrics::{EpisodeEnd, EpisodeMetrics};
 use crate::observation::ObsLayout;
 use crate::obstacle::Obstacle;
@@ -109,7 +110,8 @@ pub fn arena_memory_bytes(cfg: &ScenarioConfig) -> u64 {
             u as usize,
             ALLOCATION_OVERHEAD,
         );
-    size_of::<Arena>() as u64 + per_uav_vectors + sensor + obstacles + safety
+    let mapping = MapState::heap_bytes(cfg, ALLOCATION_OVERHEAD);
+    size_of::<Arena>() as u64 + per_uav_vectors + sensor + obstacles + safety + mapping
 }
 
 /// Bytes a batch of `cfg` shares by all its arenas: the template (ray directions and tables,
@@ -176,7 +178,23 @@ pub fn step_work(cfg: &ScenarioConfig) -> u64 {
             rays * (160 + 2 * statics + 16 * (moving + u)) + 100 * (obstacles + u)
         }
     };
-    u * (scan + obstacles * obstacles * 5 / 2 + safety_work(cfg, rays))
+    u * (scan + obstacles * obstacles * 5 / 2 + safety_work(cfg, rays)) + mapping_work(cfg, rays)
+}
+
+/// The mapping's share of an arena's step: every ray of every UAV walks up to
+/// `max_range / cell_size` cells per axis it crosses, and on a share step every map is copied
+/// once and fused into every other UAV's (counted at its worst, every pair in range).
+fn mapping_work(cfg: &ScenarioConfig, rays: u64) -> u64 {
+    let m = &cfg.mapping;
+    if !m.enabled {
+        return 0;
+    }
+    let u = u64::from(cfg.uav.count);
+    let cells_per_ray = 3 * (cfg.lidar.max_range / m.cell_size).ceil() as u64 + 1;
+    let trace = u * rays * cells_per_ray * 4;
+    let counts = 2 * m.grid(cfg).cells();
+    let share = (u + u * u.saturating_sub(1)) * counts / 4 / u64::from(m.share_every);
+    trace + share
 }
 
 /// The safety layer's share of one UAV's step: every candidate velocity (the command itself
@@ -194,7 +212,7 @@ fn safety_work(cfg: &ScenarioConfig, rays: u64) -> u64 {
 
 #[cfg(test)]
 mod tests {
-    use super::step_work;
+    use super::{arena_memory_bytes, step_work};
     use crate::config::SafetyMode;
     use crate::scenario::preset;
 
@@ -213,6 +231,31 @@ mod tests {
             assert!(shield >= off + 10 * u * rays, "{name}: {off} -> {shield}");
             cfg.safety.mode = SafetyMode::Monitor;
             assert_eq!(step_work(&cfg), shield, "{name}: monitor checks as much");
+        }
+    }
+
+    /// Admission must see the grids and their work: mapping on costs at least its maps' bytes
+    /// and a step of work per traced cell.
+    #[test]
+    fn mapping_adds_its_grids_and_their_work() {
+        for name in ["paper-crossing", "city-3d"] {
+            let mut cfg = preset(name).expect("preset");
+            let (bytes, work) = (arena_memory_bytes(&cfg), step_work(&cfg));
+            cfg.mapping.enabled = true;
+            let grid = cfg.mapping.grid(&cfg);
+            let maps = 4 * grid.cells() * u64::from(cfg.uav.count);
+            // The maps and one snapshot of them (latency 0, share every step).
+            assert!(arena_memory_bytes(&cfg) >= bytes + 2 * maps, "{name}");
+            let rays = cfg.lidar.pattern.num_rays() as u64;
+            assert!(
+                step_work(&cfg) >= work + u64::from(cfg.uav.count) * rays,
+                "{name}"
+            );
+            cfg.mapping.latency = 9;
+            assert!(
+                arena_memory_bytes(&cfg) >= bytes + 11 * maps,
+                "{name}: 10 sends in flight"
+            );
         }
     }
 }

@@ -15,8 +15,11 @@
 //! - [`reward`]: the `paper` and `shaped` reward presets, term by term.
 //! - [`safety`]: the detect-and-avoid layer between the policy and the UAV (`off`, `monitor`,
 //!   `shield`), on what each UAV senses.
+//! - [`mapping`]: each UAV's occupancy grid from its measured scans, and the lossy,
+//!   decentralized map exchange between UAVs (off by default).
 //! - [`observation`]: the named observation layout that clients receive in the spec.
-//! - [`metrics`]: per-episode metrics (success, collisions, separation, efficiency, energy).
+//! - [`metrics`]: per-episode metrics (success, collisions, separation, efficiency, energy,
+//!   exploration).
 //! - [`arena`]: one arena and its step, phase by phase; [`batch`]: many arenas stepped in
 //!   parallel.
 //! - [`footprint`]: what an arena and a batch allocate and what a step costs, for a server to
@@ -59,6 +62,7 @@ pub mod error;
 pub mod footprint;
 pub mod geometry;
 pub mod lidar;
+pub mod mapping;
 pub mod metrics;
 pub mod observation;
 pub mod obstacle;
@@ -71,6 +75,6 @@ pub use arena::{Arena, AutoresetMode, DoneMode, Finished, Readiness, Template};
 pub use batch::{ArenaBatch, BatchOptions, StepBuffers, StepOutputs};
 pub use config::{CollisionConfig, ScenarioConfig};
 pub use error::{ConfigError, StepError};
-pub use metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd, EpisodeMetrics};
+pub use metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd, EpisodeMetrics, MappingMetrics};
 pub use observation::{ObsLayout, Segment};
 pub use reward::RewardConfig;

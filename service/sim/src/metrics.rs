@@ -54,6 +54,23 @@ pub struct EpisodeMetrics {
     /// it would fly, against what the UAV sensed; infinite when none was predicted (or the
     /// layer is off).
     pub min_time_to_collision: f64,
+    /// Mapping (`mapping.enabled`): what the UAV and its team had mapped when the episode
+    /// ended; `None` when mapping is off. See [`crate::mapping`].
+    pub mapping: Option<MappingMetrics>,
+}
+
+/// What a UAV and its team had mapped when its episode ended (definitions in
+/// [`crate::mapping`]). Every field is a fraction in `[0, 1]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MappingMetrics {
+    /// Of the true free cells, the fraction known in the UAV's fused map.
+    pub exploration_rate: f64,
+    /// Of the true free cells, the fraction some UAV of the arena observed itself.
+    pub team_exploration_rate: f64,
+    /// Of the cells some UAV observed itself, the fraction two or more UAVs did.
+    pub overlap: f64,
+    /// Of the cells known in the UAV's fused map, the fraction in their true state.
+    pub map_accuracy: f64,
 }
 
 impl EpisodeMetrics {
@@ -73,6 +90,7 @@ impl EpisodeMetrics {
             interventions: 0,
             intervention_steps: 0,
             min_time_to_collision: f64::INFINITY,
+            mapping: None,
         }
     }
 

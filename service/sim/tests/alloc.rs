@@ -61,7 +61,8 @@ static GLOBAL: Counting = Counting;
 
 /// Scenarios that exercise every part of a step: paper-crossing; neighbours and history;
 /// moving obstacles (patrol and bounce) with sensor noise; the safety layer (cooperative
-/// shield with its observation segments, monitor under every LiDAR fault, a 3-D shield).
+/// shield with its observation segments, monitor under every LiDAR fault, a 3-D shield);
+/// mapping with a lossy, late link, and mapping a 3-D flight band.
 fn configs() -> Vec<(&'static str, ScenarioConfig)> {
     let paper = scenario::preset("paper-crossing").expect("preset");
     let mut cooperative = paper.clone();
@@ -84,6 +85,14 @@ fn configs() -> Vec<(&'static str, ScenarioConfig)> {
     };
     let mut city = scenario::preset("city-3d").expect("preset");
     city.safety.mode = uav_sim::config::SafetyMode::Off;
+    let mut mapping = moving.clone();
+    mapping.mapping.enabled = true;
+    mapping.mapping.drop_prob = 0.2;
+    mapping.mapping.latency = 3;
+    mapping.mapping.share_every = 2;
+    let mut city_mapping = city.clone();
+    city_mapping.mapping.enabled = true;
+    city_mapping.mapping.cell_size = 0.5;
     vec![
         ("paper-crossing", paper),
         ("neighbors=2, history=3", cooperative),
@@ -91,6 +100,8 @@ fn configs() -> Vec<(&'static str, ScenarioConfig)> {
         ("cooperative shield, DAA observation", shielded),
         ("monitor, every LiDAR fault", faulty),
         ("city-3d, shield", city),
+        ("mapping, lossy and late", mapping),
+        ("city-3d, mapping", city_mapping),
     ]
 }
 

@@ -10,7 +10,9 @@
 //!    arrival (`goal_radius`; a collision on the same step takes precedence), and proximity, and
 //!    gets its reward and its termination flags.
 //! 6. Every UAV in the world scans its LiDAR and builds its observation (the world as it is at
-//!    the end of the step; a UAV whose episode just ended is still in it; [`observe`]).
+//!    the end of the step; a UAV whose episode just ended is still in it; [`observe`]); with
+//!    mapping on, the scan goes into its map, then maps are sent and fused
+//!    ([`crate::mapping`]).
 //! 7. Ended episodes are recorded (final observation, metrics) and handled by the done mode.
 //!
 //! # Files
@@ -26,6 +28,7 @@ use std::sync::Arc;
 use crate::config::ScenarioConfig;
 use crate::geometry::{Vec3, wall_distance};
 use crate::lidar::{RayPattern, Scene};
+use crate::mapping::MapState;
 use crate::metrics::{ArenaEpisodeMetrics, EpisodeEnd, EpisodeMetrics};
 use crate::observation::{FrameOffsets, ObsLayout};
 use crate::obstacle::Obstacle;
@@ -177,6 +180,7 @@ impl Arena {
         self.state.layout_rng = stream(seed, 0);
         self.state.sensor_rng = stream(seed, 1);
         self.state.fault_rng = stream(seed, 2);
+        self.state.map_rng = stream(seed, 3);
     }
 
     /// Starts a new arena episode: fresh starts, targets and obstacles. Writes `[U, obs_dim]`
@@ -272,6 +276,12 @@ impl Arena {
     /// under `shield`, would have been under `monitor`); all false when it is off.
     pub fn safety_flags(&self) -> &[bool] {
         self.state.safety.flags()
+    }
+
+    /// The arena's mapping: every UAV's fused map, the team's record, the last step's
+    /// deliveries (see [`crate::mapping`]); `None` when mapping is off.
+    pub fn mapping(&self) -> Option<&MapState> {
+        self.state.mapping.enabled().then_some(&self.state.mapping)
     }
 
     /// Last measured LiDAR ranges of UAV `i` in metres, in ray order.

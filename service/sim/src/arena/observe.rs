@@ -19,7 +19,7 @@ impl State {
 
     /// Casts UAV `i`'s rays into `scratch_ranges`, adds the sensor's noise and dropouts, then
     /// its faults when any are configured (`fresh`: the scan starts an episode), and keeps the
-    /// result in `ranges`.
+    /// result in `ranges` (and in its map, with mapping on).
     fn scan_lidar(&mut self, template: &Template, i: usize, fresh: bool) {
         let origin = self.positions[i];
         let max_range = template.cfg.lidar.max_range;
@@ -57,6 +57,8 @@ impl State {
             self.faults.apply(i, fresh, rng, max_range, last, ranges);
         }
         self.ranges[i * rays..(i + 1) * rays].copy_from_slice(ranges);
+        let dirs = &template.rays.dirs;
+        self.mapping.integrate(i, origin, dirs, ranges, max_range);
     }
 
     /// Fills `neighbors` with the other UAVs in the world within LiDAR range of UAV `i`,

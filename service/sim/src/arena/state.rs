@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use super::{TRAIL_CAPACITY, Template};
 use crate::geometry::Vec3;
 use crate::lidar::{FaultState, PlanarSolid, Scene};
+use crate::mapping::MapState;
 use crate::metrics::{ArenaEpisodeMetrics, EpisodeEnd, EpisodeMetrics};
 use crate::obstacle::Obstacle;
 use crate::safety::SafetyState;
@@ -37,8 +38,11 @@ pub(super) struct State {
     pub(super) sensor_rng: ChaCha8Rng,
     /// Draws LiDAR faults (RNG stream 2; drawn from only when faults are configured).
     pub(super) fault_rng: ChaCha8Rng,
+    /// Draws lost map messages (RNG stream 3; drawn from only when mapping is on).
+    pub(super) map_rng: ChaCha8Rng,
     pub(super) faults: FaultState,
     pub(super) safety: SafetyState,
+    pub(super) mapping: MapState,
     pub(super) obstacles: Vec<Obstacle>,
     /// The BVH over the static obstacles' boxes, leaf `j` being `static_ids[j]`.
     pub(super) static_bvh: Bvh,
@@ -124,8 +128,10 @@ impl State {
             layout_rng: stream(seed, 0),
             sensor_rng: stream(seed, 1),
             fault_rng: stream(seed, 2),
+            map_rng: stream(seed, 3),
             faults: FaultState::new(&template.cfg.lidar.faults, &template.rays.dirs, uavs),
             safety: SafetyState::new(&template.cfg, rays),
+            mapping: MapState::new(&template.cfg),
             obstacles: Vec::with_capacity(max_obstacles),
             static_bvh: Bvh::new(),
             bvh_scratch: BvhScratch::default(),
@@ -195,6 +201,7 @@ impl State {
             &mut self.obstacles,
         );
         self.index_obstacles();
+        self.mapping.start_arena_episode(&self.obstacles);
         for i in 0..template.uavs() {
             self.start_uav_episode(i);
         }
@@ -220,6 +227,7 @@ impl State {
         self.trail_len[i] = 0;
         self.trail_head[i] = 0;
         self.push_trail(i);
+        self.mapping.start_uav_episode(i);
     }
 
     /// Gives UAV `i` a fresh start and target clear of everything else, and observes it.

@@ -46,6 +46,10 @@ impl State {
         self.integrate_motion(template, out.active);
         self.judge_outcomes(template, &mut out);
         self.observe_moved(template);
+        let (positions, present) = (&self.positions, &self.present);
+        let step = self.episode_step;
+        self.mapping
+            .exchange(step, positions, present, &mut self.map_rng);
         self.close_ended_episodes(template, &mut out);
         let arena_done = self.close_arena_episode(template, &mut out);
         out.obs.copy_from_slice(&self.observations);
@@ -284,6 +288,7 @@ impl State {
             }
             let own = i * obs_dim..(i + 1) * obs_dim;
             self.final_observations[own.clone()].copy_from_slice(&self.observations[own]);
+            self.metrics[i].mapping = self.mapping.metrics(i);
             self.final_metrics[i] = self.metrics[i];
             match (template.done_mode, template.autoreset) {
                 (DoneMode::Wait, _) => self.present[i] = false,

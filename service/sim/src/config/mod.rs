@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 mod check;
 mod faults;
 mod limits;
+mod mapping;
 mod reward;
 mod safety;
 mod validate;
@@ -21,6 +22,7 @@ pub use faults::{
     Blackout, BlindSector, EpisodicFault, FaultReading, LidarFaults, MAX_FAULT_STEPS, StuckRays,
 };
 pub use limits::*;
+pub use mapping::{GridShape, MAX_MAP_BYTES, MAX_MAP_CELLS, MAX_MAP_STEPS, MappingConfig};
 pub use reward::RewardConfig;
 pub use safety::{SafetyConfig, SafetyMode, SafetyObservation};
 
@@ -57,6 +59,9 @@ pub struct ScenarioConfig {
     /// The detect-and-avoid safety layer; off by default. See [`crate::safety`].
     #[serde(skip_serializing_if = "SafetyConfig::is_default")]
     pub safety: SafetyConfig,
+    /// Occupancy mapping and map sharing; off by default. See [`crate::mapping`].
+    #[serde(skip_serializing_if = "MappingConfig::is_default")]
+    pub mapping: MappingConfig,
 }
 
 /// The arena box.
@@ -332,6 +337,7 @@ impl Default for ScenarioConfig {
             reward: RewardConfig::paper(),
             observation: ObservationConfig::default(),
             safety: SafetyConfig::default(),
+            mapping: MappingConfig::default(),
         }
     }
 }

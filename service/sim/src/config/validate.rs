@@ -65,7 +65,8 @@ impl ScenarioConfig {
             1,
             MAX_HISTORY,
         )?;
-        self.safety.validate(self)
+        self.safety.validate(self)?;
+        self.mapping.validate(self)
     }
 
     /// Distance kept between UAV centres and walls at spawn: a UAV never starts in collision.
