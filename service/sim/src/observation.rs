@@ -14,6 +14,15 @@
 //! | `neighbor_mask`    | k           | [0, 1]   | 1 where that neighbour slot is filled             |
 //! | `daa_active`       | 1           | [0, 1]   | 1 when the safety layer flagged the last command  |
 //! | `daa_correction`   | D           | [-1, 1]  | safe velocity − commanded velocity on the last step, ÷ (2 · speed), world frame (0 when not flagged) |
+//! | `map_crop`         | k · k       | [-1, 1]  | the UAV's fused map around it (below)             |
+//!
+//! `map_crop` exists only when `mapping.observe_crop = k > 0` (see [`crate::mapping`]): the k × k
+//! cells of the UAV's fused map centred on the cell it is in, in the layer of its altitude,
+//! aligned with the world axes (not rotated: rays and actions are in the world frame too), row
+//! by row from −y to +y, each row from −x to +x. A cell reads `(hits − misses) / (hits +
+//! misses)`: its sign is the belief (positive: occupied), its size the agreement of the rays; 0
+//! when unknown; 1 outside the grid (beyond the box's walls). It is the map after the UAV's own
+//! scan of the step, with the messages fused up to the step before.
 //!
 //! The neighbour segments exist only when `observation.neighbors = k > 0`; neighbours are the
 //! k nearest other UAVs in the world within LiDAR range. The `daa_*` segments exist only when
@@ -81,6 +90,8 @@ pub(crate) struct FrameOffsets {
     pub neighbors: usize,
     pub daa_active: Option<usize>,
     pub daa_correction: Option<usize>,
+    pub map_crop: Option<usize>,
+    pub crop_side: usize,
     end: usize,
 }
 
@@ -106,7 +117,14 @@ impl FrameOffsets {
             end += dims;
             end - dims
         });
+        let crop_side = cfg.mapping.crop().unwrap_or(0);
+        let map_crop = (crop_side > 0).then(|| {
+            end += crop_side * crop_side;
+            end - crop_side * crop_side
+        });
         Self {
+            map_crop,
+            crop_side,
             dims,
             target_direction,
             target_distance,
@@ -163,6 +181,9 @@ impl ObsLayout {
         }
         if let Some(o) = f.daa_correction {
             frame.push(("daa_correction", o, f.dims, -1.0, 1.0));
+        }
+        if let Some(o) = f.map_crop {
+            frame.push(("map_crop", o, f.crop_side * f.crop_side, -1.0, 1.0));
         }
         let frame_dim = f.frame_dim();
         let history = cfg.observation.history.max(1) as usize;

@@ -92,7 +92,8 @@ fn configs() -> Vec<(&'static str, ScenarioConfig)> {
     mapping.mapping.share_every = 2;
     let mut city_mapping = city.clone();
     city_mapping.mapping.enabled = true;
-    city_mapping.mapping.cell_size = 0.5;
+    city_mapping.mapping.cell_size = 1.0;
+    city_mapping.mapping.share_every = 4;
     vec![
         ("paper-crossing", paper),
         ("neighbors=2, history=3", cooperative),

@@ -454,6 +454,18 @@ fn bad_mapping_values_name_their_field() {
             r#"{"mapping": {"enabled": true, "latency": 90000}}"#,
             "mapping.latency",
         ),
+        (
+            r#"{"mapping": {"enabled": true, "observe_crop": 8}}"#,
+            "mapping.observe_crop",
+        ),
+        (
+            r#"{"mapping": {"enabled": true, "observe_crop": 65}}"#,
+            "mapping.observe_crop",
+        ),
+        (
+            r#"{"mapping": {"observe_crop": 9}}"#,
+            "mapping.observe_crop",
+        ),
         (r#"{"mapping": {"enable": true}}"#, "mapping"),
     ];
     for (text, path) in cases {
@@ -465,4 +477,74 @@ fn bad_mapping_values_name_their_field() {
             e.message
         );
     }
+}
+
+/// The `map_crop` segment is named in the layout and holds the UAV's own map around it: with
+/// no link (comm range 0) the map after the step is the map the observation was written from.
+#[test]
+fn the_map_crop_is_the_fused_map_around_the_uav() {
+    let mut cfg = mapping_cfg(30, 64);
+    cfg.mapping.comm_range = 0.0;
+    cfg.mapping.observe_crop = 21;
+    cfg.observation.history = 2;
+    let mut batch = ArenaBatch::new(
+        cfg.clone(),
+        BatchOptions {
+            num_arenas: 1,
+            seed: 2,
+            done_mode: DoneMode::Wait,
+            autoreset: AutoresetMode::Disabled,
+        },
+    )
+    .expect("valid");
+    let t = batch.template().clone();
+    let seg = t
+        .layout
+        .segment("map_crop")
+        .expect("named in the layout")
+        .clone();
+    assert_eq!((seg.len, seg.low, seg.high), (21 * 21, -1.0, 1.0));
+    assert!(t.layout.segment("t-1/map_crop").is_some());
+    let mut out = StepBuffers::new(&batch);
+    batch
+        .reset(None, &[], &mut out.obs, &mut out.active)
+        .expect("reset");
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let mut actions = vec![0.0_f32; t.uavs() * t.act_dim()];
+    let (mut occupied, mut free, mut outside) = (0, 0, 0);
+    for step in 0..30 {
+        actions
+            .iter_mut()
+            .for_each(|a| *a = rng.random_range(-1.0..1.0));
+        batch.step(&actions, out.outputs()).expect("step");
+        let a = batch.arena(0).expect("arena");
+        let m = a.mapping().expect("on");
+        for i in 0..t.uavs() {
+            let p = a.positions()[i];
+            let (cx, cy) = ((p.x / 0.25).floor() as i64, (p.y / 0.25).floor() as i64);
+            let crop = &out.obs[i * t.obs_dim() + seg.offset..][..21 * 21];
+            for (k, v) in crop.iter().enumerate() {
+                let (ix, iy) = (cx - 10 + (k % 21) as i64, cy - 10 + (k / 21) as i64);
+                let expected = if (0..80).contains(&ix) && (0..80).contains(&iy) {
+                    let c = (iy * 80 + ix) as usize;
+                    let (h, mi) = (f32::from(m.map(i).hits[c]), f32::from(m.map(i).misses[c]));
+                    if h + mi > 0.0 {
+                        (h - mi) / (h + mi)
+                    } else {
+                        0.0
+                    }
+                } else {
+                    1.0
+                };
+                assert_eq!(*v, expected, "step {step}, UAV {i}, cell {k}");
+                occupied += usize::from(*v > 0.0 && expected < 1.0);
+                free += usize::from(*v < 0.0);
+                outside += usize::from(*v == 1.0);
+            }
+        }
+    }
+    assert!(
+        free > 0 && occupied + outside > 0,
+        "{free} {occupied} {outside}"
+    );
 }

@@ -127,6 +127,10 @@ impl State {
             let (active, correction) = (f.daa_active, f.daa_correction);
             self.safety.observe(i, fresh, frame, active, correction);
         }
+        if let Some(o) = f.map_crop {
+            let crop = &mut frame[o..o + f.crop_side * f.crop_side];
+            self.mapping.write_crop(i, origin, f.crop_side, crop);
+        }
         if fresh {
             for h in 1..template.layout.history {
                 obs.copy_within(0..frame_dim, h * frame_dim);

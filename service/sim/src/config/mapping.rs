@@ -11,6 +11,8 @@ use crate::error::ConfigError;
 pub const MAX_MAP_CELLS: u64 = 1 << 22;
 /// Largest number of bytes of an arena's grids (maps and messages in flight).
 pub const MAX_MAP_BYTES: u64 = 1 << 30;
+/// Largest `mapping.observe_crop`, in cells.
+pub const MAX_MAP_CROP: u32 = 63;
 /// Largest `mapping.latency` and `mapping.share_every`, in steps.
 pub const MAX_MAP_STEPS: u32 = 100_000;
 
@@ -30,6 +32,9 @@ pub struct MappingConfig {
     pub drop_prob: f64,
     /// Steps between sending a message and fusing it (0: the same step).
     pub latency: u32,
+    /// Side `k` (odd, at most [`MAX_MAP_CROP`]) of the `map_crop` observation segment: the
+    /// k × k cells of the UAV's fused map around it; 0 (the default) for none.
+    pub observe_crop: u32,
 }
 
 impl Default for MappingConfig {
@@ -41,6 +46,7 @@ impl Default for MappingConfig {
             share_every: 1,
             drop_prob: 0.0,
             latency: 0,
+            observe_crop: 0,
         }
     }
 }
@@ -87,6 +93,11 @@ impl MappingConfig {
         }
     }
 
+    /// Side of the `map_crop` segment when it exists.
+    pub fn crop(&self) -> Option<usize> {
+        (self.enabled && self.observe_crop > 0).then_some(self.observe_crop as usize)
+    }
+
     /// Messages in flight at once per sender: the ring of map snapshots.
     pub fn in_flight(&self) -> u64 {
         u64::from(self.latency / self.share_every.max(1)) + 1
@@ -119,7 +130,23 @@ impl MappingConfig {
             ));
         }
         Check::count("mapping.latency", self.latency, 0, MAX_MAP_STEPS)?;
+        Check::count("mapping.observe_crop", self.observe_crop, 0, MAX_MAP_CROP)?;
+        if self.observe_crop.is_multiple_of(2) && self.observe_crop > 0 {
+            return Err(ConfigError::new(
+                "mapping.observe_crop",
+                format!(
+                    "must be odd (centred on the UAV), got {}",
+                    self.observe_crop
+                ),
+            ));
+        }
         if !self.enabled {
+            if self.observe_crop > 0 {
+                return Err(ConfigError::new(
+                    "mapping.observe_crop",
+                    "needs mapping.enabled: the crop is of the UAV's map",
+                ));
+            }
             return Ok(());
         }
         let cells = self.grid(cfg).cells();

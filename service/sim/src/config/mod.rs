@@ -22,7 +22,9 @@ pub use faults::{
     Blackout, BlindSector, EpisodicFault, FaultReading, LidarFaults, MAX_FAULT_STEPS, StuckRays,
 };
 pub use limits::*;
-pub use mapping::{GridShape, MAX_MAP_BYTES, MAX_MAP_CELLS, MAX_MAP_STEPS, MappingConfig};
+pub use mapping::{
+    GridShape, MAX_MAP_BYTES, MAX_MAP_CELLS, MAX_MAP_CROP, MAX_MAP_STEPS, MappingConfig,
+};
 pub use reward::RewardConfig;
 pub use safety::{SafetyConfig, SafetyMode, SafetyObservation};
 

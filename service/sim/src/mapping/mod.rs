@@ -227,7 +227,7 @@ impl MapState {
 
     /// Starts an arena episode: every map, the team's record and the link empty; the true grid
     /// of the static obstacles in `obstacles`.
-    pub fn start_arena_episode(&mut self, obstacles: &[Obstacle]) {
+    pub(crate) fn start_arena_episode(&mut self, obstacles: &[Obstacle]) {
         if !self.enabled {
             return;
         }
@@ -274,13 +274,20 @@ impl MapState {
     }
 
     /// Starts UAV `i`'s episode with an empty map.
-    pub fn start_uav_episode(&mut self, i: usize) {
+    pub(crate) fn start_uav_episode(&mut self, i: usize) {
         let m = self.map_range(i);
         self.maps[m].fill(0);
     }
 
     /// Integrates UAV `i`'s scan, taken at `origin`: `ranges[k]` metres along `dirs[k]`.
-    pub fn integrate(&mut self, i: usize, origin: Vec3, dirs: &[Vec3], ranges: &[f64], max: f64) {
+    pub(crate) fn integrate(
+        &mut self,
+        i: usize,
+        origin: Vec3,
+        dirs: &[Vec3],
+        ranges: &[f64],
+        max: f64,
+    ) {
         if !self.enabled {
             return;
         }
@@ -315,7 +322,7 @@ impl MapState {
 
     /// The link's work on arena-episode step `step`, after every UAV scanned: sends when `step`
     /// is a share step, then fuses the messages due.
-    pub fn exchange(
+    pub(crate) fn exchange(
         &mut self,
         step: u32,
         positions: &[Vec3],
@@ -326,7 +333,7 @@ impl MapState {
             return;
         }
         self.deliveries.clear();
-        if step % self.share_every == 0 {
+        if step.is_multiple_of(self.share_every) {
             self.send(step, positions, present, rng);
         }
         for d in 0..self.due.len() {
@@ -368,6 +375,35 @@ impl MapState {
                     fuse(&mut self.maps[to * len..(to + 1) * len], src);
                     self.deliveries.push(Delivery { from, to, sent });
                 }
+            }
+        }
+    }
+
+    /// Writes the `k × k` crop of UAV `i`'s map around `position` into `out` (layout and values
+    /// in [`crate::observation`]).
+    pub(crate) fn write_crop(&self, i: usize, position: Vec3, k: usize, out: &mut [f32]) {
+        let g = self.grid;
+        let map = self.map(i);
+        let cell = |v: f64, lo: f64| ((v - lo) / g.cell).floor().clamp(-1e9, 1e9) as i64;
+        let (cx, cy) = (cell(position.x, 0.0), cell(position.y, 0.0));
+        let iz = cell(position.z, g.z0).clamp(0, g.n[2] as i64 - 1) as usize;
+        let h = (k / 2) as i64;
+        for (r, row) in out.chunks_mut(k).enumerate() {
+            let iy = cy - h + r as i64;
+            for (c, v) in row.iter_mut().enumerate() {
+                let ix = cx - h + c as i64;
+                let inside = (0..g.n[0] as i64).contains(&ix) && (0..g.n[1] as i64).contains(&iy);
+                *v = if inside {
+                    let x = g.index([ix as usize, iy as usize, iz]);
+                    let (hit, miss) = (f32::from(map.hits[x]), f32::from(map.misses[x]));
+                    if hit + miss > 0.0 {
+                        (hit - miss) / (hit + miss)
+                    } else {
+                        0.0
+                    }
+                } else {
+                    1.0
+                };
             }
         }
     }
