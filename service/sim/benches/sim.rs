@@ -11,7 +11,8 @@
 //!
 //! - `mapping_step`: one arena on one thread with `mapping` off and on (0.25 m cells over the
 //!   20 × 20 m floor, share every step, no loss, no latency), side by side (the same actions):
-//!   the mapping's cost per step.
+//!   the mapping's cost per step; then sharing every 10 steps and 0.5 m cells, to see what the
+//!   cost is made of.
 //!
 //! `cargo bench -p uav-sim -- --warm-up-time 1 --measurement-time 3`. Figures go to
 //! BENCHMARKS.md.
@@ -189,11 +190,17 @@ fn safety_step(c: &mut Criterion) {
 
 fn mapping_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("mapping_step");
-    for (name, on) in [("off", false), ("on", true)] {
+    // The target case, then what its cost is made of: sharing rarely, coarser cells.
+    for (name, on, share_every, cell) in [
+        ("off", false, 1, 0.25),
+        ("on", true, 1, 0.25),
+        ("on_share_every_10", true, 10, 0.25),
+        ("on_cell_0.5", true, 1, 0.5),
+    ] {
         let mut cfg = scenario::benchmark_scenario();
         cfg.mapping.enabled = on;
-        cfg.mapping.cell_size = 0.25;
-        cfg.mapping.share_every = 1;
+        cfg.mapping.cell_size = cell;
+        cfg.mapping.share_every = share_every;
         cfg.mapping.comm_range = 30.0;
         bench_batch_of(&mut g, name, cfg, 1, 1);
     }

@@ -163,6 +163,9 @@ pub const STEP_WORK_PER_MS: u64 = 1_000_000;
 ///   obstacles, the more UAVs collide and respawn, each respawn a rejection sampling against
 ///   every obstacle).
 ///
+/// Plus, with mapping on, the mapping's share of the arena (its constants are estimates
+/// from the `mapping_step` bench, not part of the fit below).
+///
 /// The constants were fitted to the single-thread step times of 15 scenarios (presets, 1024
 /// rays, 64 × 64 volumetric rays, 256 UAVs, 1000 obstacles, 64 moving ones; BENCHMARKS.md,
 /// Reliability) so that the model is at or above every measured time.

@@ -64,10 +64,10 @@ proptest! {
         let mut sampled = Vec::new();
         for k in 0..=samples {
             let t = (k as f64 * step).min(len);
-            if let Some(c) = g.cell_of(origin + d * t) {
-                if sampled.last() != Some(&c) {
-                    sampled.push(c);
-                }
+            if let Some(c) = g.cell_of(origin + d * t)
+                && sampled.last() != Some(&c)
+            {
+                sampled.push(c);
             }
         }
         for c in &sampled {
@@ -282,10 +282,11 @@ fn scan_cells(cfg: &ScenarioConfig, origin: Vec3, scan: &[f64]) -> (Vec<usize>, 
         let len = r.min(max);
         let samples = (len / (c / 8.0)).ceil() as usize;
         for s in 0..=samples {
-            if let Some(x) = cell(origin + d * (len * s as f64 / samples.max(1) as f64)) {
-                if Some(x) != end {
-                    free.push(x);
-                }
+            let t = len * s as f64 / samples.max(1) as f64;
+            if let Some(x) = cell(origin + d * t)
+                && Some(x) != end
+            {
+                free.push(x);
             }
         }
         hits.extend(end);

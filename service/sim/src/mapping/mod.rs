@@ -101,7 +101,8 @@ impl MapView<'_> {
     }
 }
 
-/// The mapping of one arena: every UAV's map, the team's record, the messages in flight. Every
+/// The mapping of one arena: every UAV's map, the team's record (which cells each UAV slot
+/// observed itself), the messages in flight. Every
 /// buffer is sized at construction (all empty when mapping is off), so a step allocates nothing.
 #[derive(Debug, Clone)]
 pub struct MapState {
@@ -120,8 +121,6 @@ pub struct MapState {
     /// `[U, words]`: bit `c` set when UAV slot `i` observed cell `c` itself this arena episode.
     own: Vec<u64>,
     words: usize,
-    /// Per cell, how many UAV slots observed it themselves, saturating at 2.
-    observers: Vec<u8>,
     /// Per cell, whether a static obstacle holds its centre.
     truth: Vec<bool>,
     free_cells: usize,
@@ -158,7 +157,6 @@ impl MapState {
             maps: vec![0; if on { u * 2 * cells } else { 0 }],
             own: vec![0; if on { u * words } else { 0 }],
             words,
-            observers: vec![0; cells],
             truth: vec![false; cells],
             free_cells: 0,
             snapshots: vec![0; d * u * 2 * cells],
@@ -182,7 +180,7 @@ impl MapState {
         let map_bytes = 4 * cells * u;
         buf(map_bytes) + buf(d * map_bytes) // maps, snapshots
             + buf(u * cells.div_ceil(64) * 8)
-            + 2 * buf(cells) // observers, truth
+            + buf(cells) // truth
             + buf(d * u * u)
             + buf(d * std::mem::size_of::<Option<(u32, u32)>>() as u64)
             + buf(u * u * std::mem::size_of::<Delivery>() as u64)
@@ -210,9 +208,11 @@ impl MapState {
         &self.truth
     }
 
-    /// Per cell, how many UAV slots observed it themselves this arena episode (at most 2).
-    pub fn observers(&self) -> &[u8] {
-        &self.observers
+    /// How many UAV slots observed cell `c` themselves this arena episode.
+    pub fn observed_by(&self, c: usize) -> usize {
+        let bit = 1_u64 << (c % 64);
+        let words = self.own.chunks(self.words.max(1));
+        words.filter(|own| own[c / 64] & bit != 0).count()
     }
 
     /// The messages fused on the last step, in fusion order.
@@ -233,7 +233,6 @@ impl MapState {
         }
         self.maps.fill(0);
         self.own.fill(0);
-        self.observers.fill(0);
         self.due.fill(None);
         self.sends = 0;
         self.deliveries.clear();
@@ -295,14 +294,7 @@ impl MapState {
         let m = self.map_range(i);
         let (hits, misses) = self.maps[m].split_at_mut(cells);
         let own = &mut self.own[i * words..(i + 1) * words];
-        let observers = &mut self.observers;
-        let mut observe = |c: usize| {
-            let bit = 1_u64 << (c % 64);
-            if own[c / 64] & bit == 0 {
-                own[c / 64] |= bit;
-                observers[c] = (observers[c] + 1).min(2);
-            }
-        };
+        let mut observe = |c: usize| own[c / 64] |= 1_u64 << (c % 64);
         for (d, &r) in dirs.iter().zip(ranges) {
             let p = origin + *d * r;
             let end = (r < max && !on_wall(p, self.size)).then(|| grid.cell_of(p));
@@ -415,18 +407,30 @@ impl MapState {
         }
         let map = self.map(i);
         let (mut known_free, mut known, mut right) = (0_usize, 0_usize, 0_usize);
-        let (mut team_free, mut seen, mut shared) = (0_usize, 0_usize, 0_usize);
         for c in 0..self.cells {
-            let truth = self.truth[c];
             if map.known(c) {
                 known += 1;
-                right += usize::from(map.occupied(c) == truth);
-                known_free += usize::from(!truth);
+                right += usize::from(map.occupied(c) == self.truth[c]);
+                known_free += usize::from(!self.truth[c]);
             }
-            let o = self.observers[c];
-            seen += usize::from(o >= 1);
-            shared += usize::from(o >= 2);
-            team_free += usize::from(o >= 1 && !truth);
+        }
+        // Per 64 cells: those some slot observed (`once`), those two or more did (`twice`).
+        let (mut team_free, mut seen, mut shared) = (0_usize, 0_usize, 0_usize);
+        for w in 0..self.words {
+            let (mut once, mut twice) = (0_u64, 0_u64);
+            for own in self.own.chunks(self.words) {
+                twice |= once & own[w];
+                once |= own[w];
+            }
+            seen += once.count_ones() as usize;
+            shared += twice.count_ones() as usize;
+            let lo = w * 64;
+            let truth = &self.truth[lo..(lo + 64).min(self.cells)];
+            let free = truth
+                .iter()
+                .enumerate()
+                .filter(|(b, t)| !**t && once >> b & 1 == 1);
+            team_free += free.count();
         }
         let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
         Some(MappingMetrics {
