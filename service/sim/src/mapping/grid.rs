@@ -118,22 +118,22 @@ impl MapGrid {
                 delta[k] = -self.cell / dir[k];
             }
         }
+        // The axis is picked by selects, not branches: which face comes first is data the
+        // branch predictor cannot learn, and the walk is most of the mapping's cost.
+        let stride = [1, self.n[0] as i64, (self.n[0] * self.n[1]) as i64];
+        let mut index = idx[0] + idx[1] * stride[1] + idx[2] * stride[2];
         loop {
-            visit(self.index(idx.map(|c| c as usize)));
-            let k = if next[0] <= next[1] && next[0] <= next[2] {
-                0
-            } else if next[1] <= next[2] {
-                1
-            } else {
-                2
-            };
+            visit(index as usize);
+            let k01 = usize::from(next[1] < next[0]);
+            let k = if next[2] < next[k01] { 2 } else { k01 };
             if next[k] >= t1 {
                 return;
             }
             idx[k] += step[k];
-            if idx[k] < 0 || idx[k] >= self.n[k] as i64 {
+            if idx[k] as u64 >= self.n[k] as u64 {
                 return;
             }
+            index += step[k] * stride[k];
             next[k] += delta[k];
         }
     }
