@@ -9,6 +9,11 @@
 //! - `safety_step`: one arena on one thread with `safety.mode` `off`, `monitor` and `shield`,
 //!   side by side (the same actions): the safety layer's cost per step.
 //!
+//! - `mapping_step`: one arena on one thread with `mapping` off and on (0.25 m cells over the
+//!   20 × 20 m floor, share every step, no loss, no latency), side by side (the same actions):
+//!   the mapping's cost per step; then sharing every 10 steps and 0.5 m cells, to see what the
+//!   cost is made of.
+//!
 //! `cargo bench -p uav-sim -- --warm-up-time 1 --measurement-time 3`. Figures go to
 //! BENCHMARKS.md.
 
@@ -183,5 +188,31 @@ fn safety_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, planar_lidar, arena_step, batch_256, safety_step);
+fn mapping_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("mapping_step");
+    // The target case, then what its cost is made of: sharing rarely, coarser cells.
+    for (name, on, share_every, cell) in [
+        ("off", false, 1, 0.25),
+        ("on", true, 1, 0.25),
+        ("on_share_every_10", true, 10, 0.25),
+        ("on_cell_0.5", true, 1, 0.5),
+    ] {
+        let mut cfg = scenario::benchmark_scenario();
+        cfg.mapping.enabled = on;
+        cfg.mapping.cell_size = cell;
+        cfg.mapping.share_every = share_every;
+        cfg.mapping.comm_range = 30.0;
+        bench_batch_of(&mut g, name, cfg, 1, 1);
+    }
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    planar_lidar,
+    arena_step,
+    batch_256,
+    safety_step,
+    mapping_step
+);
 criterion_main!(benches);
