@@ -44,9 +44,18 @@ python_env() {
   fi
 }
 
+# The two are independent: the Python environment installs (mostly downloads and unpacking)
+# while the server compiles, and setup waits for both; either failing fails setup.
+python_pid=
+if [ -f clients/python/pyproject.toml ]; then
+  phase "Python environment (.venv: $mode)" python_env &
+  python_pid=$!
+  # A failed server build stops setup: stop the install with it.
+  trap 'kill "$python_pid" 2>/dev/null || true' EXIT
+fi
 phase "release server (cargo build --release -p uav-env-server)" \
   cargo build --release -p uav-env-server --bins
-if [ -f clients/python/pyproject.toml ]; then
-  phase "Python environment (.venv: $mode)" python_env
+if [ -n "$python_pid" ]; then
+  wait "$python_pid"
 fi
 echo "==> setup done ($mode) in $SECONDS s"
