@@ -8,6 +8,9 @@
 //! flags, the observation segments) but flies the command. `off` (the default) runs nothing.
 //!
 //! The true world state is never read: a threat the UAV did not sense does not exist for it.
+//! A scan that cannot be true of what the UAV just saw (blank while hits must still be in
+//! range, or frozen while it moved) is replaced by its last trusted scan, dead-reckoned by the
+//! UAV's own motion ([`held`]).
 //!
 //! # Threats
 //! - every ray `k` reading `r < max_range` is a point `r · dirᵏ` (a reading of 0 counts as a
