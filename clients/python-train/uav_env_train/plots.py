@@ -182,6 +182,9 @@ def faults(rows: list[dict[str, Any]], path: Path) -> Path | None:
     axes[0].legend(loc="lower left", fontsize="small")
     fig.suptitle("Robustness to LiDAR faults (95% intervals)")
     fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def bench_figure(rows: list[tuple[str, str, dict[str, Any]]], path: Path) -> Path:
