@@ -8,6 +8,8 @@
 // A `GlobalAlloc` impl is `unsafe` by definition; it only forwards to `System`.
 #![allow(unsafe_code)]
 
+mod common;
+
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::Mutex;
@@ -15,9 +17,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use uav_sim::{
-    ArenaBatch, AutoresetMode, BatchOptions, DoneMode, ScenarioConfig, StepBuffers, scenario,
-};
+use uav_sim::{ArenaBatch, AutoresetMode, DoneMode, ScenarioConfig, StepBuffers, scenario};
 
 struct Counting;
 
@@ -124,20 +124,7 @@ struct Run {
 
 impl Run {
     fn new(cfg: ScenarioConfig, num_arenas: usize, mode: (DoneMode, AutoresetMode)) -> Self {
-        let mut batch = ArenaBatch::new(
-            cfg,
-            BatchOptions {
-                num_arenas,
-                seed: 3,
-                done_mode: mode.0,
-                autoreset: mode.1,
-            },
-        )
-        .expect("valid batch");
-        let mut out = StepBuffers::new(&batch);
-        batch
-            .reset(None, &[], &mut out.obs, &mut out.active)
-            .expect("reset");
+        let (batch, out) = common::reset_batch(cfg, num_arenas, 3, (mode.0, mode.1));
         let t = batch.template();
         let actions = vec![0.0; num_arenas * t.uavs() * t.act_dim()];
         Self {

@@ -1,5 +1,7 @@
 //! Same scenario and seed → bit-identical outputs, whatever rayon's thread count.
 
+mod common;
+
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
@@ -26,21 +28,9 @@ fn run_in_rounds(
         let mut cfg = scenario::preset(preset).expect("preset");
         cfg.lidar.noise_std = 0.05;
         cfg.lidar.dropout = 0.02;
-        let mut batch = ArenaBatch::new(
-            cfg,
-            BatchOptions {
-                num_arenas: 12,
-                seed,
-                done_mode,
-                autoreset: AutoresetMode::SameStep,
-            },
-        )
-        .expect("batch");
+        let (mut batch, mut out) =
+            common::reset_batch(cfg, 12, seed, (done_mode, AutoresetMode::SameStep));
         let t = batch.template().clone();
-        let mut out = StepBuffers::new(&batch);
-        batch
-            .reset(None, &[], &mut out.obs, &mut out.active)
-            .expect("reset");
         let mut bytes: Vec<u8> = out.obs.iter().flat_map(|x| x.to_le_bytes()).collect();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut actions = vec![0.0f32; 12 * t.uavs() * t.act_dim()];

@@ -1,55 +1,20 @@
 //! Episode semantics, step by step: done modes, autoreset modes, truncation, metrics, errors.
 
-use uav_sim::config::{LayoutConfig, ScenarioConfig};
+mod common;
+use common::{open, toward_targets};
+
+use uav_sim::config::ScenarioConfig;
 use uav_sim::geometry::Vec3;
 use uav_sim::{
     ArenaBatch, AutoresetMode, BatchOptions, DoneMode, EpisodeEnd, StepBuffers, StepError, scenario,
 };
-
-fn open(uavs: u32) -> ScenarioConfig {
-    let mut cfg = scenario::preset("open").expect("preset");
-    cfg.uav.count = uavs;
-    cfg.layout = LayoutConfig::Circle {
-        radius: 8.0,
-        jitter: 0.0,
-        random_rotation: false,
-    };
-    cfg
-}
 
 fn batch(
     cfg: ScenarioConfig,
     done_mode: DoneMode,
     autoreset: AutoresetMode,
 ) -> (ArenaBatch, StepBuffers) {
-    let mut b = ArenaBatch::new(
-        cfg,
-        BatchOptions {
-            num_arenas: 1,
-            seed: 3,
-            done_mode,
-            autoreset,
-        },
-    )
-    .expect("batch");
-    let mut out = StepBuffers::new(&b);
-    b.reset(None, &[], &mut out.obs, &mut out.active)
-        .expect("reset");
-    (b, out)
-}
-
-/// Actions steering every UAV at its target (the `target_direction` segment).
-fn toward_targets(b: &ArenaBatch, out: &StepBuffers) -> Vec<f32> {
-    let t = b.template();
-    let off = t
-        .layout
-        .segment("target_direction")
-        .expect("segment")
-        .offset;
-    out.obs
-        .chunks(t.obs_dim())
-        .flat_map(|o| o[off..off + t.act_dim()].to_vec())
-        .collect()
+    common::reset_batch(cfg, 1, 3, (done_mode, autoreset))
 }
 
 fn target_distance(b: &ArenaBatch, out: &StepBuffers, uav: usize) -> f32 {

@@ -1,6 +1,8 @@
 //! LiDAR faults behave as documented in `uav_sim::lidar::faults`: exact rays, exact steps, the
 //! documented draw order, and nothing at all when they are off.
 
+mod common;
+
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -9,7 +11,7 @@ use uav_sim::config::{
 };
 use uav_sim::lidar::RayPattern;
 use uav_sim::lidar::faults::FaultState;
-use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
+use uav_sim::{AutoresetMode, DoneMode, scenario};
 
 const MAX: f64 = 10.0;
 
@@ -209,19 +211,8 @@ fn faults_in_an_arena_are_seeded_and_reach_the_observation() {
             }}})),
         )
         .expect("config");
-        let mut b = ArenaBatch::new(
-            cfg,
-            BatchOptions {
-                num_arenas: 2,
-                seed,
-                done_mode: DoneMode::Respawn,
-                autoreset: AutoresetMode::SameStep,
-            },
-        )
-        .expect("batch");
-        let mut out = StepBuffers::new(&b);
-        b.reset(None, &[], &mut out.obs, &mut out.active)
-            .expect("reset");
+        let (mut b, mut out) =
+            common::reset_batch(cfg, 2, seed, (DoneMode::Respawn, AutoresetMode::SameStep));
         let lidar = b.template().layout.segment("lidar").expect("lidar").offset;
         let od = b.template().obs_dim();
         let mut obs = Vec::new();

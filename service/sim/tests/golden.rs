@@ -5,9 +5,11 @@
 //! (`cargo test -p uav-sim --release --test golden -- --nocapture` prints them). A deliberate
 //! change of the simulation's outputs must update them, and say so in its commit.
 
+mod common;
+
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
+use uav_sim::{AutoresetMode, DoneMode, scenario};
 
 /// FNV-1a, 64 bits: a fixed, dependency-free hash of a byte stream.
 struct Fnv(u64);
@@ -27,21 +29,8 @@ fn trajectory_hash(preset: &str, done_mode: DoneMode, autoreset: AutoresetMode) 
     let mut cfg = scenario::preset(preset).expect("preset");
     cfg.lidar.noise_std = 0.05;
     cfg.lidar.dropout = 0.02;
-    let mut batch = ArenaBatch::new(
-        cfg,
-        BatchOptions {
-            num_arenas: 4,
-            seed: 11,
-            done_mode,
-            autoreset,
-        },
-    )
-    .expect("batch");
+    let (mut batch, mut out) = common::reset_batch(cfg, 4, 11, (done_mode, autoreset));
     let t = batch.template().clone();
-    let mut out = StepBuffers::new(&batch);
-    batch
-        .reset(None, &[], &mut out.obs, &mut out.active)
-        .expect("reset");
     let mut h = Fnv(0xcbf2_9ce4_8422_2325);
     out.obs.iter().for_each(|x| h.eat(&x.to_le_bytes()));
     let mut rng = ChaCha8Rng::seed_from_u64(3);

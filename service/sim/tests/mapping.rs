@@ -2,6 +2,8 @@
 //! sampler, the fusion rule's algebra, the link (range, losses, latency) replayed from the seed,
 //! and the episode metrics recomputed from the recorded scans.
 
+mod common;
+
 use std::collections::BTreeSet;
 
 use proptest::prelude::*;
@@ -136,21 +138,9 @@ struct Record {
 /// the reset (index 0) and of every step, and the metrics of the episodes that ended.
 fn record(cfg: ScenarioConfig, seed: u64) -> (Vec<Record>, Vec<(usize, MappingMetrics)>) {
     let steps = cfg.max_steps as usize;
-    let mut batch = ArenaBatch::new(
-        cfg,
-        BatchOptions {
-            num_arenas: 1,
-            seed,
-            done_mode: DoneMode::Wait,
-            autoreset: AutoresetMode::Disabled,
-        },
-    )
-    .expect("valid");
+    let (mut batch, mut out) =
+        common::reset_batch(cfg, 1, seed, (DoneMode::Wait, AutoresetMode::Disabled));
     let t = batch.template().clone();
-    let mut out = StepBuffers::new(&batch);
-    batch
-        .reset(None, &[], &mut out.obs, &mut out.active)
-        .expect("reset");
     let snap = |b: &ArenaBatch| {
         let a = b.arena(0).expect("arena");
         Record {
@@ -384,21 +374,9 @@ fn mapping_on_every_preset_changes_no_output_and_is_deterministic() {
         let on = scenario::from_json(&text).expect("valid on every preset");
         let off = scenario::preset(p.name).expect("preset");
         let run = |cfg: ScenarioConfig| {
-            let mut batch = ArenaBatch::new(
-                cfg,
-                BatchOptions {
-                    num_arenas: 2,
-                    seed: 4,
-                    done_mode: DoneMode::Respawn,
-                    autoreset: AutoresetMode::SameStep,
-                },
-            )
-            .expect("valid");
+            let (mut batch, mut out) =
+                common::reset_batch(cfg, 2, 4, (DoneMode::Respawn, AutoresetMode::SameStep));
             let t = batch.template().clone();
-            let mut out = StepBuffers::new(&batch);
-            batch
-                .reset(None, &[], &mut out.obs, &mut out.active)
-                .expect("reset");
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let mut actions = vec![0.0_f32; 2 * t.uavs() * t.act_dim()];
             let (mut bytes, mut maps) = (Vec::new(), Vec::new());

@@ -2,6 +2,8 @@
 //! literally (§III, §IV-B), from the states the sim recorded: positions, targets and obstacle
 //! centres before and after every step. Nothing here calls the sim's reward or collision code.
 
+mod common;
+
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -159,19 +161,8 @@ fn a_uav_inside_an_obstacle_s_body_collides_only_near_its_centre() {
             LayoutConfig::Fixed { .. } => cfg.obstacles.fixed[0].center,
             _ => unreachable!("paper-literal has a fixed layout"),
         };
-        let mut b = ArenaBatch::new(
-            cfg,
-            BatchOptions {
-                num_arenas: 1,
-                seed: 0,
-                done_mode: DoneMode::Wait,
-                autoreset: AutoresetMode::SameStep,
-            },
-        )
-        .expect("valid");
-        let mut out = StepBuffers::new(&b);
-        b.reset(None, &[], &mut out.obs, &mut out.active)
-            .expect("reset");
+        let (mut b, mut out) =
+            common::reset_batch(cfg, 1, 0, (DoneMode::Wait, AutoresetMode::SameStep));
         let arena = b.arena_mut(0).expect("arena");
         let target = arena.targets()[0];
         arena.set_uav(0, Vec3::new(centre[0] + 0.5, centre[1], 2.5), target);

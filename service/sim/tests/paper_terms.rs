@@ -5,9 +5,12 @@
 //! hand geometry from the paper's words and our documented reading of them. If a reading
 //! changes, the test of its row and the README row change together.
 
+mod common;
+use common::open;
+
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
-use uav_sim::config::{LayoutConfig, ScenarioConfig};
+use uav_sim::config::ScenarioConfig;
 use uav_sim::geometry::{Shape, Vec3};
 use uav_sim::obstacle::{Motion, Obstacle};
 use uav_sim::{
@@ -22,35 +25,9 @@ const STRIDE: f64 = 2.0 * 0.1;
 /// The altitude every preset UAV flies at.
 const Z: f64 = 2.5;
 
-/// The `open` preset (paper-crossing without obstacles: no proximity unless a test adds it)
-/// with `uavs` UAVs on a fixed circle.
-fn open(uavs: u32) -> ScenarioConfig {
-    let mut cfg = scenario::preset("open").expect("preset");
-    cfg.uav.count = uavs;
-    cfg.layout = LayoutConfig::Circle {
-        radius: 8.0,
-        jitter: 0.0,
-        random_rotation: false,
-    };
-    cfg
-}
-
 /// One arena of `cfg`, reset, with its episodes never restarted behind the test's back.
 fn arena(cfg: ScenarioConfig) -> (ArenaBatch, StepBuffers) {
-    let mut b = ArenaBatch::new(
-        cfg,
-        BatchOptions {
-            num_arenas: 1,
-            seed: 7,
-            done_mode: DoneMode::Wait,
-            autoreset: AutoresetMode::Disabled,
-        },
-    )
-    .expect("batch");
-    let mut out = StepBuffers::new(&b);
-    b.reset(None, &[], &mut out.obs, &mut out.active)
-        .expect("reset");
-    (b, out)
+    common::reset_batch(cfg, 1, 7, (DoneMode::Wait, AutoresetMode::Disabled))
 }
 
 fn place(b: &mut ArenaBatch, uav: usize, position: Vec3, target: Vec3) {

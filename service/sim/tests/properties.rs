@@ -1,6 +1,8 @@
 //! Property tests: random scenarios and random actions never produce NaN, observations stay
 //! inside the advertised bounds, and a UAV outside the box is always flagged.
 
+mod common;
+
 use proptest::prelude::*;
 use uav_sim::geometry::wall_distance;
 use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
@@ -82,19 +84,8 @@ proptest! {
 fn a_uav_pushed_outside_the_box_is_flagged_as_a_wall_collision() {
     let mut cfg = scenario::preset("open").expect("preset");
     cfg.collision.ends_episode = false;
-    let mut b = ArenaBatch::new(
-        cfg,
-        BatchOptions {
-            num_arenas: 1,
-            seed: 1,
-            done_mode: DoneMode::Wait,
-            autoreset: AutoresetMode::SameStep,
-        },
-    )
-    .expect("valid");
-    let mut out = StepBuffers::new(&b);
-    b.reset(None, &[], &mut out.obs, &mut out.active)
-        .expect("reset");
+    let (mut b, mut out) =
+        common::reset_batch(cfg, 1, 1, (DoneMode::Wait, AutoresetMode::SameStep));
     let t = b.template().clone();
     for p in [[-1.0, 5.0], [25.0, 5.0], [5.0, -0.2], [5.0, 20.01]] {
         let arena = b.arena_mut(0).expect("arena");

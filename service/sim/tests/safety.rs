@@ -2,6 +2,9 @@
 //! `monitor` changing nothing, head-on pairs and wall runs that `shield` keeps apart, every
 //! preset accepting `{"safety": {"mode": "shield"}}`, and bad sections named.
 
+mod common;
+use common::toward_targets;
+
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -9,33 +12,10 @@ use serde_json::json;
 use uav_sim::config::SafetyMode;
 use uav_sim::config::{LayoutConfig, MotionSpec, ObstacleSpec, ScenarioConfig, ShapeSpec};
 use uav_sim::geometry::{Vec3, wall_distance};
-use uav_sim::{ArenaBatch, AutoresetMode, BatchOptions, DoneMode, StepBuffers, scenario};
+use uav_sim::{ArenaBatch, AutoresetMode, DoneMode, StepBuffers, scenario};
 
 fn batch(cfg: ScenarioConfig, seed: u64, arenas: usize) -> (ArenaBatch, StepBuffers) {
-    let mut b = ArenaBatch::new(
-        cfg,
-        BatchOptions {
-            num_arenas: arenas,
-            seed,
-            done_mode: DoneMode::Wait,
-            autoreset: AutoresetMode::Disabled,
-        },
-    )
-    .expect("batch");
-    let mut out = StepBuffers::new(&b);
-    b.reset(None, &[], &mut out.obs, &mut out.active)
-        .expect("reset");
-    (b, out)
-}
-
-/// Actions steering every UAV at its target (the `target_direction` segment).
-fn toward_targets(b: &ArenaBatch, out: &StepBuffers) -> Vec<f32> {
-    let t = b.template();
-    let off = t.layout.segment("target_direction").expect("seg").offset;
-    out.obs
-        .chunks(t.obs_dim())
-        .flat_map(|o| o[off..off + t.act_dim()].to_vec())
-        .collect()
+    common::reset_batch(cfg, arenas, seed, (DoneMode::Wait, AutoresetMode::Disabled))
 }
 
 /// Flies one arena episode with `policy`; returns (collision steps, UAVs that reached).
@@ -440,19 +420,7 @@ fn the_last_steps_override_is_reported_when_a_new_episode_starts_on_it() {
     cfg.max_steps = 6;
     cfg.safety.observe = uav_sim::config::SafetyObservation::Active;
     let flags_per_step = |done_mode, autoreset| {
-        let mut b = ArenaBatch::new(
-            cfg.clone(),
-            BatchOptions {
-                num_arenas: 1,
-                seed: 3,
-                done_mode,
-                autoreset,
-            },
-        )
-        .expect("batch");
-        let mut out = StepBuffers::new(&b);
-        b.reset(None, &[], &mut out.obs, &mut out.active)
-            .expect("reset");
+        let (mut b, mut out) = common::reset_batch(cfg.clone(), 1, 3, (done_mode, autoreset));
         let active = b
             .template()
             .layout
