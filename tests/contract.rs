@@ -312,6 +312,17 @@ async fn invalid_scenarios_and_modes_are_rejected_with_the_path() {
         (r#"{"uav": {"wings": 2}}"#, "wings"),
         (r#"{"dt": "fast"}"#, "dt"),
         (r#"not json"#, "config_json"),
+        // A fixed layout: one point per UAV, each inside the box.
+        (
+            r#"{"layout": {"type": "fixed", "starts": [[18, 10, 2.5]], "targets": [[2, 10, 2.5]]}}"#,
+            "layout.starts",
+        ),
+        (
+            r#"{"layout": {"type": "fixed",
+                "starts": [[18, 10, 2.5], [10, 18, 2.5], [2, 10, 2.5], [30, 2, 2.5]],
+                "targets": [[2, 10, 2.5], [10, 2, 2.5], [18, 10, 2.5], [10, 18, 2.5]]}}"#,
+            "layout.starts[3][0]: 30 m is not inside the box",
+        ),
     ];
     for (json, path) in cases {
         let req = pb::CreateSessionRequest {

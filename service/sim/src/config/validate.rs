@@ -125,7 +125,7 @@ impl ScenarioConfig {
                         return Err(ConfigError::new(
                             path,
                             format!(
-                                "{c} m is not inside the box clear of the walls:                                  must be in [{wall:.3}, {:.3}]",
+                                "{c} m is not inside the box clear of the walls: must be in [{wall:.3}, {:.3}]",
                                 side - wall
                             ),
                         ));

@@ -8,7 +8,10 @@
 //! step by step: a point of the world, dead-reckoned): its hits, and where each ray that saw
 //! nothing stopped seeing (the ray at `max_range`: what lies beyond was never seen, so the UAV
 //! stays inside what it knows to be free until its sensor is believable again). Hits of moving
-//! bodies go stale this way; static ones stay exact. A scan that reads 0 on
+//! bodies go stale this way, and something unseen may cross the edge: so every held point
+//! also grows by what the fastest mover of the scenario can fly since the scan was trusted
+//! (its speed × dt per untrusted step), and the known free space shrinks at that speed. A
+//! static world is over-covered by that much; a moving one is covered. A scan that reads 0 on
 //! every ray (a blackout reading "touching") is trusted: it already makes every direction
 //! unsafe.
 //!
@@ -33,6 +36,11 @@ pub(crate) struct HeldScans {
     count: Vec<(usize, usize)>,
     /// Per UAV: its displacement since the last trusted scan.
     shift: Vec<Vec3>,
+    /// Per UAV: the scans not trusted since the last trusted one.
+    age: Vec<u32>,
+    /// How far the fastest mover of the scenario flies in one step (metres): what a held
+    /// point grows by per untrusted scan.
+    drift: f64,
     /// `[U, rays]`: the scan judged last.
     previous: Vec<f64>,
     /// Per UAV: no scan judged yet this episode.
@@ -40,8 +48,16 @@ pub(crate) struct HeldScans {
 }
 
 impl HeldScans {
-    /// Empty when `on` is false (nothing is ever judged then).
-    pub(crate) fn new(uavs: usize, rays: usize, max_range: f64, ray_gap: f64, on: bool) -> Self {
+    /// Empty when `on` is false (nothing is ever judged then). `drift`: how far anything in
+    /// the scenario can move in one step, metres.
+    pub(crate) fn new(
+        uavs: usize,
+        rays: usize,
+        max_range: f64,
+        ray_gap: f64,
+        drift: f64,
+        on: bool,
+    ) -> Self {
         let (u, r) = if on { (uavs, rays) } else { (0, 0) };
         Self {
             rays,
@@ -51,6 +67,8 @@ impl HeldScans {
             points: vec![Vec3::ZERO; u * r],
             count: vec![(0, 0); u],
             shift: vec![Vec3::ZERO; u],
+            age: vec![0; u],
+            drift,
             previous: vec![0.0; u * r],
             fresh: vec![true; u],
         }
@@ -59,8 +77,11 @@ impl HeldScans {
     /// Heap bytes of [`HeldScans::new`] with `on`, each buffer with the allocator's `overhead`.
     pub(crate) fn heap_bytes(uavs: u64, rays: u64, overhead: u64) -> u64 {
         let per_ray = (std::mem::size_of::<Vec3>() + 2 * std::mem::size_of::<f64>()) as u64;
-        let per_uav = (2 * std::mem::size_of::<usize>() + std::mem::size_of::<Vec3>() + 1) as u64;
-        uavs * rays * per_ray + uavs * per_uav + 6 * overhead
+        let per_uav = (2 * std::mem::size_of::<usize>()
+            + std::mem::size_of::<Vec3>()
+            + std::mem::size_of::<u32>()
+            + 1) as u64;
+        uavs * rays * per_ray + uavs * per_uav + 7 * overhead
     }
 
     /// UAV `i` starts an episode: nothing is held.
@@ -97,6 +118,8 @@ impl HeldScans {
         let trusted = fresh || !(frozen || blank);
         if trusted {
             self.hold(i, dirs, scan);
+        } else {
+            self.age[i] += 1;
         }
         trusted
     }
@@ -131,16 +154,19 @@ impl HeldScans {
         }
         self.count[i].0 = n;
         self.shift[i] = Vec3::ZERO;
+        self.age[i] = 0;
     }
 
-    /// UAV `i`'s held points: each relative to where the UAV is now, and its spread.
+    /// UAV `i`'s held points: each relative to where the UAV is now, and its spread (half
+    /// the gap to its neighbours, and what anything can have moved since the scan).
     pub(crate) fn points(&self, i: usize) -> impl Iterator<Item = (Vec3, f64)> + '_ {
         let shift = self.shift[i];
+        let moved = self.drift * f64::from(self.age[i]);
         let held = i * self.rays..i * self.rays + self.count[i].0;
         self.points[held.clone()]
             .iter()
             .zip(&self.spread[held])
-            .map(move |(p, spread)| (*p - shift, *spread))
+            .map(move |(p, spread)| (*p - shift, *spread + moved))
     }
 }
 
@@ -154,7 +180,7 @@ mod tests {
 
     #[test]
     fn a_blank_scan_after_hits_in_range_is_not_trusted_and_the_hits_move_with_the_uav() {
-        let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, true);
+        let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, 0.0, true);
         let d = dirs();
         assert!(h.judge(0, &d, &[3.0, 10.0, 10.0, 10.0], Vec3::ZERO));
         let step = Vec3::new(0.5, 0.0, 0.0);
@@ -185,7 +211,7 @@ mod tests {
 
     #[test]
     fn a_repeated_scan_while_moving_is_not_trusted_a_repeated_one_at_rest_is() {
-        let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, true);
+        let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, 0.0, true);
         let d = dirs();
         let scan = [3.0, 4.0, 10.0, 10.0];
         assert!(h.judge(0, &d, &scan, Vec3::ZERO));
@@ -202,5 +228,25 @@ mod tests {
         assert!(h.judge(0, &d, &[0.0; 4], Vec3::new(0.2, 0.0, 0.0)));
         h.start_episode(0);
         assert!(h.judge(0, &d, &[10.0; 4], Vec3::ZERO));
+    }
+
+    #[test]
+    fn held_points_grow_by_what_the_fastest_mover_can_fly_while_untrusted() {
+        let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, 0.25, true);
+        let d = dirs();
+        assert!(h.judge(0, &d, &[3.0, 10.0, 10.0, 10.0], Vec3::ZERO));
+        let base: Vec<f64> = h.points(0).map(|(_, s)| s).collect();
+        for untrusted in 1..=3 {
+            assert!(!h.judge(0, &d, &[10.0; 4], Vec3::ZERO));
+            let grown: Vec<f64> = h.points(0).map(|(_, s)| s).collect();
+            for (g, b) in grown.iter().zip(&base) {
+                let expected = b + 0.25 * f64::from(untrusted);
+                assert!((g - expected).abs() < 1e-12, "{untrusted}: {g} vs {expected}");
+            }
+        }
+        // A trusted scan starts over.
+        assert!(h.judge(0, &d, &[3.0, 10.0, 10.0, 10.0], Vec3::ZERO));
+        let again: Vec<f64> = h.points(0).map(|(_, s)| s).collect();
+        assert_eq!(again, base);
     }
 }

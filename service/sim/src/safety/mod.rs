@@ -166,6 +166,7 @@ impl SafetyState {
                 rays,
                 cfg.lidar.max_range,
                 ray_gap(&cfg.lidar.pattern),
+                fastest_mover(cfg) * cfg.dt,
                 on,
             ),
             dt: cfg.dt,
