@@ -9,9 +9,10 @@
 //! nothing stopped seeing (the ray at `max_range`: what lies beyond was never seen, so the UAV
 //! stays inside what it knows to be free until its sensor is believable again). Hits of moving
 //! bodies go stale this way, and something unseen may cross the edge: so every held point
-//! also grows by what the fastest mover of the scenario can fly since the scan was trusted
-//! (its speed × dt per untrusted step), and the known free space shrinks at that speed. A
-//! static world is over-covered by that much; a moving one is covered. A scan that reads 0 on
+//! also grows by what the fastest other mover of the scenario (another UAV, a moving obstacle)
+//! can fly since the scan was trusted (its speed × dt per untrusted step), and the known free
+//! space shrinks at that speed. A static world is over-covered by that much; a moving one is
+//! covered; a world where nothing else moves is not over-covered at all. A scan that reads 0 on
 //! every ray (a blackout reading "touching") is trusted: it already makes every direction
 //! unsafe.
 //!
@@ -38,8 +39,8 @@ pub(crate) struct HeldScans {
     shift: Vec<Vec3>,
     /// Per UAV: the scans not trusted since the last trusted one.
     age: Vec<u32>,
-    /// How far the fastest mover of the scenario flies in one step (metres): what a held
-    /// point grows by per untrusted scan.
+    /// How far the fastest other mover of the scenario flies in one step (metres): what a
+    /// held point grows by per untrusted scan.
     drift: f64,
     /// `[U, rays]`: the scan judged last.
     previous: Vec<f64>,
@@ -48,8 +49,8 @@ pub(crate) struct HeldScans {
 }
 
 impl HeldScans {
-    /// Empty when `on` is false (nothing is ever judged then). `drift`: how far anything in
-    /// the scenario can move in one step, metres.
+    /// Empty when `on` is false (nothing is ever judged then). `drift`: how far anything but
+    /// the UAV itself can move in one step, metres.
     pub(crate) fn new(
         uavs: usize,
         rays: usize,
@@ -241,7 +242,10 @@ mod tests {
             let grown: Vec<f64> = h.points(0).map(|(_, s)| s).collect();
             for (g, b) in grown.iter().zip(&base) {
                 let expected = b + 0.25 * f64::from(untrusted);
-                assert!((g - expected).abs() < 1e-12, "{untrusted}: {g} vs {expected}");
+                assert!(
+                    (g - expected).abs() < 1e-12,
+                    "{untrusted}: {g} vs {expected}"
+                );
             }
         }
         // A trusted scan starts over.

@@ -58,7 +58,17 @@ fn ray_gap(pattern: &LidarPattern) -> f64 {
 
 /// The fastest speed anything in `cfg` moves at (m/s): UAVs and moving obstacles.
 fn fastest_mover(cfg: &ScenarioConfig) -> f64 {
-    let mut v = cfg.uav.speed;
+    cfg.uav.speed.max(fastest_other_mover(cfg))
+}
+
+/// The fastest speed anything but a UAV itself moves at (m/s): the other UAVs (when there are
+/// any) and moving obstacles. A UAV's own motion is dead-reckoned, not guessed.
+fn fastest_other_mover(cfg: &ScenarioConfig) -> f64 {
+    let mut v = if cfg.uav.count > 1 {
+        cfg.uav.speed
+    } else {
+        0.0
+    };
     if cfg.obstacles.random.moving_count > 0 {
         v = v.max(cfg.obstacles.random.speed[1]);
     }
@@ -166,7 +176,7 @@ impl SafetyState {
                 rays,
                 cfg.lidar.max_range,
                 ray_gap(&cfg.lidar.pattern),
-                fastest_mover(cfg) * cfg.dt,
+                fastest_other_mover(cfg) * cfg.dt,
                 on,
             ),
             dt: cfg.dt,
