@@ -20,21 +20,19 @@
 
 use crate::geometry::Vec3;
 
-/// Per UAV: the last trusted scan's hits and how far the UAV has moved since.
+/// A held point covers at most this many times the spread a surface facing the sensor gives.
+const GRAZING: f64 = 4.0;
+
+/// Per UAV: the last trusted scan and how far the UAV has moved since. Holding a scan is one
+/// copy; its points are worked out only for a scan that is not trusted (rare).
 #[derive(Debug, Clone)]
 pub(crate) struct HeldScans {
     rays: usize,
     max_range: f64,
     /// Largest angle between neighbouring rays, radians.
     ray_gap: f64,
-    /// `[U, rays]`: half the gap from each held point to its neighbours' (metres): what a
-    /// point must also cover, since no new ray fills the gaps while the UAV flies on.
-    spread: Vec<f64>,
-    /// `[U, rays]`: the points of the last trusted scan, relative to the UAV then: its hits
-    /// first, then each no-return ray's end at `max_range`.
-    points: Vec<Vec3>,
-    /// Per UAV: how many of its `points` are set, and how many of those are hits.
-    count: Vec<(usize, usize)>,
+    /// `[U, rays]`: the last trusted scan, metres, in ray order.
+    trusted: Vec<f64>,
     /// Per UAV: its displacement since the last trusted scan.
     shift: Vec<Vec3>,
     /// Per UAV: the scans not trusted since the last trusted one.
@@ -64,9 +62,7 @@ impl HeldScans {
             rays,
             max_range,
             ray_gap,
-            spread: vec![0.0; u * r],
-            points: vec![Vec3::ZERO; u * r],
-            count: vec![(0, 0); u],
+            trusted: vec![0.0; u * r],
             shift: vec![Vec3::ZERO; u],
             age: vec![0; u],
             drift,
@@ -77,25 +73,21 @@ impl HeldScans {
 
     /// Heap bytes of [`HeldScans::new`] with `on`, each buffer with the allocator's `overhead`.
     pub(crate) fn heap_bytes(uavs: u64, rays: u64, overhead: u64) -> u64 {
-        let per_ray = (std::mem::size_of::<Vec3>() + 2 * std::mem::size_of::<f64>()) as u64;
-        let per_uav = (2 * std::mem::size_of::<usize>()
-            + std::mem::size_of::<Vec3>()
-            + std::mem::size_of::<u32>()
-            + 1) as u64;
-        uavs * rays * per_ray + uavs * per_uav + 7 * overhead
+        let per_ray = (2 * std::mem::size_of::<f64>()) as u64;
+        let per_uav = (std::mem::size_of::<Vec3>() + std::mem::size_of::<u32>() + 1) as u64;
+        uavs * rays * per_ray + uavs * per_uav + 5 * overhead
     }
 
     /// UAV `i` starts an episode: nothing is held.
     pub(crate) fn start_episode(&mut self, i: usize) {
         if let Some(f) = self.fresh.get_mut(i) {
             *f = true;
-            self.count[i] = (0, 0);
         }
     }
 
     /// Judges UAV `i`'s `scan` (ray directions `dirs`), taken after it moved by
     /// `displacement` since the scan judged before; returns whether it is trusted, and holds
-    /// its hits when it is.
+    /// it when it is.
     pub(crate) fn judge(
         &mut self,
         i: usize,
@@ -104,70 +96,60 @@ impl HeldScans {
         displacement: Vec3,
     ) -> bool {
         let r = self.rays;
-        let previous = &mut self.previous[i * r..(i + 1) * r];
         let fresh = std::mem::replace(&mut self.fresh[i], false);
         self.shift[i] += displacement;
         let returns = scan.iter().any(|x| *x < self.max_range);
         let touching = scan.iter().all(|x| *x == 0.0);
+        let previous = &mut self.previous[i * r..(i + 1) * r];
         let frozen = returns && !touching && displacement != Vec3::ZERO && scan == &previous[..];
-        let blank = !returns && {
-            let shift = self.shift[i];
-            let held = &self.points[i * r..i * r + self.count[i].1];
-            held.iter().any(|p| (*p - shift).length() < self.max_range)
-        };
         previous.copy_from_slice(scan);
+        let blank = !fresh && !returns && {
+            let shift = self.shift[i];
+            let held = &self.trusted[i * r..(i + 1) * r];
+            held.iter()
+                .zip(dirs)
+                .any(|(x, d)| *x < self.max_range && (*d * *x - shift).length() < self.max_range)
+        };
         let trusted = fresh || !(frozen || blank);
         if trusted {
-            self.hold(i, dirs, scan);
+            self.trusted[i * r..(i + 1) * r].copy_from_slice(scan);
+            self.shift[i] = Vec3::ZERO;
+            self.age[i] = 0;
         } else {
             self.age[i] += 1;
         }
         trusted
     }
 
-    /// Holds UAV `i`'s trusted `scan`: its hits first, then the no-return rays' ends, each
-    /// with half the larger gap to its neighbouring rays' points (a surface seen at a grazing
-    /// angle has hits far apart), at most `GRAZING` times what a surface facing the sensor
-    /// gives, so a depth jump between two bodies does not fill the space between them.
-    fn hold(&mut self, i: usize, dirs: &[Vec3], scan: &[f64]) {
-        const GRAZING: f64 = 4.0;
+    /// UAV `i`'s held points, each relative to where the UAV is now, with its spread: the
+    /// last trusted scan's hits first, then each no-return ray's end at `max_range`, in ray
+    /// order. The spread is half the larger gap to the neighbouring rays' points (a surface
+    /// seen at a grazing angle has hits far apart), at most `GRAZING` times what a surface
+    /// facing the sensor gives (so a depth jump between two bodies does not fill the space
+    /// between them), plus what anything can have moved since the scan.
+    pub(crate) fn points<'a>(
+        &'a self,
+        i: usize,
+        dirs: &'a [Vec3],
+    ) -> impl Iterator<Item = (Vec3, f64)> + 'a {
         let r = self.rays;
-        let point = |k: usize| dirs[k] * scan[k].min(self.max_range);
-        let half_gap = |k: usize| {
-            let cap = GRAZING * scan[k].min(self.max_range) * self.ray_gap;
+        let scan = &self.trusted[i * r..(i + 1) * r];
+        let (shift, moved) = (self.shift[i], self.drift * f64::from(self.age[i]));
+        let range = move |k: usize| scan[k].min(self.max_range);
+        let point = move |k: usize| dirs[k] * range(k);
+        let spread = move |k: usize| {
+            let cap = GRAZING * range(k) * self.ray_gap;
             let gap = [(k + r - 1) % r, (k + 1) % r]
                 .iter()
                 .map(|&j| (point(j) - point(k)).length())
                 .filter(|g| *g <= cap)
-                .fold(scan[k].min(self.max_range) * self.ray_gap, f64::max);
-            0.5 * gap
+                .fold(range(k) * self.ray_gap, f64::max);
+            0.5 * gap + moved
         };
-        let mut n = 0;
-        for hits in [true, false] {
-            for k in (0..r).filter(|&k| (scan[k] < self.max_range) == hits) {
-                self.points[i * r + n] = point(k);
-                self.spread[i * r + n] = half_gap(k);
-                n += 1;
-            }
-            if hits {
-                self.count[i].1 = n;
-            }
-        }
-        self.count[i].0 = n;
-        self.shift[i] = Vec3::ZERO;
-        self.age[i] = 0;
-    }
-
-    /// UAV `i`'s held points: each relative to where the UAV is now, and its spread (half
-    /// the gap to its neighbours, and what anything can have moved since the scan).
-    pub(crate) fn points(&self, i: usize) -> impl Iterator<Item = (Vec3, f64)> + '_ {
-        let shift = self.shift[i];
-        let moved = self.drift * f64::from(self.age[i]);
-        let held = i * self.rays..i * self.rays + self.count[i].0;
-        self.points[held.clone()]
-            .iter()
-            .zip(&self.spread[held])
-            .map(move |(p, spread)| (*p - shift, *spread + moved))
+        let hits = (0..r).filter(move |&k| scan[k] < self.max_range);
+        let edges = (0..r).filter(move |&k| scan[k] >= self.max_range);
+        hits.chain(edges)
+            .map(move |k| (point(k) - shift, spread(k)))
     }
 }
 
@@ -190,7 +172,7 @@ mod tests {
             "the wall 3 m ahead cannot vanish"
         );
         assert!(!h.judge(0, &d, &[10.0; 4], step));
-        let held: Vec<(Vec3, f64)> = h.points(0).collect();
+        let held: Vec<(Vec3, f64)> = h.points(0, &d).collect();
         let shift = Vec3::new(1.0, 0.0, 0.0);
         assert_eq!(
             held[0].0,
@@ -207,7 +189,10 @@ mod tests {
         assert_eq!(edges, seen.map(|p| p - shift).to_vec());
         // Flying away until the held hit is out of range: a blank scan is then believable.
         assert!(h.judge(0, &d, &[10.0; 4], Vec3::new(-12.0, 0.0, 0.0)));
-        assert!(h.points(0).all(|(p, _)| (p.length() - 10.0).abs() < 1e-12));
+        assert!(
+            h.points(0, &d)
+                .all(|(p, _)| (p.length() - 10.0).abs() < 1e-12)
+        );
     }
 
     #[test]
@@ -236,10 +221,10 @@ mod tests {
         let mut h = HeldScans::new(1, 4, 10.0, std::f64::consts::FRAC_PI_2, 0.25, true);
         let d = dirs();
         assert!(h.judge(0, &d, &[3.0, 10.0, 10.0, 10.0], Vec3::ZERO));
-        let base: Vec<f64> = h.points(0).map(|(_, s)| s).collect();
+        let base: Vec<f64> = h.points(0, &d).map(|(_, s)| s).collect();
         for untrusted in 1..=3 {
             assert!(!h.judge(0, &d, &[10.0; 4], Vec3::ZERO));
-            let grown: Vec<f64> = h.points(0).map(|(_, s)| s).collect();
+            let grown: Vec<f64> = h.points(0, &d).map(|(_, s)| s).collect();
             for (g, b) in grown.iter().zip(&base) {
                 let expected = b + 0.25 * f64::from(untrusted);
                 assert!(
@@ -250,7 +235,7 @@ mod tests {
         }
         // A trusted scan starts over.
         assert!(h.judge(0, &d, &[3.0, 10.0, 10.0, 10.0], Vec3::ZERO));
-        let again: Vec<f64> = h.points(0).map(|(_, s)| s).collect();
+        let again: Vec<f64> = h.points(0, &d).map(|(_, s)| s).collect();
         assert_eq!(again, base);
     }
 }

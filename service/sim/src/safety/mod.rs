@@ -313,7 +313,7 @@ impl SafetyState {
                 }
             }
         } else {
-            for (p, spread) in self.held.points(i) {
+            for (p, spread) in self.held.points(i, sensed.dirs) {
                 let radius = self.scan_radius + spread;
                 if p.length() - radius <= self.reach {
                     f(Threat {
