@@ -7,7 +7,8 @@
 //!   arena-steps.
 //! - `batch_256`: 256 arenas on 1 and 2 rayon threads; the ratio is the scaling figure.
 //! - `safety_step`: one arena on one thread with `safety.mode` `off`, `monitor` and `shield`,
-//!   side by side (the same actions): the safety layer's cost per step.
+//!   side by side (the same actions): the safety layer's cost per step; under random actions
+//!   and (`to_goal_*`) with every UAV flying at its target, a policy-like stream.
 //!
 //! - `mapping_step`: one arena on one thread with `mapping` off and on (0.25 m cells over the
 //!   20 × 20 m floor, share every step, no loss, no latency), side by side (the same actions):
@@ -131,6 +132,27 @@ fn bench_batch_of(
     num_arenas: usize,
     threads: usize,
 ) {
+    bench_flying(g, name, cfg, num_arenas, threads, Pilot::Random);
+}
+
+/// Where a benchmark's actions come from.
+#[derive(Clone, Copy, PartialEq)]
+enum Pilot {
+    /// Seeded uniform random actions (a fresh heading every step: the adversarial case).
+    Random,
+    /// Every UAV flies at its target at cruise speed, read from its own observation (a
+    /// policy-like stream: headings persist, UAVs meet each other and the obstacles on the way).
+    ToGoal,
+}
+
+fn bench_flying(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    cfg: uav_sim::ScenarioConfig,
+    num_arenas: usize,
+    threads: usize,
+    pilot: Pilot,
+) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -140,7 +162,13 @@ fn bench_batch_of(
     let mut out = StepBuffers::new(&b);
     b.reset(None, &[], &mut out.obs, &mut out.active)
         .expect("reset");
-    let actions = random_actions(num_arenas * t.uavs() * t.act_dim(), 97, 11);
+    let mut actions = random_actions(num_arenas * t.uavs() * t.act_dim(), 97, 11);
+    let (obs_dim, act_dim) = (t.obs_dim(), t.act_dim());
+    let target = t
+        .layout
+        .segment("target_direction")
+        .expect("target_direction segment")
+        .offset;
     let mut k = 0;
     g.throughput(Throughput::Elements(num_arenas as u64));
     // The timed loop runs on a pool thread: one `install` per sample, not per step, so the
@@ -151,6 +179,12 @@ fn bench_batch_of(
                 let start = Instant::now();
                 for _ in 0..iters {
                     k = (k + 1) % actions.len();
+                    if pilot == Pilot::ToGoal {
+                        let a = &mut actions[k];
+                        for (o, a) in out.obs.chunks(obs_dim).zip(a.chunks_mut(act_dim)) {
+                            a.copy_from_slice(&o[target..target + act_dim]);
+                        }
+                    }
                     b.step(&actions[k], out.outputs()).expect("step");
                     black_box(&out.obs);
                 }
@@ -183,7 +217,8 @@ fn safety_step(c: &mut Criterion) {
     ] {
         let mut cfg = scenario::benchmark_scenario();
         cfg.safety.mode = mode;
-        bench_batch_of(&mut g, name, cfg, 1, 1);
+        bench_batch_of(&mut g, name, cfg.clone(), 1, 1);
+        bench_flying(&mut g, &format!("to_goal_{name}"), cfg, 1, 1, Pilot::ToGoal);
     }
     g.finish();
 }
