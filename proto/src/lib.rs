@@ -45,7 +45,7 @@ pub const PROTOCOL_VERSION: &str = "v1";
 /// Protocol minor version of this crate's `.proto` files, as reported in
 /// [`v1::GetServerInfoResponse::protocol_minor`]. Bump it with every
 /// compatible addition to v1.
-pub const PROTOCOL_MINOR: u32 = 3;
+pub const PROTOCOL_MINOR: u32 = 4;
 
 /// Fully qualified gRPC service name.
 pub const SERVICE_NAME: &str = "uav_env.v1.UavEnv";
@@ -73,6 +73,10 @@ pub mod capabilities {
     /// The scenario's `lidar.faults` section: frozen scans, blind sectors, stuck rays and
     /// blackouts (protocol_minor 3).
     pub const LIDAR_FAULTS: &str = "lidar_faults";
+    /// The scenario's `mapping` section: per-UAV occupancy maps fused over a lossy link, the
+    /// `map_crop` observation segment, `EpisodeMetrics.mapping` and `GetArenaStateResponse.maps`
+    /// (protocol_minor 4).
+    pub const MAPPING: &str = "mapping";
 }
 
 impl v1::Vec3 {

@@ -362,6 +362,16 @@ fn snapshot_covers_the_protocol() {
     let metrics = &snap.messages["uav_env.v1.EpisodeMetrics"];
     assert!(metrics["time_to_goal_s"].proto3_optional);
     assert_eq!(metrics["time_to_goal_s"].oneof, None);
+    // protocol_minor 4: mapping off is told by absence, so both are message fields.
+    assert_eq!(
+        metrics["mapping"].type_name.as_deref(),
+        Some(".uav_env.v1.MappingMetrics")
+    );
+    let state = &snap.messages["uav_env.v1.GetArenaStateResponse"];
+    assert_eq!(
+        state["maps"].type_name.as_deref(),
+        Some(".uav_env.v1.ArenaMaps")
+    );
     let obstacle = &snap.messages["uav_env.v1.Obstacle"];
     assert_eq!(obstacle["sphere"].oneof.as_deref(), Some("shape"));
 

@@ -5,6 +5,8 @@ use uav_env_proto::v1 as pb;
 use uav_sim::arena::{Arena, Template};
 use uav_sim::config::{LidarPattern, ScenarioConfig};
 use uav_sim::geometry::{Shape, Vec3};
+use uav_sim::mapping::MapState;
+use uav_sim::metrics::MappingMetrics;
 use uav_sim::scenario;
 use uav_sim::{AutoresetMode, CollisionKind, DoneMode, EpisodeEnd, Finished};
 
@@ -74,6 +76,10 @@ fn segment_description(name: &str) -> &'static str {
             "per neighbour, nearest first: relative position / LiDAR range, then relative velocity / (2 * cruise speed)"
         }
         "neighbor_mask" => "1 where the neighbour slot is filled",
+        "map_crop" => {
+            "k x k cells of the UAV's fused map centred on its cell, world-aligned, rows -y to +y, \
+             each -x to +x: (hits - misses) / (hits + misses), 0 unknown, 1 outside the box"
+        }
         _ => "",
     }
 }
@@ -185,7 +191,48 @@ pub fn episode_end(
             interventions: m.interventions,
             intervention_steps: m.intervention_steps,
             min_time_to_collision_s: m.min_time_to_collision,
+            mapping: m.mapping.map(mapping_metrics),
         }),
+    })
+}
+
+fn mapping_metrics(m: MappingMetrics) -> pb::MappingMetrics {
+    pb::MappingMetrics {
+        exploration_rate: m.exploration_rate,
+        team_exploration_rate: m.team_exploration_rate,
+        overlap: m.overlap,
+        map_accuracy: m.map_accuracy,
+    }
+}
+
+/// Cell states of `ArenaMaps.cells` (see the proto).
+const CELL_UNKNOWN: u8 = 0;
+const CELL_FREE: u8 = 1;
+const CELL_OCCUPIED: u8 = 2;
+
+/// Every UAV's fused map as `ArenaMaps`: one byte per cell, in the sim's own cell order
+/// (x fastest, then y, then z), which is the wire's.
+fn arena_maps(maps: &MapState, uavs: usize) -> Result<pb::ArenaMaps, ServiceError> {
+    let g = maps.grid();
+    let cells = g.cells();
+    let mut bytes = Vec::with_capacity(uavs * cells);
+    for i in 0..uavs {
+        let map = maps.map(i);
+        bytes.extend((0..cells).map(|c| match (map.known(c), map.occupied(c)) {
+            (false, _) => CELL_UNKNOWN,
+            (true, false) => CELL_FREE,
+            (true, true) => CELL_OCCUPIED,
+        }));
+    }
+    let [nx, ny, nz] = g.n.map(|k| k as u64);
+    let internal = |e: uav_env_proto::TensorError| ServiceError::Internal(e.to_string());
+    Ok(pb::ArenaMaps {
+        cell_size_m: g.cell,
+        origin_m: Some(pb::Vec3::new(0.0, 0.0, g.z0)),
+        cells: Some(
+            pb::Tensor::from_slice(vec![uavs as u64, nz, ny, nx], &bytes).map_err(internal)?,
+        ),
+        truth: Some(pb::Tensor::from_bool(vec![nz, ny, nx], maps.truth()).map_err(internal)?),
     })
 }
 
@@ -220,7 +267,7 @@ pub fn arena_state(
     trails: bool,
     max_trail_points: usize,
     step_index: u64,
-) -> pb::GetArenaStateResponse {
+) -> Result<pb::GetArenaStateResponse, ServiceError> {
     let t = arena.template();
     let max_range = t.cfg.lidar.max_range;
     let n = arena.positions().len();
@@ -266,7 +313,8 @@ pub fn arena_state(
     } else {
         Vec::new()
     };
-    pb::GetArenaStateResponse {
+    let maps = arena.mapping().map(|m| arena_maps(m, n)).transpose()?;
+    Ok(pb::GetArenaStateResponse {
         arena: index as u32,
         world_size_m: Some(vec3(t.size)),
         uavs,
@@ -276,7 +324,8 @@ pub fn arena_state(
         episode_step: arena.episode_step() as u64,
         step_index,
         arena_done: arena.awaiting_reset(),
-    }
+        maps,
+    })
 }
 
 /// What GetServerInfo answers on a server of `c`.
@@ -302,6 +351,7 @@ pub fn server_info(c: &ServerConfig) -> pb::GetServerInfoResponse {
             uav_env_proto::capabilities::SHARED_MEMORY,
             uav_env_proto::capabilities::SAFETY_SHIELD,
             uav_env_proto::capabilities::LIDAR_FAULTS,
+            uav_env_proto::capabilities::MAPPING,
         ]
         .map(str::to_string)
         .to_vec(),

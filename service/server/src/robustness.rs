@@ -341,7 +341,8 @@ fn apply(
         } => {
             if let Some(ar) = state.batch().arena(usize::from(*arena)) {
                 let s =
-                    convert::arena_state(usize::from(*arena), ar, *trails, usize::from(*points), 0);
+                    convert::arena_state(usize::from(*arena), ar, *trails, usize::from(*points), 0)
+                        .map_err(|e| format!("arena state: {e}"))?;
                 if s.uavs.len() != state.batch().template().uavs() {
                     return Err("arena state has the wrong UAV count".into());
                 }

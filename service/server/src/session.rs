@@ -328,13 +328,13 @@ impl SessionState {
                 req.arena
             )));
         }
-        Ok(convert::arena_state(
+        convert::arena_state(
             req.arena as usize,
             arena,
             req.include_trails,
             req.max_trail_points as usize,
             self.step_index(),
-        ))
+        )
     }
 
     /// The token of the session's shared-memory file, if it has one.

@@ -203,7 +203,7 @@ class EpisodeEnd(_message.Message):
     def __init__(self, arena: _Optional[int] = ..., uav: _Optional[int] = ..., terminated: _Optional[bool] = ..., truncated: _Optional[bool] = ..., final_observation: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., metrics: _Optional[_Union[EpisodeMetrics, _Mapping]] = ...) -> None: ...
 
 class EpisodeMetrics(_message.Message):
-    __slots__ = ("episode_return", "length", "reached", "collided", "collision_kind", "collisions", "min_separation_m", "min_clearance_m", "path_length_m", "straight_line_m", "path_efficiency", "energy", "time_to_goal_s", "interventions", "intervention_steps", "min_time_to_collision_s")
+    __slots__ = ("episode_return", "length", "reached", "collided", "collision_kind", "collisions", "min_separation_m", "min_clearance_m", "path_length_m", "straight_line_m", "path_efficiency", "energy", "time_to_goal_s", "interventions", "intervention_steps", "min_time_to_collision_s", "mapping")
     EPISODE_RETURN_FIELD_NUMBER: _ClassVar[int]
     LENGTH_FIELD_NUMBER: _ClassVar[int]
     REACHED_FIELD_NUMBER: _ClassVar[int]
@@ -220,6 +220,7 @@ class EpisodeMetrics(_message.Message):
     INTERVENTIONS_FIELD_NUMBER: _ClassVar[int]
     INTERVENTION_STEPS_FIELD_NUMBER: _ClassVar[int]
     MIN_TIME_TO_COLLISION_S_FIELD_NUMBER: _ClassVar[int]
+    MAPPING_FIELD_NUMBER: _ClassVar[int]
     episode_return: float
     length: int
     reached: bool
@@ -236,7 +237,20 @@ class EpisodeMetrics(_message.Message):
     interventions: int
     intervention_steps: int
     min_time_to_collision_s: float
-    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., reached: _Optional[bool] = ..., collided: _Optional[bool] = ..., collision_kind: _Optional[_Union[CollisionKind, str]] = ..., collisions: _Optional[int] = ..., min_separation_m: _Optional[float] = ..., min_clearance_m: _Optional[float] = ..., path_length_m: _Optional[float] = ..., straight_line_m: _Optional[float] = ..., path_efficiency: _Optional[float] = ..., energy: _Optional[float] = ..., time_to_goal_s: _Optional[float] = ..., interventions: _Optional[int] = ..., intervention_steps: _Optional[int] = ..., min_time_to_collision_s: _Optional[float] = ...) -> None: ...
+    mapping: MappingMetrics
+    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., reached: _Optional[bool] = ..., collided: _Optional[bool] = ..., collision_kind: _Optional[_Union[CollisionKind, str]] = ..., collisions: _Optional[int] = ..., min_separation_m: _Optional[float] = ..., min_clearance_m: _Optional[float] = ..., path_length_m: _Optional[float] = ..., straight_line_m: _Optional[float] = ..., path_efficiency: _Optional[float] = ..., energy: _Optional[float] = ..., time_to_goal_s: _Optional[float] = ..., interventions: _Optional[int] = ..., intervention_steps: _Optional[int] = ..., min_time_to_collision_s: _Optional[float] = ..., mapping: _Optional[_Union[MappingMetrics, _Mapping]] = ...) -> None: ...
+
+class MappingMetrics(_message.Message):
+    __slots__ = ("exploration_rate", "team_exploration_rate", "overlap", "map_accuracy")
+    EXPLORATION_RATE_FIELD_NUMBER: _ClassVar[int]
+    TEAM_EXPLORATION_RATE_FIELD_NUMBER: _ClassVar[int]
+    OVERLAP_FIELD_NUMBER: _ClassVar[int]
+    MAP_ACCURACY_FIELD_NUMBER: _ClassVar[int]
+    exploration_rate: float
+    team_exploration_rate: float
+    overlap: float
+    map_accuracy: float
+    def __init__(self, exploration_rate: _Optional[float] = ..., team_exploration_rate: _Optional[float] = ..., overlap: _Optional[float] = ..., map_accuracy: _Optional[float] = ...) -> None: ...
 
 class GetArenaStateRequest(_message.Message):
     __slots__ = ("session_id", "arena", "include_trails", "max_trail_points")
@@ -251,7 +265,7 @@ class GetArenaStateRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., arena: _Optional[int] = ..., include_trails: _Optional[bool] = ..., max_trail_points: _Optional[int] = ...) -> None: ...
 
 class GetArenaStateResponse(_message.Message):
-    __slots__ = ("arena", "world_size_m", "uavs", "obstacles", "lidar", "trails", "episode_step", "step_index", "arena_done")
+    __slots__ = ("arena", "world_size_m", "uavs", "obstacles", "lidar", "trails", "episode_step", "step_index", "arena_done", "maps")
     ARENA_FIELD_NUMBER: _ClassVar[int]
     WORLD_SIZE_M_FIELD_NUMBER: _ClassVar[int]
     UAVS_FIELD_NUMBER: _ClassVar[int]
@@ -261,6 +275,7 @@ class GetArenaStateResponse(_message.Message):
     EPISODE_STEP_FIELD_NUMBER: _ClassVar[int]
     STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
     ARENA_DONE_FIELD_NUMBER: _ClassVar[int]
+    MAPS_FIELD_NUMBER: _ClassVar[int]
     arena: int
     world_size_m: _geometry_pb2.Vec3
     uavs: _containers.RepeatedCompositeFieldContainer[UavState]
@@ -270,7 +285,20 @@ class GetArenaStateResponse(_message.Message):
     episode_step: int
     step_index: int
     arena_done: bool
-    def __init__(self, arena: _Optional[int] = ..., world_size_m: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., uavs: _Optional[_Iterable[_Union[UavState, _Mapping]]] = ..., obstacles: _Optional[_Iterable[_Union[Obstacle, _Mapping]]] = ..., lidar: _Optional[_Iterable[_Union[LidarScan, _Mapping]]] = ..., trails: _Optional[_Iterable[_Union[Trail, _Mapping]]] = ..., episode_step: _Optional[int] = ..., step_index: _Optional[int] = ..., arena_done: _Optional[bool] = ...) -> None: ...
+    maps: ArenaMaps
+    def __init__(self, arena: _Optional[int] = ..., world_size_m: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., uavs: _Optional[_Iterable[_Union[UavState, _Mapping]]] = ..., obstacles: _Optional[_Iterable[_Union[Obstacle, _Mapping]]] = ..., lidar: _Optional[_Iterable[_Union[LidarScan, _Mapping]]] = ..., trails: _Optional[_Iterable[_Union[Trail, _Mapping]]] = ..., episode_step: _Optional[int] = ..., step_index: _Optional[int] = ..., arena_done: _Optional[bool] = ..., maps: _Optional[_Union[ArenaMaps, _Mapping]] = ...) -> None: ...
+
+class ArenaMaps(_message.Message):
+    __slots__ = ("cell_size_m", "origin_m", "cells", "truth")
+    CELL_SIZE_M_FIELD_NUMBER: _ClassVar[int]
+    ORIGIN_M_FIELD_NUMBER: _ClassVar[int]
+    CELLS_FIELD_NUMBER: _ClassVar[int]
+    TRUTH_FIELD_NUMBER: _ClassVar[int]
+    cell_size_m: float
+    origin_m: _geometry_pb2.Vec3
+    cells: _tensor_pb2.Tensor
+    truth: _tensor_pb2.Tensor
+    def __init__(self, cell_size_m: _Optional[float] = ..., origin_m: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., cells: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truth: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
 
 class UavState(_message.Message):
     __slots__ = ("position", "velocity", "target", "active", "radius_m", "safety_override")
