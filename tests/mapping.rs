@@ -291,3 +291,83 @@ async fn the_map_crop_segment_is_named_and_described() {
     assert!(!crop.description.is_empty());
     assert!(crop.low.iter().all(|l| *l == -1.0) && crop.high.iter().all(|h| *h == 1.0));
 }
+
+/// The Rust client's episode ends, on the unary path and over shared memory with the doorbell,
+/// carry the same mapping metrics as the raw wire, and its `state` the maps.
+#[tokio::test]
+async fn the_rust_client_sees_the_metrics_on_every_path_and_the_maps() {
+    let mut h = start(&[]).await;
+    let (raw_id, raw_spec) = session(&mut h.client, request(MAPPING_ON)).await;
+    let r = h
+        .client
+        .reset(reset_all(&raw_id))
+        .await
+        .expect("reset")
+        .into_inner();
+    let mut obs = r.observations.expect("obs").to_f32_vec().expect("f32");
+    let mut raw = Vec::new();
+    for _ in 0..320 {
+        let actions = toward_targets(&raw_spec, &obs);
+        let r = h
+            .client
+            .step(step_req(&raw_id, &raw_spec, &actions))
+            .await
+            .expect("step")
+            .into_inner();
+        raw.extend(
+            r.episode_ends
+                .iter()
+                .map(|e| e.metrics.and_then(|m| m.mapping)),
+        );
+        obs = r.observations.expect("obs").to_f32_vec().expect("f32");
+    }
+    assert!(
+        raw.iter().all(Option::is_some) && raw.len() >= 8,
+        "{}",
+        raw.len()
+    );
+
+    let client = uav_env_client::Client::connect(h.server.addr())
+        .await
+        .expect("connect");
+    for shared in [false, true] {
+        let s = client
+            .create_session(uav_env_client::SessionOptions {
+                config_json: Some(MAPPING_ON.into()),
+                seed: SEED,
+                ..uav_env_client::SessionOptions::new("paper-crossing", ARENAS)
+            })
+            .await
+            .expect("create");
+        let spec = s.spec().clone();
+        let mut obs = s.reset(None, &[]).await.expect("reset").observations;
+        let mut stream = if shared {
+            Some(s.stream_shared().await.expect("map"))
+        } else {
+            None
+        };
+        let mut got = Vec::new();
+        for _ in 0..320 {
+            let actions = toward_targets(&spec, &obs);
+            let out = match &mut stream {
+                None => s.step(&actions).await,
+                Some(st) => st.step(&actions).await,
+            }
+            .expect("step");
+            got.extend(
+                out.episode_ends
+                    .iter()
+                    .map(|e| e.metrics.and_then(|m| m.mapping)),
+            );
+            obs = out.observations;
+        }
+        assert_eq!(got, raw, "shared memory: {shared}");
+        if let Some(st) = stream {
+            st.close().await.expect("close stream");
+        }
+        let maps: uav_env_client::ArenaMaps =
+            s.state(0, false).await.expect("state").maps.expect("maps");
+        assert_eq!(maps.cells.expect("cells").shape, vec![4, 1, 80, 80]);
+        s.close().await.expect("close");
+    }
+}

@@ -119,8 +119,11 @@ pub use stream::StepStream;
 pub use tonic::Code;
 /// The protocol crate, re-exported so users need not depend on it directly.
 pub use uav_env_proto as proto;
-/// The proto types most users touch.
+/// The proto types most users touch. Episode ends and arena states are the wire's own types, so
+/// the mapping additions of protocol_minor 4 arrive as they are: `EpisodeMetrics::mapping`
+/// ([`MappingMetrics`], `None` when the scenario's mapping is off) and
+/// `GetArenaStateResponse::maps` ([`ArenaMaps`]).
 pub use uav_env_proto::v1::{
-    AgentDoneMode, AutoresetMode, EnvSpec, EpisodeEnd, EpisodeMetrics, GetArenaStateResponse,
-    GetServerInfoResponse,
+    AgentDoneMode, ArenaMaps, AutoresetMode, EnvSpec, EpisodeEnd, EpisodeMetrics,
+    GetArenaStateResponse, GetServerInfoResponse, MappingMetrics,
 };

@@ -270,7 +270,8 @@ impl Session {
 
     /// `GetArenaState`: positions, velocities, targets, obstacles and LiDAR
     /// scans of arena `arena` after the latest Reset/Step, with every UAV's
-    /// recent trail if `trails` is set.
+    /// recent trail if `trails` is set, and every UAV's fused map (`maps`)
+    /// when the scenario's mapping is on.
     ///
     /// # Errors
     /// [`ClientError::Status`] (`INVALID_ARGUMENT` for an arena out of
