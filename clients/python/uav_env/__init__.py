@@ -30,6 +30,7 @@ from .errors import (
     Unauthenticated,
     from_rpc_error,
 )
+from .maps import ArenaMaps, arena_maps
 from .options import ClientOptions
 from .server import LocalServer, find_server_binary
 from .spaces import ObservationLayout, Segment, action_space, observation_space
@@ -38,6 +39,7 @@ from .vector import EpisodeEnd, StepResult, VectorClient, load_config
 __version__ = "0.1.0"
 
 __all__ = [
+    "ArenaMaps",
     "ClientOptions",
     "Connection",
     "Credentials",
@@ -58,6 +60,7 @@ __all__ = [
     "VectorClient",
     "__version__",
     "action_space",
+    "arena_maps",
     "connect",
     "connect_all",
     "find_server_binary",

@@ -30,7 +30,10 @@ class EpisodeEnd:
     """EpisodeMetrics as a dict: episode_return, length, reached, collided, collision_kind
     ("uav", "obstacle", "wall" or None), collisions, min_separation_m, min_clearance_m,
     path_length_m, straight_line_m, path_efficiency, energy, time_to_goal_s (None unless
-    reached). None when the episode was lost with its server (`lost`)."""
+    reached), the safety layer's interventions, intervention_steps and min_time_to_collision_s,
+    and, only when the scenario's mapping is on, exploration_rate, team_exploration_rate,
+    overlap and map_accuracy (EpisodeMetrics.mapping). None when the episode was lost with its
+    server (`lost`)."""
     lost: bool = False
     """The episode was cut off by the loss of its server (failover): truncated, no metrics."""
 
@@ -66,10 +69,15 @@ FLAGS = ("terminated", "truncated", "active", "episode_start", "arena_done")
 #: Every dense output of a step, by StepResponse field name.
 OUTPUTS = ("observations", "rewards", *FLAGS)
 
-#: (name, has presence) of every EpisodeMetrics field, read once rather than per episode end.
+#: (name, has presence) of every scalar EpisodeMetrics field, read once rather than per episode
+#: end. Sub-messages (`mapping`) are flattened into the dict by `metrics_to_dict`.
 _METRIC_FIELDS = tuple(
-    (f.name, f.has_presence) for f in uav_env_pb2.EpisodeMetrics.DESCRIPTOR.fields
+    (f.name, f.has_presence)
+    for f in uav_env_pb2.EpisodeMetrics.DESCRIPTOR.fields
+    if f.message_type is None
 )
+#: The MappingMetrics fields, which an episode's dict carries only when mapping is on.
+MAPPING_METRICS = tuple(f.name for f in uav_env_pb2.MappingMetrics.DESCRIPTOR.fields)
 #: CollisionKind numbers as lower-case names ("uav", "obstacle", "wall"); unspecified as None.
 _COLLISION_KINDS = {
     v.number: None if v.number == 0 else v.name.removeprefix("COLLISION_KIND_").lower()
@@ -78,11 +86,14 @@ _COLLISION_KINDS = {
 
 
 def metrics_to_dict(metrics: uav_env_pb2.EpisodeMetrics) -> dict[str, Any]:
-    """EpisodeMetrics as a plain dict (unset optional fields as None, enums as lower-case names)."""
+    """EpisodeMetrics as a plain dict (unset optional fields as None, enums as lower-case names,
+    the mapping metrics at top level and only when `mapping` is present)."""
     out = {
         name: getattr(metrics, name) if not presence or metrics.HasField(name) else None
         for name, presence in _METRIC_FIELDS
     }
+    if metrics.HasField("mapping"):
+        out.update((name, getattr(metrics.mapping, name)) for name in MAPPING_METRICS)
     kind = out.get("collision_kind")
     if kind is not None:
         out["collision_kind"] = _COLLISION_KINDS.get(kind, str(kind))

@@ -56,6 +56,7 @@ from .failover import (
     record_failover,
     surviving_connections,
 )
+from .maps import ArenaMaps, arena_maps
 from .outcome import Outcome
 from .results import EpisodeEnd, StepResult, concat, episode_end, metrics_to_dict
 from .shard import U64, Seeds, Shard, arena_mask, arena_seeds, combine, merge_specs, split_arenas
@@ -450,6 +451,11 @@ class VectorClient:
         )
         state.arena = arena
         return state
+
+    def arena_maps(self, arena: int) -> ArenaMaps | None:
+        """Every UAV's fused map of global arena `arena` as numpy arrays (GetArenaState's
+        `maps`); None when the scenario's mapping is off."""
+        return arena_maps(self.arena_state(arena))
 
     # -- lifetime ------------------------------------------------------------------------------
 
