@@ -25,7 +25,10 @@ def summarize(episodes: Iterable[Mapping[str, Any]]) -> dict[str, float]:
     steps per UAV episode), return_mean, length_mean, path_efficiency (over reached episodes),
     min_separation_m and min_clearance_m (over episodes where they are finite), per-kind
     collision rates, and the safety layer's interventions_per_episode and
-    intervention_steps_per_episode (0 without a `safety` section).
+    intervention_steps_per_episode (0 without a `safety` section). When the scenario maps
+    (the episodes carry EpisodeMetrics.mapping), also exploration_rate (of each UAV's fused
+    map), team_exploration_rate and overlap, means over the UAV episodes that carry them;
+    absent otherwise, so no curve is logged for them.
     """
     items = list(episodes)
     if not items:
@@ -53,7 +56,15 @@ def summarize(episodes: Iterable[Mapping[str, Any]]) -> dict[str, float]:
     }
     for kind in ("uav", "obstacle", "wall"):
         out[f"collided_{kind}_rate"] = mean(float(m["collision_kind"] == kind) for m in items)
+    mapped = [m for m in items if "exploration_rate" in m]
+    if mapped:
+        for key in MAPPING_KEYS:
+            out[key] = mean(m[key] for m in mapped)
     return out
+
+
+#: The mapping metrics `summarize` averages when the episodes carry them.
+MAPPING_KEYS = ("exploration_rate", "team_exploration_rate", "overlap")
 
 
 class EpisodeMetricsCallback(BaseCallback):

@@ -12,7 +12,12 @@ n = evaluation episodes; UAV episodes are U per evaluation episode:
 - min separation (m): the closest approach of two UAVs per evaluation episode, mean ± t·s/√n;
 - with the safety layer on (`EvalResult.safety`): interventions/episode, the runs of consecutive
   overridden (shield) or flagged (monitor) steps per evaluation episode, summed over its UAVs,
-  and the steps they lasted, mean ± t·s/√n (rule of three when none); "—" for other rows.
+  and the steps they lasted, mean ± t·s/√n (rule of three when none); "—" for other rows;
+- with mapping on (the UAV episodes carry the mapping metrics): explored, the share of the free
+  cells the team had observed when the evaluation episode ended (team_exploration_rate of its
+  last UAV episode to end), and overlap, the share of the cells observed that two or more UAVs
+  observed then, per evaluation episode; UAV map, the share of the free cells known in a UAV's
+  fused map when its episode ended, per UAV episode; each mean ± t·s/√n; "—" for other rows.
 """
 
 from __future__ import annotations
@@ -92,6 +97,14 @@ SAFETY_COLUMNS = {
 }
 
 
+#: Columns of rows whose scenario maps, shown when a table has such a row.
+MAPPING_COLUMNS = {
+    "explored": ("explored %", 1, 100.0),
+    "overlap": ("overlap %", 1, 100.0),
+    "uav_map": ("UAV map %", 1, 100.0),
+}
+
+
 def statistics(result: EvalResult) -> dict[str, Estimate]:
     """The table's statistics of one controller's episodes (see the module docstring)."""
     uav = [m for ep in result.episodes for m in ep.uavs]
@@ -114,6 +127,25 @@ def statistics(result: EvalResult) -> dict[str, Estimate]:
         "min_separation_m": mean_interval(separations),
         "energy": mean_interval([m["energy"] for m in reached]),
         **(_safety_statistics(result) if result.safety else {}),
+        **(_mapping_statistics(result) if _maps(result) else {}),
+    }
+
+
+def _maps(result: EvalResult) -> bool:
+    """Whether the scenario mapped: every UAV episode carries the mapping metrics."""
+    uav = [m for ep in result.episodes for m in ep.uavs]
+    return bool(uav) and all("exploration_rate" in m for m in uav)
+
+
+def _mapping_statistics(result: EvalResult) -> dict[str, Estimate]:
+    # The team's record spans the arena episode, so its last UAV episode to end has it complete.
+    last = [max(ep.uavs, key=lambda m: m["length"]) for ep in result.episodes if ep.uavs]
+    return {
+        "explored": mean_interval([m["team_exploration_rate"] for m in last]),
+        "overlap": mean_interval([m["overlap"] for m in last]),
+        "uav_map": mean_interval(
+            [m["exploration_rate"] for ep in result.episodes for m in ep.uavs]
+        ),
     }
 
 
@@ -151,11 +183,12 @@ def format_failures(results: list[EvalResult]) -> str:
 
 
 def format_table(rows: list[tuple[str, dict[str, Estimate]]], *, markdown: bool = False) -> str:
-    """Rows of (policy, statistics) as aligned text, or a Markdown table (with the safety
-    columns when a row has them)."""
+    """Rows of (policy, statistics) as aligned text, or a Markdown table (with the safety and
+    the mapping columns when a row has them)."""
     columns = dict(COLUMNS)
-    if any(k in stats for _, stats in rows for k in SAFETY_COLUMNS):
-        columns.update(SAFETY_COLUMNS)
+    for extra in (SAFETY_COLUMNS, MAPPING_COLUMNS):
+        if any(k in stats for _, stats in rows for k in extra):
+            columns.update(extra)
     header = ["policy", *(c[0] for c in columns.values())]
     body = [
         [name, *(stats[k].format(d, s) if k in stats else "—" for k, (_, d, s) in columns.items())]

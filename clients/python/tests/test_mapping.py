@@ -87,9 +87,7 @@ def test_mapping_off_has_no_mapping_keys_and_no_maps(address):
 
 def test_adapter_infos_carry_the_mapping_metrics(address):
     sb3 = pytest.importorskip("uav_env.sb3")
-    venv = sb3.UavVecEnv(
-        address, num_arenas=2, preset="paper-crossing", config=MAPPING, seed=21
-    )
+    venv = sb3.UavVecEnv(address, num_arenas=2, preset="paper-crossing", config=MAPPING, seed=21)
     try:
         obs = venv.reset()
         seen = 0
