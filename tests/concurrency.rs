@@ -147,9 +147,7 @@ async fn a_client_that_vanishes_mid_stream_frees_the_session() {
 #[tokio::test]
 async fn a_call_whose_deadline_passed_in_the_queue_is_dropped_not_run() {
     // One step thread and no rounds: a heavy step holds the pool while the light call waits.
-    // Heavy enough to time on any machine: 48 city arenas with 4× the preset's LiDAR rows
-    // (12 ms a step without them on the CI VM once the sim's dev build was optimized), so no
-    // step-work cap.
+    // A neighbour heavy enough to time on any machine (`heavy_city`), so no step-work cap.
     let args = [
         "--threads",
         "1",
@@ -159,12 +157,7 @@ async fn a_call_whose_deadline_passed_in_the_queue_is_dropped_not_run() {
         "0",
     ];
     let mut h = start(&args).await;
-    let heavy_req = uav_env_proto::v1::CreateSessionRequest {
-        config_json: r#"{"lidar": {"pattern": {"type": "volumetric", "rows": 32, "cols": 32}}}"#
-            .into(),
-        ..create("city-3d", 48, 1)
-    };
-    let (heavy, heavy_spec) = session(&mut h.client, heavy_req).await;
+    let (heavy, heavy_spec) = session(&mut h.client, heavy_city(48, 1)).await;
     let (light, light_spec) = session(&mut h.client, create("paper-crossing", 1, 2)).await;
     h.client.reset(reset_all(&heavy)).await.expect("reset");
     h.client.reset(reset_all(&light)).await.expect("reset");

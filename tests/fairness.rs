@@ -147,8 +147,9 @@ async fn measure(
 #[tokio::test]
 async fn a_light_session_keeps_its_latency_beside_a_heavy_one() {
     // One step thread: the heavy session alone would keep it busy all the time.
-    let mut h = start(&["--threads", "1"]).await;
-    let heavy = Heavy::start(h.server.addr().to_owned(), create("city-3d", 64, 1));
+    // The neighbour is heavy on any machine (`heavy_city`), so no step-work cap.
+    let mut h = start(&["--threads", "1", "--max-step-work", "0"]).await;
+    let heavy = Heavy::start(h.server.addr().to_owned(), heavy_city(64, 1));
     let (id, spec) = session(&mut h.client, create("paper-crossing", 1, 2)).await;
     h.client.reset(reset_all(&id)).await.expect("reset");
     // Up to three measurements: on a shared 2-core machine another process can take the

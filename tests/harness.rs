@@ -77,6 +77,18 @@ pub fn create(preset: &str, num_arenas: u32, seed: u64) -> pb::CreateSessionRequ
     }
 }
 
+/// A `city-3d` session made heavy on purpose, for tests that need a neighbour holding a step
+/// thread for tens of milliseconds on any machine: 4× the preset's LiDAR rows (32 × 32 rays
+/// per UAV). 48 plain city arenas stepped in 12 ms in a debug server once the sim's dev build
+/// was optimized. Start its server with `--max-step-work 0`.
+pub fn heavy_city(num_arenas: u32, seed: u64) -> pb::CreateSessionRequest {
+    pb::CreateSessionRequest {
+        config_json: r#"{"lidar": {"pattern": {"type": "volumetric", "rows": 32, "cols": 32}}}"#
+            .into(),
+        ..create("city-3d", num_arenas, seed)
+    }
+}
+
 /// One UAV flying from (18, 10) to (2, 10) in an empty box: it reaches its target in about
 /// 80 steps when it flies straight.
 pub fn single_uav(
