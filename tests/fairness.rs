@@ -102,7 +102,8 @@ impl Heavy {
     }
 }
 
-fn p99(mut took: Vec<Duration>) -> Duration {
+/// The median and the 99th percentile of `took`.
+fn p50_p99(mut took: Vec<Duration>) -> (Duration, Duration) {
     took.sort_unstable();
     let q = |p: usize| took[(took.len() - 1) * p / 1000];
     eprintln!(
@@ -112,7 +113,7 @@ fn p99(mut took: Vec<Duration>) -> Duration {
         q(990),
         q(999)
     );
-    q(990)
+    (q(500), q(990))
 }
 
 /// Light round trips alone and beside the running `heavy` session, over 4 alternating
@@ -155,16 +156,16 @@ async fn a_light_session_keeps_its_latency_beside_a_heavy_one() {
     // Up to three measurements: on a shared 2-core machine another process can take the
     // light client's core for milliseconds; without fair stepping every one is 50x off.
     let mut ratios = Vec::new();
-    let mut idle_p99 = Duration::MAX;
+    let mut idle_p50 = Duration::MAX;
     for _attempt in 0..3 {
         let (idle, loaded) = measure(&mut h, &heavy, &id, &spec).await;
         let (idle_n, loaded_n) = (idle.len(), loaded.len());
-        let (idle, loaded) = (p99(idle), p99(loaded));
+        let ((median, idle), (_, loaded)) = (p50_p99(idle), p50_p99(loaded));
         eprintln!(
             "light p99: {idle:?} alone ({idle_n} steps), {loaded:?} beside the heavy session \
              ({loaded_n} steps)"
         );
-        idle_p99 = idle_p99.min(idle);
+        idle_p50 = idle_p50.min(median);
         ratios.push(loaded.as_secs_f64() / idle.as_secs_f64());
         if loaded <= idle * 2 {
             break;
@@ -178,10 +179,11 @@ async fn a_light_session_keeps_its_latency_beside_a_heavy_one() {
     heavy.thread.join().expect("heavy thread");
     let heavy_step = Duration::from_nanos(nanos / steps.max(1));
     eprintln!("{steps} heavy steps of {heavy_step:?}; p99 ratios {ratios:.2?}");
-    // The neighbour really held the pool: its steps are much longer than the light p99.
+    // The neighbour really held the pool: one of its steps lasts many light steps (the
+    // median: a loaded machine puts milliseconds into the light p99 alone).
     assert!(
-        heavy_step > idle_p99 * 10,
-        "heavy step {heavy_step:?} vs light p99 {idle_p99:?}: not a heavy neighbour"
+        heavy_step > idle_p50 * 20,
+        "heavy step {heavy_step:?} vs light p50 {idle_p50:?}: not a heavy neighbour"
     );
     assert!(
         ratios.iter().any(|&r| r <= 2.0),
