@@ -12,6 +12,10 @@
 //!     --policy policy.onnx --preset paper-crossing --episodes 100
 //! ```
 //!
+//! An independent run (one learner per UAV slot) is exported as `policy_uav0.onnx`,
+//! `policy_uav1.onnx`, …: give `--policy` once per slot, in slot order, and slot k's UAVs act on
+//! the k-th (`--policy policy_uav0.onnx --policy policy_uav1.onnx …`).
+//!
 //! `--scenario FILE` flies the resolved scenario a run saved (`scenario.json`) instead of a preset;
 //! `--transport` picks the path (`unary`, `stream`, `shm`: shared memory, `doorbell`); `--json`
 //! writes every episode's per-UAV outcome.
@@ -33,9 +37,10 @@ const DEFAULT_EVAL_SEED: u64 = 1_000_000;
 #[derive(Debug, Parser)]
 #[command(about = "Fly an exported ONNX policy over uav-env and print uav-env-eval's table")]
 struct Args {
-    /// The exported policy (`uav-env-export --out`).
-    #[arg(long)]
-    policy: PathBuf,
+    /// The exported policy (`uav-env-export --out`); once per UAV slot, in slot order, for an
+    /// independent run (its `*_uav<k>.onnx` files).
+    #[arg(long, required = true)]
+    policy: Vec<PathBuf>,
     /// Scenario preset (ignored with --scenario).
     #[arg(long, default_value = "paper-crossing")]
     preset: String,
@@ -122,6 +127,66 @@ impl Stepper {
     }
 }
 
+/// The policies that fly: one for every UAV, or one per UAV slot (an independent run).
+struct Pilots {
+    policies: Vec<Policy>,
+}
+
+impl Pilots {
+    /// Loads `paths` and checks each against `spec`: one shared policy, or one per UAV slot.
+    fn load(paths: &[PathBuf], spec: &uav_env_client::EnvSpec) -> anyhow::Result<Pilots> {
+        let uavs = spec.uavs_per_arena as usize;
+        if paths.len() != 1 && paths.len() != uavs {
+            bail!(
+                "--policy given {} times: give it once (one policy for every UAV) or once per \
+                 UAV slot ({uavs}, an independent run's *_uav<k>.onnx in slot order)",
+                paths.len()
+            );
+        }
+        let mut policies = Vec::with_capacity(paths.len());
+        for path in paths {
+            let policy = Policy::load(path).with_context(|| path.display().to_string())?;
+            policy
+                .check(spec)
+                .with_context(|| path.display().to_string())?;
+            policies.push(policy);
+        }
+        Ok(Pilots { policies })
+    }
+
+    fn first(&self) -> &Policy {
+        &self.policies[0]
+    }
+
+    /// Actions `[A·U, act_dim]` for observations `[A·U, obs_dim]` (arena-major): UAV slot k's
+    /// rows through policy k, or every row through the one policy.
+    fn act(&self, obs: &[f32]) -> anyhow::Result<Vec<f32>> {
+        if let [policy] = self.policies.as_slice() {
+            return Ok(policy.act(obs)?);
+        }
+        let (od, ad, uavs) = (
+            self.first().obs_dim(),
+            self.first().act_dim(),
+            self.policies.len(),
+        );
+        let rows = obs.len() / od;
+        let mut actions = vec![0.0; rows * ad];
+        let mut slot_obs = Vec::with_capacity(rows.div_ceil(uavs) * od);
+        for (k, policy) in self.policies.iter().enumerate() {
+            slot_obs.clear();
+            for row in (k..rows).step_by(uavs) {
+                slot_obs.extend_from_slice(&obs[row * od..(row + 1) * od]);
+            }
+            let slot_actions = policy.act(&slot_obs)?;
+            for (j, row) in (k..rows).step_by(uavs).enumerate() {
+                actions[row * ad..(row + 1) * ad]
+                    .copy_from_slice(&slot_actions[j * ad..(j + 1) * ad]);
+            }
+        }
+        Ok(actions)
+    }
+}
+
 /// One evaluation episode: its index, seed, steps and every UAV's metrics by slot.
 struct Episode {
     index: usize,
@@ -133,7 +198,7 @@ struct Episode {
 /// Flies `args.episodes` evaluation episodes with `policy` on `session`.
 async fn fly(
     session: &Session,
-    policy: &Policy,
+    policy: &Pilots,
     args: &Args,
     recording: &mut Recording,
 ) -> anyhow::Result<Vec<Episode>> {
@@ -398,7 +463,6 @@ async fn main() -> anyhow::Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let policy = Policy::load(&args.policy)?;
     let (preset, config_json) = match &args.scenario {
         Some(path) => (
             String::new(),
@@ -431,12 +495,17 @@ async fn main() -> anyhow::Result<()> {
             agent_barrier: None,
         })
         .await?;
-    policy.check(session.spec())?;
+    let policy = Pilots::load(&args.policy, session.spec())?;
+    let names: Vec<String> = args
+        .policy
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
     eprintln!(
         "fly: {} arena episodes of {} ({}), seeds {}..{}",
         args.episodes,
-        args.policy.display(),
-        policy.metadata().source,
+        names.join(", "),
+        policy.first().metadata().source,
         args.seed,
         args.seed + args.episodes as u64 - 1
     );
@@ -453,7 +522,7 @@ async fn main() -> anyhow::Result<()> {
     }
     if let Some(path) = &args.record {
         let value = serde_json::json!({
-            "obs_dim": policy.obs_dim(), "act_dim": policy.act_dim(),
+            "obs_dim": policy.first().obs_dim(), "act_dim": policy.first().act_dim(),
             "obs": recording.obs, "actions": recording.actions,
         });
         std::fs::write(path, value.to_string()).with_context(|| path.display().to_string())?;
