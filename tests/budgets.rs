@@ -1,6 +1,8 @@
 //! Budgets admitted up front: the server-wide `--memory-budget` (sessions and shared-memory
 //! files are charged before they are allocated, closing gives the charge back) and the per-step
-//! `--max-step-work`, both refused at creation with RESOURCE_EXHAUSTED naming the flag.
+//! `--max-step-work`, both refused at creation with RESOURCE_EXHAUSTED naming the flag; and
+//! a mapping session whose GetArenaState maps would outgrow `--max-message-bytes`, refused
+//! naming `mapping.cell_size`.
 
 use tonic::Code;
 use uav_env_contract_tests::*;
@@ -148,4 +150,37 @@ async fn bad_budget_flags_are_refused_at_start() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--memory-budget"), "{stderr}");
     assert!(stderr.contains("unknown unit"), "{stderr}");
+}
+
+/// A mapping session whose GetArenaState maps could not fit one message is refused at
+/// creation, naming the cell size; the same scenario with coarser cells is admitted and its
+/// maps arrive.
+#[tokio::test]
+async fn a_session_whose_maps_outgrow_a_message_is_refused_by_cell_size() {
+    let mut h = start(&["--max-message-bytes", "1048576"]).await;
+    let mapped = |cell: f64| pb::CreateSessionRequest {
+        config_json: serde_json::json!({"mapping": {"enabled": true, "cell_size": cell}})
+            .to_string(),
+        ..create("paper-crossing", 1, 0)
+    };
+    // 20 m / 0.04 m = 500 cells a side: 5 x 250,000 bytes of maps, over 1 MiB.
+    let (code, msg) = err(h.client.create_session(mapped(0.04)).await);
+    assert_eq!(code, Code::ResourceExhausted, "{msg}");
+    assert!(msg.starts_with("mapping.cell_size"), "{msg}");
+    assert!(msg.len() < 1024, "{msg}");
+    // 0.05 m: 5 x 160,000 bytes fit.
+    let (id, _) = session(&mut h.client, mapped(0.05)).await;
+    h.client.reset(reset_all(&id)).await.expect("reset");
+    let state = h
+        .client
+        .get_arena_state(pb::GetArenaStateRequest {
+            session_id: id,
+            arena: 0,
+            ..Default::default()
+        })
+        .await
+        .expect("the maps fit one message")
+        .into_inner();
+    let maps = state.maps.expect("maps");
+    assert_eq!(maps.cells.expect("cells").shape, vec![4, 1, 400, 400]);
 }

@@ -98,3 +98,31 @@ def test_every_trainer_logs_exploration_and_overlap_only_when_mapping(address, t
     assert {"episode/exploration_rate", "episode/overlap"} <= tags["mapped"], tags["mapped"]
     assert "episode/success_rate" in tags["plain"]
     assert not {"episode/exploration_rate", "episode/overlap"} & tags["plain"]
+
+
+def test_eval_refuses_the_frontier_baseline_on_a_scenario_without_mapping(address):
+    argv = ["--baselines", "frontier", "--episodes", "1", "--server", address, "--no-plot"]
+    with pytest.raises(SystemExit, match="uav-env-eval: frontier exploration needs mapping"):
+        eval_main(argv)
+
+
+def test_the_explore_preset_trains_on_the_coverage_task_and_its_missions_end(address, tmp_path):
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "run"
+    # A goal the random policy reaches quickly, so missions end (and restart) in the run.
+    argv = ["--preset", "explore", "--arenas", "2", "--hparams",
+            '{"n_steps": 128, "batch_size": 256, "n_epochs": 1}', "--timesteps", str(8 * 128),
+            "--server", address, "--override", '{"mapping": {"coverage_goal": 0.3}}',
+            "--out", str(out), "--no-progress"]  # fmt: skip
+    assert train_main(argv) == 0
+    scenario = json.loads((out / "scenario.json").read_text())
+    assert scenario["name"] == "explore-4", "the explore preset's own scenario"
+    assert scenario["reward"]["discovery_reward"] == 0.05, "the coverage reward is kept"
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    successes = []
+    for events in (out / "tb").rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(events))
+        acc.Reload()
+        successes += [s.value for s in acc.Scalars("episode/success_rate")]
+    assert successes and max(successes) > 0.0, "missions reach the goal and end as successes"

@@ -3,7 +3,9 @@
 A controller maps the batch's observations [A, U, O] (and, if `uses_state`, the arenas' physical
 state from the client) to actions [A, U, D]. `StraightController` and `PotentialFieldController`
 are decentralized like the learned policy: each UAV uses its own observation only, so LiDAR
-noise and dropout affect them the same way. ORCA (`uav_env_train.orca`) reads the true state.
+noise and dropout affect them the same way. ORCA (`uav_env_train.orca`) reads the true state;
+the frontier explorer (`uav_env_train.frontier`) steers the potential field with each UAV's
+own fused map.
 """
 
 from __future__ import annotations
@@ -80,12 +82,18 @@ class PotentialFieldController:
         self.d_limit = float(json.loads(spec.scenario_json)["collision"]["d_limit"])
 
     def act(self, obs: np.ndarray, active: np.ndarray, client: VectorClient) -> np.ndarray:
+        return self.steer(obs, obs[..., self.target])
+
+    def steer(self, obs: np.ndarray, attract: np.ndarray) -> np.ndarray:
+        """The field's actions [A, U, 2] for observations [A, U, O], attracted along the unit
+        vectors `attract` [A, U, 2] (`act`: the observation's target direction; the frontier
+        explorer: the direction to its goal)."""
         d = np.asarray(obs[..., self.lidar], dtype=np.float64) * self.max_range - self.d_limit
         d = np.maximum(d, 0.05)
         d0 = self.influence_m
         weight = np.where(d < d0, self.repulsion * (1.0 / d - 1.0 / d0) / d**2, 0.0)
         push = -np.einsum("aur,rk->auk", weight, self.rays)
         turned = np.stack([push[..., 1], -push[..., 0]], axis=-1)
-        force = self.attraction * obs[..., self.target] + push + self.swirl * turned
+        force = self.attraction * attract + push + self.swirl * turned
         norm = np.linalg.norm(force, axis=-1, keepdims=True)
         return (force / np.maximum(norm, 1e-6)).astype(np.float32)

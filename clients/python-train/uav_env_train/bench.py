@@ -2,7 +2,8 @@
 evaluation episodes of `uav_env_train.episodes`, as one table and one figure. More columns
 (``--scenario LABEL=SPEC``) test what training never saw, e.g. more UAVs than trained.
 
-A policy is a heuristic (``straight``, ``apf``, ``orca``) or a learned one given as
+A policy is a heuristic (``straight``, ``apf``, ``orca``, and ``frontier`` when asked for: the
+exploration baseline, which needs a mapping scenario) or a learned one given as
 ``NAME=RUN[,RUN...]``: several runs (one per training seed) form one row, whose figures are the
 mean over the runs with their spread (min–max); one run gives its 95% interval. ``--safety
 shield`` (or ``monitor``) adds a ``+DAA`` row for every policy, flown with the safety section
@@ -11,7 +12,8 @@ merged into each preset.
 Every (preset, policy, run) cell is written to ``bench.json`` as soon as it is done and skipped
 when the suite is run again with the same episodes and seed, so an interrupted suite resumes. A
 learned policy whose observation layout differs from a preset's (e.g. a planar policy on
-``city-3d``) gets a cell that says so instead of a number.
+``city-3d``), or ``frontier`` on a preset that does not map, gets a cell that says so instead of
+a number.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ from .scenario import Scenario, parse_scenario
 
 PRESETS = ("paper-crossing", "dense-static", "dynamic", "swarm-16", "city-3d", "open")
 HEURISTICS = ("straight", "apf", "orca")
+#: Heuristics that need a mapping scenario; not in the default policies (a preset that does not
+#: map gets a cell that says so).
+MAPPING_HEURISTICS = ("frontier",)
 #: The statistics of the table (see `uav_env_train.eval_stats.COLUMNS`).
 SHOWN = ("success", "collisions", "path_efficiency", "time_to_goal_s")
 RESULTS = "bench.json"
@@ -58,14 +63,15 @@ class Policy:
 
 
 def parse_policy(text: str) -> Policy:
-    """``straight``/``apf``/``orca``, or ``NAME=RUN[,RUN...]`` (a run directory or model file;
-    without ``NAME=``, the first run's directory name)."""
-    if text in HEURISTICS:
+    """``straight``/``apf``/``orca``/``frontier``, or ``NAME=RUN[,RUN...]`` (a run directory or
+    model file; without ``NAME=``, the first run's directory name)."""
+    if text in HEURISTICS + MAPPING_HEURISTICS:
         return Policy(text)
     name, _, runs = text.rpartition("=")
     paths = tuple(Path(r) for r in runs.split(",") if r)
     if not paths:
-        raise ValueError(f"{text!r}: give a heuristic ({', '.join(HEURISTICS)}) or NAME=RUN,...")
+        known = ", ".join(HEURISTICS + MAPPING_HEURISTICS)
+        raise ValueError(f"{text!r}: give a heuristic ({known}) or NAME=RUN,...")
     return Policy(name or paths[0].name, paths)
 
 
@@ -109,7 +115,7 @@ def run_cell(
             arenas=args.arenas,
             seed=args.seed,
         )
-    except ValueError as e:  # a learned policy bound to another observation layout
+    except ValueError as e:  # another observation layout, or frontier on a preset that does not map
         return {"error": str(e)}
     stats = statistics(result)
     return {"stats": {k: stats[k].to_dict() for k in SHOWN}, "wall_s": result.wall_s}
@@ -178,8 +184,9 @@ def bench_parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         metavar="POLICY",
-        help=f"a heuristic ({', '.join(HEURISTICS)}) or NAME=RUN[,RUN...] (one run per training "
-        "seed); repeatable (default: the heuristics)",
+        help=f"a heuristic ({', '.join(HEURISTICS + MAPPING_HEURISTICS)}) or NAME=RUN[,RUN...] "
+        f"(one run per training seed); repeatable (default: {', '.join(HEURISTICS)}; "
+        f"{', '.join(MAPPING_HEURISTICS)} flies only where the scenario maps)",
     )
     p.add_argument("--safety", choices=("shield", "monitor"), default=None, help="add +DAA rows")
     p.add_argument("--episodes", type=int, default=50, help="arena episodes per cell")

@@ -47,7 +47,7 @@ def train_parser() -> argparse.ArgumentParser:
         "--scenario",
         default=None,
         help="scenario preset name, a .json/.toml config file, or JSON text "
-        "(default: paper-crossing)",
+        "(default: the training preset's, paper-crossing for all but explore)",
     )
     p.add_argument(
         "--override",
@@ -189,7 +189,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
             return cfg
     preset = get_preset(args.preset)
     patches = (preset.scenario_overrides, parse_json_object(args.override, "--override"))
-    scenario = parse_scenario(args.scenario).with_overrides(*patches)
+    scenario = parse_scenario(args.scenario or preset.scenario).with_overrides(*patches)
     mix = [parse_scenario(m).with_overrides(*patches) for m in args.mix]
     framework = args.framework or "sb3"
     name = scenario.preset or "custom"

@@ -127,11 +127,11 @@ def statistics(result: EvalResult) -> dict[str, Estimate]:
         "min_separation_m": mean_interval(separations),
         "energy": mean_interval([m["energy"] for m in reached]),
         **(_safety_statistics(result) if result.safety else {}),
-        **(_mapping_statistics(result) if _maps(result) else {}),
+        **(_mapping_statistics(result) if mapped(result) else {}),
     }
 
 
-def _maps(result: EvalResult) -> bool:
+def mapped(result: EvalResult) -> bool:
     """Whether the scenario mapped: every UAV episode carries the mapping metrics."""
     uav = [m for ep in result.episodes for m in ep.uavs]
     return bool(uav) and all("exploration_rate" in m for m in uav)

@@ -4,6 +4,10 @@ the table of their statistics (`eval_stats`), the figures (`plots`) and the LiDA
 With ``--safety shield|monitor`` every policy gets a second row, ``<name>+DAA`` (or
 ``<name>+DAA(monitor)``), flown on the same episodes with ``{"safety": {"mode": ...}}`` merged
 into the scenario: the server's detect-and-avoid layer between the policy and the UAVs.
+
+On a scenario that maps, a bare ``--baselines`` also flies the frontier explorer
+(`uav_env_train.frontier`, ``frontier``; asked for by name on a scenario that does not map, its
+bind refuses with a ValueError), and the table gets the explored and overlap columns.
 """
 
 from __future__ import annotations
@@ -18,12 +22,15 @@ from typing import Any
 
 from .baselines import Controller, PotentialFieldController, StraightController
 from .episodes import DEFAULT_EVAL_SEED, EvalResult, run_episodes
-from .eval_stats import Estimate, failures, format_failures, format_table, statistics
+from .eval_stats import Estimate, failures, format_failures, format_table, mapped, statistics
+from .frontier import FrontierController
 from .orca import OrcaController
 from .run import HelpFormatter, json_safe
 from .scenario import SCENARIO_FILE, Scenario, load_resolved, parse_scenario
 
 BASELINES = ("straight", "apf", "orca")
+#: Baselines that need a mapping scenario: a bare ``--baselines`` adds them when it maps.
+MAPPING_BASELINES = ("frontier",)
 SWEEP_NOISE = (0.0, 0.05, 0.1, 0.2)
 SWEEP_DROPOUT = (0.0, 0.1, 0.2)
 #: LiDAR faults of the sweep, each alone (no noise, no dropout) at its documented defaults.
@@ -78,14 +85,18 @@ def fly(entry: Entry, scenario: Scenario, noise: float, **kwargs: Any) -> EvalRe
 
 
 def make_baseline(name: str, *, noise: float = 0.0, seed: int = 0) -> Controller:
-    """A baseline by name; ORCA perceives positions with Gaussian noise `noise` (metres)."""
+    """A baseline by name (`BASELINES`, `MAPPING_BASELINES`); ORCA perceives positions with
+    Gaussian noise `noise` (metres)."""
     if name == "straight":
         return StraightController()
     if name == "apf":
         return PotentialFieldController()
     if name == "orca":
         return OrcaController(perception_noise=noise, seed=seed)
-    raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
+    if name == "frontier":
+        return FrontierController()
+    known = ", ".join(BASELINES + MAPPING_BASELINES)
+    raise ValueError(f"unknown baseline {name!r}; known: {known}")
 
 
 def eval_parser() -> argparse.ArgumentParser:
@@ -116,7 +127,9 @@ def eval_parser() -> argparse.ArgumentParser:
         nargs="?",
         const=",".join(BASELINES),
         default=None,
-        help=f"comma-separated baselines to add (bare flag: {','.join(BASELINES)})",
+        help=f"comma-separated baselines to add, of {','.join(BASELINES + MAPPING_BASELINES)} "
+        f"(bare flag: {','.join(BASELINES)}, and {','.join(MAPPING_BASELINES)} when the "
+        "scenario maps)",
     )
     p.add_argument("--noise", type=float, default=None, help="LiDAR noise σ in metres")
     p.add_argument("--dropout", type=float, default=None, help="LiDAR ray dropout probability")
@@ -175,9 +188,13 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
     if args.model is not None:
         controller = load_controller(args.model)
         factories.append(lambda _noise, c=controller: c)
+
+    def baseline(name: str) -> Callable[[float], Controller]:
+        return lambda noise: make_baseline(name, noise=noise, seed=args.seed)
+
     for name in names:
         make_baseline(name)  # fail early on a bad name
-        factories.append(lambda noise, n=name: make_baseline(n, noise=noise, seed=args.seed))
+        factories.append(baseline(name))
     modes = [None, args.safety] if args.safety else [None]
     entries = [Entry(make, mode) for make in factories for mode in modes]
     plot_dir = None
@@ -190,20 +207,31 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         f"seeds {args.seed}..{args.seed + args.episodes - 1}",
         file=sys.stderr,
     )
+    # A bare --baselines adds the mapping baselines once a flown row shows the scenario maps.
+    extend = args.baselines == ",".join(BASELINES)
     results: list[EvalResult] = []
-    for entry in entries:
-        result = fly(
-            entry,
-            scenario,
-            args.noise or 0.0,
-            address=address,
-            episodes=args.episodes,
-            arenas=args.arenas,
-            seed=args.seed,
-            record=plot_dir is not None,
-        )
+    pending = list(entries)
+    while pending:
+        try:
+            result = fly(
+                pending.pop(0),
+                scenario,
+                args.noise or 0.0,
+                address=address,
+                episodes=args.episodes,
+                arenas=args.arenas,
+                seed=args.seed,
+                record=plot_dir is not None,
+            )
+        except ValueError as e:  # a controller that cannot fly this scenario says why on bind
+            raise SystemExit(f"uav-env-eval: {e}") from None
         print(f"  {result.name}: {result.wall_s:.1f} s", file=sys.stderr)
         results.append(result)
+        if extend and mapped(result):
+            extend = False
+            extra = [Entry(baseline(name), mode) for name in MAPPING_BASELINES for mode in modes]
+            entries += extra
+            pending += extra
     rows = [(r.name, statistics(r)) for r in results]
     print(format_table(rows))
     print(format_failures(results))

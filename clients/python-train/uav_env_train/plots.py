@@ -96,9 +96,17 @@ def trajectories(results: list[EvalResult], path: Path) -> Path | None:
 
 
 def animation(
-    result: EvalResult, path: Path, *, width: int = 360, max_frames: int = 150, fps: int = 15
+    result: EvalResult,
+    path: Path,
+    *,
+    width: int = 360,
+    max_frames: int = 150,
+    fps: int = 15,
+    map_overlay: str | int | None = "team",
 ) -> Path | None:
-    """Episode 0 of `result` as a GIF of `uav_env.render` frames (every k-th step)."""
+    """Episode 0 of `result` as a GIF of `uav_env.render` frames (every k-th step); on a mapping
+    scenario each frame shows the fused maps as they grow (`map_overlay`, as
+    `uav_env.render.render_arena` takes it: the team's union by default)."""
     if not result.recording:
         return None
     import imageio.v3 as iio
@@ -108,7 +116,7 @@ def animation(
     picked = states[::stride]
     if picked[-1] is not states[-1]:
         picked.append(states[-1])
-    frames = [render_arena(s, width=width) for s in picked]
+    frames = [render_arena(s, width=width, map_overlay=map_overlay) for s in picked]
     frames += [frames[-1]] * fps  # hold the last frame for a second
     iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
     return path

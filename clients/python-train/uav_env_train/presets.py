@@ -61,6 +61,8 @@ class TrainPreset:
     hparams: dict[str, Any]
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
     """Patch merged onto the scenario (e.g. the reward preset)."""
+    scenario: str | None = None
+    """The scenario trained on when ``--scenario`` is not given (None: paper-crossing)."""
 
     def resolved_hparams(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
         """The hyperparameters with `overrides` applied; unknown keys are errors."""
@@ -84,6 +86,22 @@ FAST_REWARD: dict[str, Any] = {
 
 def _with(**changes: Any) -> dict[str, Any]:
     return {**PAPER_HPARAMS, **changes}
+
+
+#: `fast`'s PPO (also `explore`'s).
+FAST_HPARAMS: dict[str, Any] = _with(
+    n_steps=128,
+    batch_size=2048,
+    learning_rate=3e-4,
+    lr_schedule="linear",
+    n_epochs=10,
+    gamma=0.99,
+    gae_lambda=0.95,
+    net_arch=[256, 256],
+    activation="tanh",
+    normalize_obs=True,
+    normalize_reward=True,
+)
 
 
 PRESETS: dict[str, TrainPreset] = {
@@ -113,20 +131,19 @@ PRESETS: dict[str, TrainPreset] = {
             "observation and reward normalization, 1M agent steps.",
             timesteps=1_000_000,
             arenas=32,
-            hparams=_with(
-                n_steps=128,
-                batch_size=2048,
-                learning_rate=3e-4,
-                lr_schedule="linear",
-                n_epochs=10,
-                gamma=0.99,
-                gae_lambda=0.95,
-                net_arch=[256, 256],
-                activation="tanh",
-                normalize_obs=True,
-                normalize_reward=True,
-            ),
+            hparams=FAST_HPARAMS,
             scenario_overrides=FAST_REWARD,
+        ),
+        TrainPreset(
+            name="explore",
+            description="The coverage task (`explore-4` unless --scenario names another): "
+            "`fast`'s PPO, keeping "
+            "the scenario's own reward (the coverage terms; `fast`'s reward patch would drop "
+            "them), arenas in RESPAWN mode (a mission's end restarts its arena), 2M agent steps.",
+            timesteps=2_000_000,
+            arenas=32,
+            hparams={**FAST_HPARAMS, "sync_arenas": False},
+            scenario="explore-4",
         ),
         TrainPreset(
             name="quick",

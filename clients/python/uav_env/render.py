@@ -1,6 +1,7 @@
 """Top-down RGB frames of one arena, drawn from a GetArenaState snapshot with PIL.
 
-North (+y) is up, east (+x) right; heights are ignored. Drawn back to front: the world box, the
+North (+y) is up, east (+x) right; heights are ignored. Drawn back to front: the fused maps when
+the state carries them (mapping scenarios; `render_arena`'s `map_overlay`), the world box, the
 UAVs' trails, the obstacles (boxes as rectangles, cylinders and spheres as circles; moving ones
 darker), the LiDAR rays (which end on the surfaces they hit, marked red), each UAV's target (a
 cross in the UAV's colour), the UAVs (filled discs of their collision radius; hollow once
@@ -17,6 +18,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from ._proto import uav_env_pb2
+from .maps import FREE, OCCUPIED, ArenaMaps, arena_maps
 
 if TYPE_CHECKING:
     from .vector import VectorClient
@@ -54,6 +56,10 @@ _RAY_HIT = (230, 60, 60)
 SAFETY_RING = (255, 176, 0)
 #: Distance in metres from a UAV's disc to the centre line of its safety ring.
 SAFETY_RING_GAP_M = 0.35
+#: Fused-map overlay colours: a cell believed free, a cell believed occupied (unknown cells keep
+#: the background).
+MAP_FREE = (222, 234, 246)
+MAP_OCCUPIED = (168, 178, 196)
 
 
 def _lighten(colour: tuple[int, int, int], amount: float) -> tuple[int, int, int]:
@@ -65,15 +71,46 @@ def _lighten(colour: tuple[int, int, int], amount: float) -> tuple[int, int, int
     )
 
 
+def map_layer(maps: ArenaMaps, uav: int | None = None) -> np.ndarray:
+    """The top-down map of `render_arena`'s overlay: uint8 [NY, NX] cell states (`uav_env.maps`)
+    of UAV slot `uav`'s fused map, or of the team's union for None (a cell is occupied if some
+    UAV believes it occupied, else free if some UAV believes it free), the layers projected the
+    same way (occupied over free over unknown)."""
+    if uav is not None and not 0 <= uav < maps.cells.shape[0]:
+        raise ValueError(f"map_overlay: no UAV slot {uav} (the maps have {maps.cells.shape[0]})")
+    cells = maps.cells if uav is None else maps.cells[uav : uav + 1]
+    # UNKNOWN < FREE < OCCUPIED, so the union is the maximum.
+    return cells.max(axis=(0, 1))
+
+
 def render_arena(
-    state: uav_env_pb2.GetArenaStateResponse, *, width: int = 512, margin: int = 8
+    state: uav_env_pb2.GetArenaStateResponse,
+    *,
+    width: int = 512,
+    margin: int = 8,
+    map_overlay: str | int | None = "team",
 ) -> np.ndarray:
-    """An RGB frame of the arena: uint8 array [H, W, 3], W = `width`, H by the box's aspect."""
+    """An RGB frame of the arena: uint8 array [H, W, 3], W = `width`, H by the box's aspect.
+
+    `map_overlay` (drawn only when the state carries fused maps, i.e. the scenario maps): "team"
+    (the default) tints the union of the UAVs' maps (`map_layer`), a UAV slot number that UAV's
+    own map, None nothing. Each pixel whose centre lies in a known cell inside the box takes
+    `MAP_FREE` or `MAP_OCCUPIED`, under everything else; unknown cells keep the background. A
+    state without maps draws the same frame whatever `map_overlay` says."""
     world_x = state.world_size_m.x or 1.0
     world_y = state.world_size_m.y or 1.0
     scale = (width - 2 * margin) / world_x
     height = round(world_y * scale) + 2 * margin
     image = Image.new("RGB", (width, height), _BACKGROUND)
+    if map_overlay is not None and state.HasField("maps"):
+        if isinstance(map_overlay, str) and map_overlay != "team":
+            raise ValueError(f"map_overlay must be 'team', a UAV slot or None, not {map_overlay!r}")
+        maps = arena_maps(state)
+        assert maps is not None
+        layer = map_layer(maps, None if isinstance(map_overlay, str) else int(map_overlay))
+        image = Image.fromarray(
+            _tint(np.asarray(image).copy(), layer, maps, scale, margin, world_x, world_y)
+        )
     draw = ImageDraw.Draw(image)
 
     def px(x: float, y: float) -> tuple[float, float]:
@@ -141,6 +178,24 @@ def render_arena(
     return np.asarray(image, dtype=np.uint8)
 
 
+def _tint(pixels, layer, maps, scale, margin, world_x, world_y) -> np.ndarray:
+    """`pixels` with every pixel whose centre lies in a known cell of `layer` (and in the box)
+    coloured by the cell's state."""
+    height, width = pixels.shape[:2]
+    x = (np.arange(width) + 0.5 - margin) / scale
+    y = (height - margin - (np.arange(height) + 0.5)) / scale
+    ix = np.floor((x - maps.origin_m[0]) / maps.cell_size_m).astype(np.int64)
+    iy = np.floor((y - maps.origin_m[1]) / maps.cell_size_m).astype(np.int64)
+    ny, nx = layer.shape
+    cols = (x >= 0) & (x < world_x) & (ix >= 0) & (ix < nx)
+    rows = (y >= 0) & (y < world_y) & (iy >= 0) & (iy < ny)
+    state = np.zeros((height, width), dtype=np.uint8)
+    state[np.ix_(rows, cols)] = layer[np.ix_(iy[rows], ix[cols])]
+    pixels[state == FREE] = MAP_FREE
+    pixels[state == OCCUPIED] = MAP_OCCUPIED
+    return pixels
+
+
 def tile(frames: list[np.ndarray], columns: int | None = None) -> np.ndarray:
     """Frames of equal shape laid out in a grid (row-major), e.g. to show several arenas."""
     if not frames:
@@ -156,7 +211,14 @@ def tile(frames: list[np.ndarray], columns: int | None = None) -> np.ndarray:
 
 
 def render(
-    client: VectorClient, arena: int = 0, *, width: int = 512, trails: bool = True
+    client: VectorClient,
+    arena: int = 0,
+    *,
+    width: int = 512,
+    trails: bool = True,
+    map_overlay: str | int | None = "team",
 ) -> np.ndarray:
-    """Fetches arena `arena` of `client` (GetArenaState, with trails) and draws it."""
-    return render_arena(client.arena_state(arena, trails=trails), width=width)
+    """Fetches arena `arena` of `client` (GetArenaState, with trails) and draws it (the fused
+    maps under it on a mapping scenario; `map_overlay` as `render_arena`'s)."""
+    state = client.arena_state(arena, trails=trails)
+    return render_arena(state, width=width, map_overlay=map_overlay)

@@ -21,6 +21,17 @@ pub fn max_step_response_bytes(arenas: u64, uavs: u64, obs_dim: u64) -> u64 {
     tensors + ends + 1024
 }
 
+/// Bytes of the fused maps a GetArenaState response of `cfg` carries (`ArenaMaps`: one byte
+/// per cell of every UAV's map and of the true grid), with room for their headers; 0 when
+/// mapping is off.
+pub fn arena_maps_bytes(cfg: &ScenarioConfig) -> u64 {
+    if !cfg.mapping.enabled {
+        return 0;
+    }
+    let cells = cfg.mapping.grid(cfg).cells();
+    (u64::from(cfg.uav.count) + 1).saturating_mul(cells) + 1024
+}
+
 /// Bytes a session of `arenas` arenas of `cfg` holds at most, besides a shared-memory file
 /// (charged on its own by MapSharedMemory): the batch
 /// ([`uav_sim::footprint::batch_memory_bytes`]), the step output and action buffers, an agent
@@ -184,6 +195,17 @@ fn check_session_cost(
         return Err(ServiceError::ResourceExhausted(format!(
             "a Step response of this session can reach {bytes} bytes ({arenas} arenas x {uavs} UAVs x obs_dim {obs_dim}), \
              over this server's max_message_bytes = {}; use fewer arenas per session",
+            c.max_message_bytes
+        )));
+    }
+    let maps = arena_maps_bytes(cfg);
+    if maps > c.max_message_bytes as u64 {
+        return Err(ServiceError::ResourceExhausted(format!(
+            "mapping.cell_size: {} m cells make GetArenaState's maps {maps} bytes ({uavs} UAVs' \
+             maps and the true grid, {} cells each), over this server's max_message_bytes = {}; \
+             use larger cells",
+            cfg.mapping.cell_size,
+            cfg.mapping.grid(cfg).cells(),
             c.max_message_bytes
         )));
     }

@@ -198,7 +198,8 @@ fn mapping_work(cfg: &ScenarioConfig, rays: u64) -> u64 {
     let counts = 2 * m.grid(cfg).cells();
     let share = (u + u * u.saturating_sub(1)) * counts / 4 / u64::from(m.share_every);
     let crop = m.crop().map_or(0, |k| 4 * u * (k * k) as u64);
-    trace + share + crop
+    let overview = m.overview().map_or(0, |(k, b)| u * (k * k * b * b) as u64);
+    trace + share + crop + overview
 }
 
 /// The safety layer's share of one UAV's step: every candidate velocity (the command itself

@@ -15,6 +15,7 @@
 //! | `daa_active`       | 1           | [0, 1]   | 1 when the safety layer flagged the last command  |
 //! | `daa_correction`   | D           | [-1, 1]  | safe velocity − commanded velocity on the last step, ÷ (2 · speed), world frame (0 when not flagged) |
 //! | `map_crop`         | k · k       | [-1, 1]  | the UAV's fused map around it (below)             |
+//! | `map_overview`     | m · m       | [0, 1]   | how much of the map around it, far out, the UAV knows (below) |
 //!
 //! `map_crop` exists only when `mapping.observe_crop = k > 0` (see [`crate::mapping`]): the k × k
 //! cells of the UAV's fused map centred on the cell it is in, in the layer of its altitude,
@@ -23,6 +24,14 @@
 //! misses)`: its sign is the belief (positive: occupied), its size the agreement of the rays; 0
 //! when unknown; 1 outside the grid (beyond the box's walls). It is the map after the UAV's own
 //! scan of the step, with the messages fused up to the step before.
+//!
+//! `map_overview` exists only when `mapping.observe_overview = m > 0`: the m × m blocks of
+//! `b = mapping.overview_block` cells a side around the UAV, in the same layer, order and
+//! alignment as the crop; block (bx, by) (from −m/2 to m/2) spans cells `cx − ⌊b/2⌋ + bx·b`
+//! to `+ b − 1` in x (likewise in y) around the UAV's cell (cx, cy). A block reads the fraction
+//! of its cells inside the grid that the UAV's fused map knows (1 when none is inside): the
+//! coarse "where have we not been" a policy needs to leave a mapped area for an unmapped one
+//! beyond the crop.
 //!
 //! The neighbour segments exist only when `observation.neighbors = k > 0`; neighbours are the
 //! k nearest other UAVs in the world within LiDAR range. The `daa_*` segments exist only when
@@ -92,6 +101,9 @@ pub(crate) struct FrameOffsets {
     pub daa_correction: Option<usize>,
     pub map_crop: Option<usize>,
     pub crop_side: usize,
+    pub map_overview: Option<usize>,
+    /// `(side, block)` of `map_overview` (`(0, 0)` without it).
+    pub overview: (usize, usize),
     end: usize,
 }
 
@@ -122,9 +134,16 @@ impl FrameOffsets {
             end += crop_side * crop_side;
             end - crop_side * crop_side
         });
+        let overview = cfg.mapping.overview().unwrap_or((0, 0));
+        let map_overview = (overview.0 > 0).then(|| {
+            end += overview.0 * overview.0;
+            end - overview.0 * overview.0
+        });
         Self {
             map_crop,
             crop_side,
+            map_overview,
+            overview,
             dims,
             target_direction,
             target_distance,
@@ -184,6 +203,9 @@ impl ObsLayout {
         }
         if let Some(o) = f.map_crop {
             frame.push(("map_crop", o, f.crop_side * f.crop_side, -1.0, 1.0));
+        }
+        if let Some(o) = f.map_overview {
+            frame.push(("map_overview", o, f.overview.0 * f.overview.0, 0.0, 1.0));
         }
         let frame_dim = f.frame_dim();
         let history = cfg.observation.history.max(1) as usize;

@@ -110,6 +110,13 @@ impl RewardConfig {
         }
     }
 
+    /// `discovery_reward × discovered − overlap_penalty × overlapped`: the coverage terms, paid
+    /// for the cells a UAV's scans of the step added to the team's record
+    /// ([`crate::mapping::ScanGain`]), after the scans (so outside [`RewardConfig::reward`]).
+    pub fn coverage_terms(&self, discovered: u32, overlapped: u32) -> f64 {
+        self.discovery_reward * f64::from(discovered) - self.overlap_penalty * f64::from(overlapped)
+    }
+
     /// `−collision_penalty` on a collision step.
     pub fn collision(&self, x: &RewardInputs) -> f64 {
         if x.collided {

@@ -8,9 +8,9 @@
 use serde_json::Value;
 
 use crate::config::{
-    ActionMode, CollisionConfig, DistanceTo, LayoutConfig, LidarConfig, LidarPattern, MotionSpec,
-    ObstacleSpec, ObstaclesConfig, RandomObstacles, ScenarioConfig, ShapeKind, ShapeSpec,
-    UavConfig, WorldConfig,
+    ActionMode, CollisionConfig, DistanceTo, LayoutConfig, LidarConfig, LidarPattern,
+    MappingConfig, MotionSpec, ObstacleSpec, ObstaclesConfig, RandomObstacles, ScenarioConfig,
+    ShapeKind, ShapeSpec, UavConfig, WorldConfig,
 };
 use crate::error::ConfigError;
 use crate::reward::RewardConfig;
@@ -54,6 +54,13 @@ pub const PRESETS: &[Preset] = &[
         description: "paper-crossing without obstacles: the crossing problem alone.",
     },
     Preset {
+        name: "explore-4",
+        description: "The coverage task: 4 UAVs map a 30 × 30 m box among 12 static obstacles \
+                      with a 4 m LiDAR, fusing maps within 10 m; the mission ends when the team \
+                      has seen 90 % of the free area (or at 300 steps). Coverage rewards, a \
+                      21 × 21 map crop and a 7 × 7 overview (4.5 m blocks) in the observation.",
+    },
+    Preset {
         name: "paper-literal",
         description: "The paper read literally: paper-crossing's UAVs at fixed starts and targets, \
                       4 fixed cylinders, distances centre to centre, a constant −0.1 per step.",
@@ -71,6 +78,7 @@ pub fn preset(name: &str) -> Option<ScenarioConfig> {
         "swarm-16" => swarm_16(base),
         "city-3d" => city_3d(base),
         "paper-literal" => paper_literal(base),
+        "explore-4" => explore_4(base),
         _ => return None,
     })
 }
@@ -231,6 +239,45 @@ fn paper_literal(base: ScenarioConfig) -> ScenarioConfig {
     }
 }
 
+/// The `explore-4` preset (described in [`PRESETS`]), from the default config `base`: the
+/// coverage task of [`crate::mapping`]. Starts are random; the targets the layout draws end
+/// nothing and earn nothing (the `coverage` reward weights are 0 on every target term).
+fn explore_4(base: ScenarioConfig) -> ScenarioConfig {
+    ScenarioConfig {
+        name: "explore-4".into(),
+        world: WorldConfig {
+            size: [30.0, 30.0, 10.0],
+        },
+        layout: LayoutConfig::Random {
+            margin: 1.0,
+            min_spacing: 2.0,
+            min_travel: 2.0,
+        },
+        obstacles: ObstaclesConfig {
+            fixed: Vec::new(),
+            random: RandomObstacles {
+                static_count: 12,
+                ..RandomObstacles::default()
+            },
+        },
+        lidar: LidarConfig {
+            max_range: 4.0,
+            ..base.lidar.clone()
+        },
+        reward: RewardConfig::coverage(),
+        mapping: MappingConfig {
+            enabled: true,
+            cell_size: 0.5,
+            observe_crop: 21,
+            observe_overview: 7,
+            overview_block: 9,
+            coverage_goal: 0.9,
+            ..MappingConfig::default()
+        },
+        ..base
+    }
+}
+
 /// The config used by the benchmarks: `paper-crossing` with 8 static and 2 moving obstacles.
 pub fn benchmark_scenario() -> ScenarioConfig {
     let mut cfg = ScenarioConfig {
@@ -305,7 +352,10 @@ pub fn load(
                 let weights = RewardConfig::preset(p).ok_or_else(|| {
                     ConfigError::new(
                         "reward.preset",
-                        format!("unknown reward preset `{p}`; known: paper, shaped"),
+                        format!(
+                            "unknown reward preset `{p}`; known: {}",
+                            RewardConfig::PRESETS.join(", ")
+                        ),
                     )
                 })?;
                 base["reward"] = serde_json::to_value(weights)

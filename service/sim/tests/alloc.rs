@@ -94,6 +94,9 @@ fn configs() -> Vec<(&'static str, ScenarioConfig)> {
     city_mapping.mapping.enabled = true;
     city_mapping.mapping.cell_size = 1.0;
     city_mapping.mapping.share_every = 4;
+    // A coverage goal low enough that missions end within the test's steps.
+    let mut explore = scenario::preset("explore-4").expect("preset");
+    explore.mapping.coverage_goal = 0.3;
     vec![
         ("paper-crossing", paper),
         ("neighbors=2, history=3", cooperative),
@@ -103,6 +106,7 @@ fn configs() -> Vec<(&'static str, ScenarioConfig)> {
         ("city-3d, shield", city),
         ("mapping, lossy and late", mapping),
         ("city-3d, mapping", city_mapping),
+        ("explore-4: coverage rewards, missions, map crop", explore),
     ]
 }
 

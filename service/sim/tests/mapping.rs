@@ -127,11 +127,15 @@ fn mapping_cfg(steps: u32, rays: u32) -> ScenarioConfig {
     cfg
 }
 
-/// What one step left: each UAV's position, its scan, and the deliveries.
+/// What one step left: each UAV's position, its scan, the deliveries, and the step's outputs.
 struct Record {
     positions: Vec<Vec3>,
     scans: Vec<Vec<f64>>,
     deliveries: Vec<Delivery>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    arena_done: bool,
 }
 
 /// Steps one arena of `cfg` (seed `seed`) with seeded random actions; returns the record of
@@ -141,15 +145,19 @@ fn record(cfg: ScenarioConfig, seed: u64) -> (Vec<Record>, Vec<(usize, MappingMe
     let (mut batch, mut out) =
         common::reset_batch(cfg, 1, seed, (DoneMode::Wait, AutoresetMode::Disabled));
     let t = batch.template().clone();
-    let snap = |b: &ArenaBatch| {
+    let snap = |b: &ArenaBatch, out: &StepBuffers| {
         let a = b.arena(0).expect("arena");
         Record {
             positions: a.positions().to_vec(),
             scans: (0..t.uavs()).map(|i| a.ranges(i).to_vec()).collect(),
             deliveries: a.mapping().expect("on").deliveries().to_vec(),
+            rewards: out.reward.clone(),
+            terminated: out.terminated.clone(),
+            truncated: out.truncated.clone(),
+            arena_done: out.arena_done[0],
         }
     };
-    let mut records = vec![snap(&batch)];
+    let mut records = vec![snap(&batch, &out)];
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x55);
     let mut actions = vec![0.0_f32; t.uavs() * t.act_dim()];
     let mut ended = Vec::new();
@@ -158,9 +166,12 @@ fn record(cfg: ScenarioConfig, seed: u64) -> (Vec<Record>, Vec<(usize, MappingMe
             .iter_mut()
             .for_each(|a| *a = rng.random_range(-1.0..1.0));
         batch.step(&actions, out.outputs()).expect("step");
-        records.push(snap(&batch));
+        records.push(snap(&batch, &out));
         for f in batch.arena(0).expect("arena").finished() {
             ended.push((f.uav, f.metrics.mapping.expect("mapping metrics")));
+        }
+        if out.arena_done[0] {
+            break;
         }
     }
     (records, ended)
@@ -366,7 +377,12 @@ fn map_accuracy_is_one_in_an_empty_box_and_high_among_obstacles() {
 /// flag (mapping only reads the scans), and is deterministic to the byte.
 #[test]
 fn mapping_on_every_preset_changes_no_output_and_is_deterministic() {
-    for p in scenario::PRESETS {
+    // A preset that maps already (`explore-4`, the coverage task) has no mapping-off twin.
+    let unmapped = scenario::PRESETS.iter().filter(|p| {
+        let cfg = scenario::preset(p.name).expect("preset");
+        !cfg.mapping.enabled
+    });
+    for p in unmapped {
         let text = format!(
             r#"{{"preset": "{}", "mapping": {{"enabled": true, "drop_prob": 0.2, "latency": 2}}}}"#,
             p.name
@@ -446,6 +462,50 @@ fn bad_mapping_values_name_their_field() {
             "mapping.observe_crop",
         ),
         (r#"{"mapping": {"enable": true}}"#, "mapping"),
+        (
+            r#"{"mapping": {"enabled": true, "observe_overview": 4}}"#,
+            "mapping.observe_overview",
+        ),
+        (
+            r#"{"mapping": {"enabled": true, "observe_overview": 33}}"#,
+            "mapping.observe_overview",
+        ),
+        (
+            r#"{"mapping": {"observe_overview": 5}}"#,
+            "mapping.observe_overview",
+        ),
+        (
+            r#"{"mapping": {"enabled": true, "observe_overview": 5, "overview_block": 0}}"#,
+            "mapping.overview_block",
+        ),
+        (
+            r#"{"mapping": {"enabled": true, "coverage_goal": 1.5}}"#,
+            "mapping.coverage_goal",
+        ),
+        (
+            r#"{"mapping": {"enabled": true, "coverage_goal": -0.1}}"#,
+            "mapping.coverage_goal",
+        ),
+        (
+            r#"{"mapping": {"coverage_goal": 0.5}}"#,
+            "mapping.coverage_goal",
+        ),
+        (
+            r#"{"reward": {"discovery_reward": 1.0}}"#,
+            "reward.discovery_reward",
+        ),
+        (
+            r#"{"reward": {"overlap_penalty": 1.0}}"#,
+            "reward.overlap_penalty",
+        ),
+        (
+            r#"{"preset": "explore-4", "mapping": {"enabled": false}}"#,
+            "mapping.observe_crop",
+        ),
+        (
+            r#"{"preset": "explore-4", "reward": {"discovery_reward": 1e9}}"#,
+            "reward.discovery_reward",
+        ),
     ];
     for (text, path) in cases {
         let e = scenario::from_json(text).expect_err(text);
@@ -526,4 +586,253 @@ fn the_map_crop_is_the_fused_map_around_the_uav() {
         free > 0 && occupied + outside > 0,
         "{free} {occupied} {outside}"
     );
+}
+
+// ---------------------------------------------------------------- the coverage task
+
+/// Every reward weight 0 but these: the reward is the coverage terms and the mission bonus.
+fn coverage_only(cfg: &mut ScenarioConfig, discovery: f64, overlap: f64, reach: f64) {
+    cfg.reward = uav_sim::RewardConfig {
+        preset: "custom".into(),
+        approach_reward: 0.0,
+        retreat_penalty: 0.0,
+        smoothness_weight: 0.0,
+        proximity_penalty: 0.0,
+        reach_reward: reach,
+        discovery_reward: discovery,
+        overlap_penalty: overlap,
+        ..uav_sim::RewardConfig::paper()
+    };
+}
+
+/// The team's coverage after every record (reset first) and each UAV's (discovered,
+/// overlapped) cells on every step, recomputed from the recorded scans alone: a cell is
+/// discovered when no UAV had observed it before the step, an overlap when another had and
+/// this UAV never had. No obstacle: every cell is free.
+fn recompute_gains(cfg: &ScenarioConfig, records: &[Record]) -> (Vec<f64>, Vec<Vec<(u32, u32)>>) {
+    let u = cfg.uav.count as usize;
+    let cells = (80 * 80) as usize;
+    let mut own = vec![vec![false; cells]; u];
+    let (mut coverage, mut gains) = (Vec::new(), Vec::new());
+    for (step, r) in records.iter().enumerate() {
+        let team: Vec<bool> = (0..cells).map(|c| own.iter().any(|o| o[c])).collect();
+        let mut step_gains = vec![(0, 0); u];
+        for i in 0..u {
+            let (free, hits) = scan_cells(cfg, r.positions[i], &r.scans[i]);
+            for c in free.into_iter().chain(hits) {
+                if !own[i][c] {
+                    own[i][c] = true;
+                    if team[c] {
+                        step_gains[i].1 += 1;
+                    } else {
+                        step_gains[i].0 += 1;
+                    }
+                }
+            }
+        }
+        if step > 0 {
+            gains.push(step_gains);
+        }
+        let seen = (0..cells).filter(|c| own.iter().any(|o| o[*c])).count();
+        coverage.push(seen as f64 / cells as f64);
+    }
+    (coverage, gains)
+}
+
+/// `reward.discovery_reward` and `reward.overlap_penalty` pay exactly the cells the step's
+/// scans added to the team's record, recomputed from the recorded scans (two UAVs first seeing
+/// a cell on the same step both discover it).
+#[test]
+fn coverage_rewards_pay_the_cells_a_scan_adds_to_the_teams_record() {
+    let mut cfg = mapping_cfg(120, 4);
+    cfg.obstacles.random.static_count = 0;
+    cfg.mapping.comm_range = 6.0;
+    coverage_only(&mut cfg, 1.0, 0.5, 0.0);
+    let (records, ended) = record(cfg.clone(), 13);
+    let (_, gains) = recompute_gains(&cfg, &records);
+    let (mut discovered, mut overlapped) = (0, 0);
+    for (step, (r, g)) in records[1..].iter().zip(&gains).enumerate() {
+        for (i, &(d, o)) in g.iter().enumerate() {
+            let expected = d as f32 - 0.5 * o as f32;
+            assert_eq!(
+                r.rewards[i],
+                expected,
+                "step {}, UAV {i}: {d} new, {o} overlap",
+                step + 1
+            );
+            discovered += d;
+            overlapped += o;
+        }
+    }
+    assert!(
+        discovered > 100 && overlapped > 10,
+        "{discovered} {overlapped}"
+    );
+    assert_eq!(ended.len(), 4, "every UAV truncates on the last step");
+    // Off, the rewards are all 0: the terms are exactly what the weights pay.
+    let mut off = cfg.clone();
+    coverage_only(&mut off, 0.0, 0.0, 0.0);
+    let (records, _) = record(off, 13);
+    assert!(records.iter().all(|r| r.rewards.iter().all(|x| *x == 0.0)));
+}
+
+/// A coverage mission ends, for every UAV, on the first step the team's coverage (recomputed
+/// from the recorded scans) reaches `mapping.coverage_goal`: all terminated and reached, the
+/// bonus paid, the arena done; with a goal out of reach, all truncate at `max_steps`.
+#[test]
+fn a_coverage_mission_ends_on_the_step_the_team_reaches_its_goal() {
+    let mut cfg = mapping_cfg(150, 4);
+    cfg.obstacles.random.static_count = 0;
+    coverage_only(&mut cfg, 0.0, 0.0, 7.0);
+    cfg.mapping.coverage_goal = 1.0;
+    let (records, ended) = record(cfg.clone(), 17);
+    let (coverage, _) = recompute_gains(&cfg, &records);
+    assert!(coverage[150] < 1.0, "the goal is out of reach");
+    assert_eq!(records.len(), 151);
+    let last = &records[150];
+    assert!(last.arena_done && last.truncated.iter().all(|t| *t));
+    assert!(!last.terminated.iter().any(|t| *t));
+    assert!(
+        records[..150]
+            .iter()
+            .all(|r| !r.arena_done && !r.truncated.iter().any(|t| *t))
+    );
+    assert!(
+        ended
+            .iter()
+            .all(|(_, m)| m.team_exploration_rate == coverage[150])
+    );
+
+    // A goal the team reaches on step `s`: the coverage there, just above step s − 1's.
+    let s = (40..150)
+        .find(|&s| coverage[s] > coverage[s - 1])
+        .expect("coverage grows");
+    cfg.mapping.coverage_goal = coverage[s];
+    let (records, ended) = record(cfg.clone(), 17);
+    assert_eq!(records.len(), s + 1, "the mission ends on step {s}");
+    let end = &records[s];
+    assert!(end.arena_done && end.terminated.iter().all(|t| *t));
+    assert!(!end.truncated.iter().any(|t| *t));
+    assert_eq!(end.rewards, vec![7.0; 4], "the bonus, paid to every UAV");
+    assert!(
+        records[1..s]
+            .iter()
+            .all(|r| r.rewards.iter().all(|x| *x == 0.0))
+    );
+    assert_eq!(ended.len(), 4);
+    for (i, m) in &ended {
+        assert_eq!(m.team_exploration_rate, coverage[s], "UAV {i}");
+    }
+}
+
+/// In RESPAWN mode a mission's end restarts the arena (not each UAV): every slot starts a new
+/// episode on that step (SAME_STEP) or the next one (NEXT_STEP), and the team's record starts
+/// empty again.
+#[test]
+fn a_missions_end_restarts_the_arena_in_respawn_mode() {
+    let mut cfg = scenario::preset("explore-4").expect("preset");
+    cfg.mapping.coverage_goal = 0.3;
+    for autoreset in [AutoresetMode::SameStep, AutoresetMode::NextStep] {
+        let (mut batch, mut out) =
+            common::reset_batch(cfg.clone(), 1, 6, (DoneMode::Respawn, autoreset));
+        let t = batch.template().clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut actions = vec![0.0_f32; t.uavs() * t.act_dim()];
+        let mut missions = 0;
+        for step in 0..400 {
+            actions
+                .iter_mut()
+                .for_each(|a| *a = rng.random_range(-1.0..1.0));
+            batch.step(&actions, out.outputs()).expect("step");
+            let a = batch.arena(0).expect("arena");
+            let coverage = a.mapping().expect("on").coverage();
+            if !out.arena_done[0] {
+                continue;
+            }
+            missions += 1;
+            let ended = out
+                .terminated
+                .iter()
+                .zip(&out.truncated)
+                .filter(|(a, b)| **a || **b);
+            assert_eq!(
+                ended.count(),
+                4,
+                "{autoreset:?} step {step}: every UAV's episode ends"
+            );
+            assert!(a.finished_arena_episode().is_some());
+            match autoreset {
+                AutoresetMode::SameStep => {
+                    assert!(out.episode_start.iter().all(|s| *s));
+                    assert!(
+                        coverage < 0.3,
+                        "a fresh record, seen from the new starts only"
+                    );
+                }
+                _ => {
+                    batch.step(&actions, out.outputs()).expect("the reset step");
+                    assert!(out.episode_start.iter().all(|s| *s) && !out.active.iter().any(|a| *a));
+                }
+            }
+        }
+        assert!(
+            missions >= 1,
+            "{autoreset:?}: no mission ended in 400 steps"
+        );
+    }
+}
+
+/// The `map_overview` segment: each block's known fraction, recomputed by scattering every cell
+/// of the UAV's map into the block it falls in (blocks outside the grid read 1).
+#[test]
+fn the_map_overview_is_the_known_fraction_of_each_block_around_the_uav() {
+    let mut cfg = mapping_cfg(40, 64);
+    cfg.mapping.comm_range = 0.0;
+    cfg.mapping.observe_overview = 7;
+    cfg.mapping.overview_block = 9;
+    let (mut batch, mut out) =
+        common::reset_batch(cfg, 1, 4, (DoneMode::Wait, AutoresetMode::Disabled));
+    let t = batch.template().clone();
+    let seg = t.layout.segment("map_overview").expect("named").clone();
+    assert_eq!((seg.len, seg.low, seg.high), (49, 0.0, 1.0));
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut actions = vec![0.0_f32; t.uavs() * t.act_dim()];
+    let (mut partial, mut outside) = (0, 0);
+    for step in 0..40 {
+        actions
+            .iter_mut()
+            .for_each(|a| *a = rng.random_range(-1.0..1.0));
+        batch.step(&actions, out.outputs()).expect("step");
+        let a = batch.arena(0).expect("arena");
+        let m = a.mapping().expect("on");
+        for i in 0..t.uavs() {
+            let p = a.positions()[i];
+            let (cx, cy) = ((p.x / 0.25).floor() as i64, (p.y / 0.25).floor() as i64);
+            let (mut known, mut inside) = ([0_u32; 49], [0_u32; 49]);
+            for c in 0..80 * 80 {
+                let (ix, iy) = ((c % 80) as i64, (c / 80) as i64);
+                let (bx, by) = (
+                    (ix - cx + 4).div_euclid(9) + 3,
+                    (iy - cy + 4).div_euclid(9) + 3,
+                );
+                if (0..7).contains(&bx) && (0..7).contains(&by) {
+                    let k = (by * 7 + bx) as usize;
+                    inside[k] += 1;
+                    known[k] += u32::from(m.map(i).known(c as usize));
+                }
+            }
+            let got = &out.obs[i * t.obs_dim() + seg.offset..][..49];
+            for k in 0..49 {
+                let expected = if inside[k] == 0 {
+                    1.0
+                } else {
+                    known[k] as f32 / inside[k] as f32
+                };
+                assert_eq!(got[k], expected, "step {step}, UAV {i}, block {k}");
+                partial += usize::from(0.0 < expected && expected < 1.0);
+                outside += usize::from(inside[k] == 0);
+            }
+        }
+    }
+    assert!(partial > 0 && outside > 0, "{partial} {outside}");
 }

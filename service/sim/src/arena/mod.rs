@@ -13,7 +13,11 @@
 //!    the end of the step; a UAV whose episode just ended is still in it; [`observe`]); with
 //!    mapping on, the scan goes into its map, then maps are sent and fused
 //!    ([`crate::mapping`]).
-//! 7. Ended episodes are recorded (final observation, metrics) and handled by the done mode.
+//! 7. With mapping, the coverage rewards are paid for what the scans added to the team's
+//!    record; a coverage mission (`mapping.coverage_goal`) ends for every UAV when the team's
+//!    coverage reaches the goal or at `max_steps` arena steps, and then the arena's episode
+//!    ends in either done mode.
+//! 8. Ended episodes are recorded (final observation, metrics) and handled by the done mode.
 //!
 //! # Files
 //! - this one: the [`Template`] shared by a batch, the [`Arena`] and what it reports;
@@ -52,7 +56,8 @@ pub enum DoneMode {
 }
 
 /// When an ended episode restarts (Gymnasium's `AutoresetMode`). The episode unit is the arena
-/// in [`DoneMode::Wait`] and the UAV slot in [`DoneMode::Respawn`].
+/// in [`DoneMode::Wait`] and the UAV slot in [`DoneMode::Respawn`] (where a coverage mission's
+/// end restarts the arena too).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AutoresetMode {
     /// The step after the end resets the unit; that step's actions are ignored.
@@ -218,7 +223,8 @@ impl Arena {
     }
 
     /// Advances one step. `actions` is `[U, act_dim]`, finite (the batch checks). Returns
-    /// whether the arena's episode ended on this step (WAIT mode only).
+    /// whether the arena's episode ended on this step (WAIT mode, or a coverage mission's end
+    /// in either mode).
     pub fn step(&mut self, actions: &[f32], out: ArenaOutput<'_>) -> bool {
         self.state.step(&self.template, actions, out)
     }

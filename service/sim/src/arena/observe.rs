@@ -131,6 +131,12 @@ impl State {
             let crop = &mut frame[o..o + f.crop_side * f.crop_side];
             self.mapping.write_crop(i, origin, f.crop_side, crop);
         }
+        if let Some(o) = f.map_overview {
+            let (side, block) = f.overview;
+            let overview = &mut frame[o..o + side * side];
+            self.mapping
+                .write_overview(i, origin, side, block, overview);
+        }
         if fresh {
             for h in 1..template.layout.history {
                 obs.copy_within(0..frame_dim, h * frame_dim);

@@ -27,7 +27,7 @@ struct Contact {
 
 impl State {
     /// Advances one step. `actions` is `[U, act_dim]`, finite. Returns whether the arena's
-    /// episode ended on this step (WAIT mode only).
+    /// episode ended on this step (WAIT mode, or a coverage mission in either mode).
     pub(super) fn step(
         &mut self,
         template: &Template,
@@ -48,13 +48,16 @@ impl State {
         // `decode_actions`).
         self.integrate_motion(template, out.active);
         self.judge_outcomes(template, &mut out);
+        self.mapping.begin_scans();
         self.observe_moved(template);
         let (positions, present) = (&self.positions, &self.present);
         let step = self.episode_step;
         self.mapping
             .exchange(step, positions, present, &mut self.map_rng);
-        self.close_ended_episodes(template, &mut out);
-        let arena_done = self.close_arena_episode(template, &mut out);
+        self.pay_coverage(template, &mut out);
+        let mission_over = self.end_mission(template, &mut out);
+        self.close_ended_episodes(template, &mut out, mission_over);
+        let arena_done = self.close_arena_episode(template, &mut out, mission_over);
         out.obs.copy_from_slice(&self.observations);
         arena_done
     }
@@ -176,7 +179,9 @@ impl State {
             }
             let contact = self.contact(template, i);
             let distance = (self.targets[i] - self.positions[i]).length();
-            let reached = contact.collision.is_none() && distance < cfg.goal_radius;
+            let reached = contact.collision.is_none()
+                && distance < cfg.goal_radius
+                && !cfg.mapping.coverage_task();
             let mut proximity = contact.obstacle_judged.min(contact.uav_judged);
             if cfg.reward.proximity_includes_walls {
                 proximity = proximity.min(contact.wall);
@@ -292,9 +297,69 @@ impl State {
         }
     }
 
+    /// The coverage terms of the reward (`reward.discovery_reward`, `reward.overlap_penalty`)
+    /// for every UAV that acted, from what its scans of this step added to the team's record.
+    fn pay_coverage(&mut self, template: &Template, out: &mut ArenaOutput<'_>) {
+        let r = &template.cfg.reward;
+        if r.discovery_reward == 0.0 && r.overlap_penalty == 0.0 {
+            return;
+        }
+        for i in 0..template.uavs() {
+            if out.active[i] {
+                let g = self.mapping.gain(i);
+                self.add_reward(i, r.coverage_terms(g.discovered, g.overlapped), out);
+            }
+        }
+    }
+
+    /// Adds `extra` to UAV `i`'s reward of this step and to its episode's return.
+    fn add_reward(&mut self, i: usize, extra: f64, out: &mut ArenaOutput<'_>) {
+        out.reward[i] = (f64::from(out.reward[i]) + extra) as f32;
+        self.metrics[i].episode_return += extra;
+    }
+
+    /// The coverage task (`mapping.coverage_goal`): on the step the team's coverage reaches the
+    /// goal, every UAV in the world ends its episode reached (terminated; `reach_reward` paid
+    /// to those that acted), except one that collided on it; at `max_steps` arena steps, every
+    /// one not ended yet is truncated. Returns whether the mission (the arena episode) ended.
+    fn end_mission(&mut self, template: &Template, out: &mut ArenaOutput<'_>) -> bool {
+        let cfg = &template.cfg;
+        if !cfg.mapping.coverage_task() {
+            return false;
+        }
+        let covered = self.mapping.coverage() >= cfg.mapping.coverage_goal;
+        if !covered && self.episode_step < cfg.max_steps {
+            return false;
+        }
+        for i in 0..template.uavs() {
+            if !self.present[i] || self.episode_ends[i] == Some(EpisodeEnd::Collided) {
+                continue;
+            }
+            if covered {
+                if out.active[i] {
+                    self.add_reward(i, cfg.reward.reach_reward, out);
+                }
+                self.metrics[i].reached = true;
+                self.episode_ends[i] = Some(EpisodeEnd::Reached);
+                out.terminated[i] = true;
+                out.truncated[i] = false;
+            } else {
+                self.episode_ends[i] = Some(EpisodeEnd::Truncated);
+                out.truncated[i] = true;
+            }
+        }
+        true
+    }
+
     /// Keeps each ended episode's last observation and metrics, and applies the done mode:
-    /// the UAV leaves (WAIT), respawns now (RESPAWN + SAME_STEP) or on the next step.
-    fn close_ended_episodes(&mut self, template: &Template, out: &mut ArenaOutput<'_>) {
+    /// the UAV leaves (WAIT, or when the mission is over: the arena restarts everyone),
+    /// respawns now (RESPAWN + SAME_STEP) or on the next step.
+    fn close_ended_episodes(
+        &mut self,
+        template: &Template,
+        out: &mut ArenaOutput<'_>,
+        mission_over: bool,
+    ) {
         let obs_dim = template.obs_dim();
         for i in 0..template.uavs() {
             if self.episode_ends[i].is_none() {
@@ -305,6 +370,7 @@ impl State {
             self.metrics[i].mapping = self.mapping.metrics(i);
             self.final_metrics[i] = self.metrics[i];
             match (template.done_mode, template.autoreset) {
+                _ if mission_over => self.present[i] = false,
                 (DoneMode::Wait, _) => self.present[i] = false,
                 (DoneMode::Respawn, AutoresetMode::SameStep) => {
                     self.respawn(template, i);
@@ -315,10 +381,17 @@ impl State {
         }
     }
 
-    /// WAIT mode: once every UAV has left, the arena episode ends; its metrics are kept and
-    /// the autoreset mode restarts it now, on the next step, or never. Returns whether it ended.
-    fn close_arena_episode(&mut self, template: &Template, out: &mut ArenaOutput<'_>) -> bool {
-        if template.done_mode != DoneMode::Wait || self.present.iter().any(|p| *p) {
+    /// Once every UAV has left (WAIT mode) or the mission is over (either mode), the arena
+    /// episode ends; its metrics are kept and the autoreset mode restarts it now, on the next
+    /// step, or never. Returns whether it ended.
+    fn close_arena_episode(
+        &mut self,
+        template: &Template,
+        out: &mut ArenaOutput<'_>,
+        mission_over: bool,
+    ) -> bool {
+        let all_left = template.done_mode == DoneMode::Wait && !self.present.iter().any(|p| *p);
+        if !(mission_over || all_left) {
             return false;
         }
         self.finished_arena_metrics = Some(ArenaEpisodeMetrics {

@@ -13,6 +13,10 @@ pub const MAX_MAP_CELLS: u64 = 1 << 22;
 pub const MAX_MAP_BYTES: u64 = 1 << 30;
 /// Largest `mapping.observe_crop`, in cells.
 pub const MAX_MAP_CROP: u32 = 63;
+/// Largest `mapping.observe_overview`, in blocks.
+pub const MAX_MAP_OVERVIEW: u32 = 31;
+/// Largest `mapping.overview_block`, in cells.
+pub const MAX_OVERVIEW_BLOCK: u32 = 64;
 /// Largest `mapping.latency` and `mapping.share_every`, in steps.
 pub const MAX_MAP_STEPS: u32 = 100_000;
 
@@ -35,6 +39,18 @@ pub struct MappingConfig {
     /// Side `k` (odd, at most [`MAX_MAP_CROP`]) of the `map_crop` observation segment: the
     /// k × k cells of the UAV's fused map around it; 0 (the default) for none.
     pub observe_crop: u32,
+    /// Side `k` (odd, at most [`MAX_MAP_OVERVIEW`]) of the `map_overview` observation segment:
+    /// k × k blocks of `overview_block` × `overview_block` cells of the UAV's fused map around
+    /// it, each the fraction of its cells the UAV knows (where to explore, far beyond the
+    /// crop); 0 (the default) for none.
+    pub observe_overview: u32,
+    /// Side of one `map_overview` block, in cells (1 to [`MAX_OVERVIEW_BLOCK`]; default 8).
+    pub overview_block: u32,
+    /// The coverage task: when in `(0, 1]`, the arena episode is a mission that ends, for every
+    /// UAV, on the step the team has observed this fraction of the true free cells (each UAV
+    /// *reached*: terminated, `reach_reward` paid) or at `max_steps` arena steps (truncated).
+    /// Targets then end nothing. 0 (the default): no coverage task.
+    pub coverage_goal: f64,
 }
 
 impl Default for MappingConfig {
@@ -47,8 +63,23 @@ impl Default for MappingConfig {
             drop_prob: 0.0,
             latency: 0,
             observe_crop: 0,
+            observe_overview: 0,
+            overview_block: 8,
+            coverage_goal: 0.0,
         }
     }
+}
+
+/// Checks the side of a window centred on the UAV: 0 (none) or odd, at most `max`.
+fn centred_side(path: &str, side: u32, max: u32) -> Result<(), ConfigError> {
+    Check::count(path, side, 0, max)?;
+    if side.is_multiple_of(2) && side > 0 {
+        return Err(ConfigError::new(
+            path,
+            format!("must be odd (centred on the UAV), got {side}"),
+        ));
+    }
+    Ok(())
 }
 
 /// The shape of a UAV's grid: `nx × ny` cells of side `cell` over the box's floor plan, and `nz`
@@ -93,6 +124,17 @@ impl MappingConfig {
         }
     }
 
+    /// `(side, block)` of the `map_overview` segment when it exists.
+    pub fn overview(&self) -> Option<(usize, usize)> {
+        (self.enabled && self.observe_overview > 0)
+            .then_some((self.observe_overview as usize, self.overview_block as usize))
+    }
+
+    /// Whether the arena runs the coverage task (`coverage_goal` set).
+    pub fn coverage_task(&self) -> bool {
+        self.enabled && self.coverage_goal > 0.0
+    }
+
     /// Side of the `map_crop` segment when it exists.
     pub fn crop(&self) -> Option<usize> {
         (self.enabled && self.observe_crop > 0).then_some(self.observe_crop as usize)
@@ -130,21 +172,60 @@ impl MappingConfig {
             ));
         }
         Check::count("mapping.latency", self.latency, 0, MAX_MAP_STEPS)?;
-        Check::count("mapping.observe_crop", self.observe_crop, 0, MAX_MAP_CROP)?;
-        if self.observe_crop.is_multiple_of(2) && self.observe_crop > 0 {
+        centred_side("mapping.observe_crop", self.observe_crop, MAX_MAP_CROP)?;
+        centred_side(
+            "mapping.observe_overview",
+            self.observe_overview,
+            MAX_MAP_OVERVIEW,
+        )?;
+        Check::count(
+            "mapping.overview_block",
+            self.overview_block,
+            1,
+            MAX_OVERVIEW_BLOCK,
+        )?;
+        Check::finite("mapping.coverage_goal", self.coverage_goal)?;
+        if !(0.0..=1.0).contains(&self.coverage_goal) {
             return Err(ConfigError::new(
-                "mapping.observe_crop",
+                "mapping.coverage_goal",
                 format!(
-                    "must be odd (centred on the UAV), got {}",
-                    self.observe_crop
+                    "must be in [0, 1] (0: no coverage task), got {}",
+                    self.coverage_goal
                 ),
             ));
         }
         if !self.enabled {
-            if self.observe_crop > 0 {
-                return Err(ConfigError::new(
+            let needs = [
+                (
                     "mapping.observe_crop",
-                    "needs mapping.enabled: the crop is of the UAV's map",
+                    self.observe_crop > 0,
+                    "the crop is of the UAV's map",
+                ),
+                (
+                    "mapping.observe_overview",
+                    self.observe_overview > 0,
+                    "the overview is of the UAV's map",
+                ),
+                (
+                    "mapping.coverage_goal",
+                    self.coverage_goal > 0.0,
+                    "coverage is measured on the UAVs' maps",
+                ),
+                (
+                    "reward.discovery_reward",
+                    cfg.reward.discovery_reward != 0.0,
+                    "discoveries are cells of the UAVs' maps",
+                ),
+                (
+                    "reward.overlap_penalty",
+                    cfg.reward.overlap_penalty != 0.0,
+                    "overlap is counted on the UAVs' maps",
+                ),
+            ];
+            if let Some((path, _, why)) = needs.into_iter().find(|n| n.1) {
+                return Err(ConfigError::new(
+                    path,
+                    format!("needs mapping.enabled: {why}"),
                 ));
             }
             return Ok(());

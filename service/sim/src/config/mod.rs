@@ -23,7 +23,8 @@ pub use faults::{
 };
 pub use limits::*;
 pub use mapping::{
-    GridShape, MAX_MAP_BYTES, MAX_MAP_CELLS, MAX_MAP_CROP, MAX_MAP_STEPS, MappingConfig,
+    GridShape, MAX_MAP_BYTES, MAX_MAP_CELLS, MAX_MAP_CROP, MAX_MAP_OVERVIEW, MAX_MAP_STEPS,
+    MAX_OVERVIEW_BLOCK, MappingConfig,
 };
 pub use reward::RewardConfig;
 pub use safety::{SafetyConfig, SafetyMode, SafetyObservation};

@@ -10,7 +10,8 @@ use crate::error::ConfigError;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
-    /// Preset this config started from (`paper`, `shaped` or `custom`); informative only.
+    /// Preset this config started from (`paper`, `shaped`, `paper-literal`, `coverage` or
+    /// `custom`); informative only.
     pub preset: String,
     /// Paid on a step where the target distance decreased.
     pub approach_reward: f64,
@@ -39,6 +40,14 @@ pub struct RewardConfig {
     /// left out when the config is serialized).
     #[serde(skip_serializing_if = "is_zero")]
     pub intervention_penalty: f64,
+    /// Paid per grid cell a UAV's scan observed on this step that no UAV of the team had
+    /// observed before the step (`mapping` on; [`crate::mapping`]): the coverage reward.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub discovery_reward: f64,
+    /// Charged per grid cell a UAV's scan observed on this step for the first time in its
+    /// arena episode that another UAV had observed before the step: duplicated effort.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub overlap_penalty: f64,
 }
 
 impl Default for RewardConfig {
@@ -64,6 +73,8 @@ impl RewardConfig {
             reach_reward: 10.0,
             collision_penalty: 0.0,
             intervention_penalty: 0.0,
+            discovery_reward: 0.0,
+            overlap_penalty: 0.0,
         }
     }
 
@@ -83,6 +94,8 @@ impl RewardConfig {
             reach_reward: 10.0,
             collision_penalty: 10.0,
             intervention_penalty: 0.0,
+            discovery_reward: 0.0,
+            overlap_penalty: 0.0,
         }
     }
 
@@ -99,12 +112,35 @@ impl RewardConfig {
         }
     }
 
+    /// The coverage task's weights (`explore-4`; needs `mapping`): 0.05 per cell the team had
+    /// not observed, −0.025 per cell another UAV had (half: seeing known ground is wasted,
+    /// not harmful), `reach_reward` 10 to every UAV when the team's coverage reaches the goal,
+    /// the `shaped` collision penalty, smoothness and a proximity ramp within 1 m (the box is
+    /// crowded and mapping near obstacles is the task); every target term 0.
+    pub fn coverage() -> Self {
+        Self {
+            preset: "coverage".into(),
+            approach_reward: 0.0,
+            retreat_penalty: 0.0,
+            progress_weight: 0.0,
+            time_penalty: 0.0,
+            proximity_radius: 1.0,
+            discovery_reward: 0.05,
+            overlap_penalty: 0.025,
+            ..Self::shaped()
+        }
+    }
+
+    /// The names [`RewardConfig::preset`] knows.
+    pub const PRESETS: &[&str] = &["paper", "shaped", "paper-literal", "coverage"];
+
     /// A preset by name.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "shaped" => Some(Self::shaped()),
             "paper-literal" => Some(Self::paper_literal()),
+            "coverage" => Some(Self::coverage()),
             _ => None,
         }
     }
@@ -122,6 +158,8 @@ impl RewardConfig {
             ("reward.reach_reward", self.reach_reward),
             ("reward.collision_penalty", self.collision_penalty),
             ("reward.intervention_penalty", self.intervention_penalty),
+            ("reward.discovery_reward", self.discovery_reward),
+            ("reward.overlap_penalty", self.overlap_penalty),
         ];
         for (path, w) in weights {
             if !w.is_finite() || w.abs() > 1e6 {

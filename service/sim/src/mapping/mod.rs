@@ -42,8 +42,22 @@
 //! - `overlap`: of the cells some UAV observed itself, the fraction two or more did;
 //! - `map_accuracy`: of the cells known in its fused map, the fraction whose state (occupied or
 //!   free) is the true one (0 when it knows none).
+//!
+//! # The coverage task
+//! The team's record also drives the coverage rewards and the end of a coverage mission
+//! (`reward.discovery_reward`, `reward.overlap_penalty`, `mapping.coverage_goal`). Before a
+//! step's scans the record is *settled*: the union of every slot's observations so far. A cell
+//! a UAV's scan observes on the step for the first time in its slot's arena episode is then
+//! a **discovery** when no slot had observed it before the step, and an **overlap** when one
+//! had ([`ScanGain`]). Two UAVs that first see a cell on the same step both discover it: the
+//! counts do not depend on the order the UAVs scan in. These are training signals computed
+//! from the team's record, which no UAV reads (its observation holds only its own fused
+//! map). After the step's scans the record is settled again, and the team's **coverage** is
+//! the fraction of the true free cells in it: the `team_exploration_rate` every UAV whose
+//! episode ends reports.
 
 pub mod grid;
+mod views;
 
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -78,6 +92,15 @@ pub struct Delivery {
     pub to: usize,
     /// The arena-episode step it was sent on.
     pub sent: u32,
+}
+
+/// What one UAV's scans of the current step added to the team's record.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ScanGain {
+    /// Cells no UAV had observed before the step.
+    pub discovered: u32,
+    /// Cells this UAV's slot observed for the first time that another slot had observed.
+    pub overlapped: u32,
 }
 
 /// A read-only view of one UAV's fused map.
@@ -121,6 +144,14 @@ pub struct MapState {
     /// `[U, words]`: bit `c` set when UAV slot `i` observed cell `c` itself this arena episode.
     own: Vec<u64>,
     words: usize,
+    /// `[words]`: the union of `own` when it was last settled.
+    team: Vec<u64>,
+    /// `[words]`: bit `c` set when cell `c` is truly free.
+    free_mask: Vec<u64>,
+    /// Truly free cells in `team`.
+    team_free: usize,
+    /// Per UAV, what its scans of this step added to the team's record.
+    gains: Vec<ScanGain>,
     /// Per cell, whether a static obstacle holds its centre.
     truth: Vec<bool>,
     free_cells: usize,
@@ -157,6 +188,10 @@ impl MapState {
             maps: vec![0; if on { u * 2 * cells } else { 0 }],
             own: vec![0; if on { u * words } else { 0 }],
             words,
+            team: vec![0; words],
+            free_mask: vec![0; words],
+            team_free: 0,
+            gains: vec![ScanGain::default(); if on { u } else { 0 }],
             truth: vec![false; cells],
             free_cells: 0,
             snapshots: vec![0; d * u * 2 * cells],
@@ -178,8 +213,11 @@ impl MapState {
         let cells = m.grid(cfg).cells();
         let d = m.in_flight();
         let map_bytes = 4 * cells * u;
+        let words = cells.div_ceil(64) * 8;
         buf(map_bytes) + buf(d * map_bytes) // maps, snapshots
-            + buf(u * cells.div_ceil(64) * 8)
+            + buf(u * words)
+            + 2 * buf(words) // team, free_mask
+            + buf(u * std::mem::size_of::<ScanGain>() as u64)
             + buf(cells) // truth
             + buf(d * u * u)
             + buf(d * std::mem::size_of::<Option<(u32, u32)>>() as u64)
@@ -241,6 +279,48 @@ impl MapState {
             self.mark_truth(ob);
         }
         self.free_cells = self.truth.iter().filter(|t| !**t).count();
+        self.team.fill(0);
+        self.team_free = 0;
+        self.free_mask.fill(0);
+        for (c, _) in self.truth.iter().enumerate().filter(|(_, t)| !**t) {
+            self.free_mask[c / 64] |= 1 << (c % 64);
+        }
+    }
+
+    /// Before a step's scans: settles the team's record and forgets the last step's gains.
+    pub(crate) fn begin_scans(&mut self) {
+        if !self.enabled {
+            return;
+        }
+        self.settle();
+        self.gains.fill(ScanGain::default());
+    }
+
+    /// Folds every slot's observations into the team's record (and its count of free cells).
+    fn settle(&mut self) {
+        for w in 0..self.words {
+            let union = self.own[w..]
+                .iter()
+                .step_by(self.words)
+                .fold(0, |acc, own| acc | own);
+            let new = union & !self.team[w];
+            self.team_free += (new & self.free_mask[w]).count_ones() as usize;
+            self.team[w] |= new;
+        }
+    }
+
+    /// What UAV `i`'s scans of this step added to the team's record.
+    pub fn gain(&self, i: usize) -> ScanGain {
+        self.gains.get(i).copied().unwrap_or_default()
+    }
+
+    /// The fraction of the true free cells the team has observed, as of the last settling
+    /// (after the last step's scans); 0 when mapping is off or nothing is free.
+    pub fn coverage(&self) -> f64 {
+        if self.free_cells == 0 {
+            return 0.0;
+        }
+        self.team_free as f64 / self.free_cells as f64
     }
 
     /// Marks the cells whose centre `ob` holds, searching the cells of its bounding box.
@@ -294,7 +374,18 @@ impl MapState {
         let m = self.map_range(i);
         let (hits, misses) = self.maps[m].split_at_mut(cells);
         let own = &mut self.own[i * words..(i + 1) * words];
-        let mut observe = |c: usize| own[c / 64] |= 1_u64 << (c % 64);
+        let (team, gain) = (&self.team, &mut self.gains[i]);
+        let mut observe = |c: usize| {
+            let (w, bit) = (c / 64, 1_u64 << (c % 64));
+            if own[w] & bit == 0 {
+                own[w] |= bit;
+                if team[w] & bit == 0 {
+                    gain.discovered += 1;
+                } else {
+                    gain.overlapped += 1;
+                }
+            }
+        };
         for (d, &r) in dirs.iter().zip(ranges) {
             let p = origin + *d * r;
             let end = (r < max && !on_wall(p, self.size)).then(|| grid.cell_of(p));
@@ -313,7 +404,7 @@ impl MapState {
     }
 
     /// The link's work on arena-episode step `step`, after every UAV scanned: sends when `step`
-    /// is a share step, then fuses the messages due.
+    /// is a share step, then fuses the messages due, then settles the team's record.
     pub(crate) fn exchange(
         &mut self,
         step: u32,
@@ -333,6 +424,7 @@ impl MapState {
                 self.deliver(d, present);
             }
         }
+        self.settle();
     }
 
     /// Snapshots every map and decides which messages of this send arrive.
@@ -367,35 +459,6 @@ impl MapState {
                     fuse(&mut self.maps[to * len..(to + 1) * len], src);
                     self.deliveries.push(Delivery { from, to, sent });
                 }
-            }
-        }
-    }
-
-    /// Writes the `k × k` crop of UAV `i`'s map around `position` into `out` (layout and values
-    /// in [`crate::observation`]).
-    pub(crate) fn write_crop(&self, i: usize, position: Vec3, k: usize, out: &mut [f32]) {
-        let g = self.grid;
-        let map = self.map(i);
-        let cell = |v: f64, lo: f64| ((v - lo) / g.cell).floor().clamp(-1e9, 1e9) as i64;
-        let (cx, cy) = (cell(position.x, 0.0), cell(position.y, 0.0));
-        let iz = cell(position.z, g.z0).clamp(0, g.n[2] as i64 - 1) as usize;
-        let h = (k / 2) as i64;
-        for (r, row) in out.chunks_mut(k).enumerate() {
-            let iy = cy - h + r as i64;
-            for (c, v) in row.iter_mut().enumerate() {
-                let ix = cx - h + c as i64;
-                let inside = (0..g.n[0] as i64).contains(&ix) && (0..g.n[1] as i64).contains(&iy);
-                *v = if inside {
-                    let x = g.index([ix as usize, iy as usize, iz]);
-                    let (hit, miss) = (f32::from(map.hits[x]), f32::from(map.misses[x]));
-                    if hit + miss > 0.0 {
-                        (hit - miss) / (hit + miss)
-                    } else {
-                        0.0
-                    }
-                } else {
-                    1.0
-                };
             }
         }
     }
