@@ -31,8 +31,12 @@ pub(crate) struct HeldScans {
     max_range: f64,
     /// Largest angle between neighbouring rays, radians.
     ray_gap: f64,
-    /// `[U, rays]`: the last trusted scan, metres, in ray order.
+    /// `[U, rays]`: the last trusted scan, metres, in ray order, while it is not the scan
+    /// judged last (`held_is_previous`): a trusted scan is copied once, into `previous`, and
+    /// here only when a scan after it is not trusted.
     trusted: Vec<f64>,
+    /// Per UAV: the last trusted scan is `previous` (the scan judged last was trusted).
+    held_is_previous: Vec<bool>,
     /// Per UAV: its displacement since the last trusted scan.
     shift: Vec<Vec3>,
     /// Per UAV: the scans not trusted since the last trusted one.
@@ -63,6 +67,7 @@ impl HeldScans {
             max_range,
             ray_gap,
             trusted: vec![0.0; u * r],
+            held_is_previous: vec![false; u],
             shift: vec![Vec3::ZERO; u],
             age: vec![0; u],
             drift,
@@ -74,8 +79,8 @@ impl HeldScans {
     /// Heap bytes of [`HeldScans::new`] with `on`, each buffer with the allocator's `overhead`.
     pub(crate) fn heap_bytes(uavs: u64, rays: u64, overhead: u64) -> u64 {
         let per_ray = (2 * std::mem::size_of::<f64>()) as u64;
-        let per_uav = (std::mem::size_of::<Vec3>() + std::mem::size_of::<u32>() + 1) as u64;
-        uavs * rays * per_ray + uavs * per_uav + 5 * overhead
+        let per_uav = (std::mem::size_of::<Vec3>() + std::mem::size_of::<u32>() + 2) as u64;
+        uavs * rays * per_ray + uavs * per_uav + 6 * overhead
     }
 
     /// UAV `i` starts an episode: nothing is held.
@@ -95,30 +100,50 @@ impl HeldScans {
         scan: &[f64],
         displacement: Vec3,
     ) -> bool {
-        let r = self.rays;
+        let (r, max) = (self.rays, self.max_range);
         let fresh = std::mem::replace(&mut self.fresh[i], false);
         self.shift[i] += displacement;
-        let returns = scan.iter().any(|x| *x < self.max_range);
-        let touching = scan.iter().all(|x| *x == 0.0);
-        let previous = &mut self.previous[i * r..(i + 1) * r];
-        let frozen = returns && !touching && displacement != Vec3::ZERO && scan == &previous[..];
-        previous.copy_from_slice(scan);
+        // One pass without early exits (so it vectorizes): any return, all touching, the same
+        // bytes as the scan before.
+        let (mut returns, mut touching, mut same) = (false, true, true);
+        for (x, p) in scan.iter().zip(&self.previous[i * r..(i + 1) * r]) {
+            returns |= *x < max;
+            touching &= *x == 0.0;
+            same &= *x == *p;
+        }
+        let frozen = returns && !touching && displacement != Vec3::ZERO && same;
         let blank = !fresh && !returns && {
             let shift = self.shift[i];
-            let held = &self.trusted[i * r..(i + 1) * r];
-            held.iter()
+            self.held(i)
+                .iter()
                 .zip(dirs)
-                .any(|(x, d)| *x < self.max_range && (*d * *x - shift).length() < self.max_range)
+                .any(|(x, d)| *x < max && (*d * *x - shift).length() < max)
         };
         let trusted = fresh || !(frozen || blank);
         if trusted {
-            self.trusted[i * r..(i + 1) * r].copy_from_slice(scan);
+            self.held_is_previous[i] = true;
             self.shift[i] = Vec3::ZERO;
             self.age[i] = 0;
         } else {
+            if std::mem::replace(&mut self.held_is_previous[i], false) {
+                let own = i * r..(i + 1) * r;
+                self.trusted[own.clone()].copy_from_slice(&self.previous[own]);
+            }
             self.age[i] += 1;
         }
+        self.previous[i * r..(i + 1) * r].copy_from_slice(scan);
         trusted
+    }
+
+    /// UAV `i`'s last trusted scan.
+    fn held(&self, i: usize) -> &[f64] {
+        let r = self.rays;
+        let buf = if self.held_is_previous[i] {
+            &self.previous
+        } else {
+            &self.trusted
+        };
+        &buf[i * r..(i + 1) * r]
     }
 
     /// UAV `i`'s held points, each relative to where the UAV is now, with its spread: the
@@ -133,7 +158,7 @@ impl HeldScans {
         dirs: &'a [Vec3],
     ) -> impl Iterator<Item = (Vec3, f64)> + 'a {
         let r = self.rays;
-        let scan = &self.trusted[i * r..(i + 1) * r];
+        let scan = self.held(i);
         let (shift, moved) = (self.shift[i], self.drift * f64::from(self.age[i]));
         let range = move |k: usize| scan[k].min(self.max_range);
         let point = move |k: usize| dirs[k] * range(k);

@@ -122,6 +122,11 @@ pub struct SafetyState {
     /// Scan points further than this (metres) cannot be reached within the horizon.
     reach: f64,
     threats: Vec<Threat>,
+    /// The rays of the scan judged last whose hit is within `reach` (scratch, one UAV at a
+    /// time; as long as the scan).
+    close: Vec<u32>,
+    /// How many of `close` are set.
+    close_len: usize,
     /// The last trusted scans, for scans that cannot be true (see [`held`]).
     held: HeldScans,
     dt: f64,
@@ -171,6 +176,8 @@ impl SafetyState {
             } else {
                 0
             }),
+            close: vec![0; if on { rays } else { 0 }],
+            close_len: 0,
             held: HeldScans::new(
                 u,
                 rays,
@@ -199,7 +206,8 @@ impl SafetyState {
             (rays as u64 + u64::from(cfg.observation.neighbors))
                 * std::mem::size_of::<Threat>() as u64
                 + (table * std::mem::size_of::<Candidate>()) as u64
-                + 2 * overhead
+                + rays as u64 * std::mem::size_of::<u32>() as u64
+                + 3 * overhead
         };
         let held = if cfg.safety.mode == SafetyMode::Off {
             HeldScans::heap_bytes(0, 0, overhead)
@@ -254,6 +262,9 @@ impl SafetyState {
         // The common case, a safe command, needs no threat list: one pass over what was sensed.
         let flown = daa::reached(&self.limits, vel, want);
         let trusted = self.held.judge(i, sensed.dirs, sensed.scan, vel * self.dt);
+        if trusted {
+            self.find_close(sensed.scan);
+        }
         let mut ttc = f64::INFINITY;
         self.for_each_threat(i, trusted, vel, sensed, |th| {
             ttc = ttc.min(daa::time_to_collision(th.rel, flown - th.vel, th.radius));
@@ -290,6 +301,19 @@ impl SafetyState {
         }
     }
 
+    /// Lists in `close` the rays of `scan` whose hit lies within `reach`: one pass without
+    /// branches (every index is written, the count grows only for a close ray), so the threat
+    /// passes visit only those rays, and a UAV with nothing in reach none.
+    fn find_close(&mut self, scan: &[f64]) {
+        let (max, limit) = (self.max_range, self.reach + self.scan_radius);
+        let mut n = 0;
+        for (k, r) in scan.iter().enumerate() {
+            self.close[n] = k as u32;
+            n += usize::from(*r < max && *r <= limit);
+        }
+        self.close_len = n;
+    }
+
     /// Calls `f` with every threat of UAV `i`'s scan (when `trusted`, else its held hits) and
     /// (cooperative) observation, in a fixed order: the points in ray order, then the neighbour
     /// slots.
@@ -307,10 +331,9 @@ impl SafetyState {
             radius: self.scan_radius,
         };
         if trusted {
-            for (d, r) in sensed.dirs.iter().zip(sensed.scan) {
-                if *r < self.max_range && *r - self.scan_radius <= self.reach {
-                    f(hit(*d * r.max(1e-6)));
-                }
+            for &k in &self.close[..self.close_len] {
+                let k = k as usize;
+                f(hit(sensed.dirs[k] * sensed.scan[k].max(1e-6)));
             }
         } else {
             for (p, spread) in self.held.points(i, sensed.dirs) {
