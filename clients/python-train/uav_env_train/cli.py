@@ -64,6 +64,13 @@ def train_parser() -> argparse.ArgumentParser:
         "--override apply to each",
     )
     p.add_argument(
+        "--curriculum",
+        action="store_true",
+        help="sb3, with --mix: train the scenarios in stages instead of all at once, equal "
+        "shares of --timesteps; stage k trains on --scenario and the first k --mix at once "
+        "(e.g. 4 -> 4+8 -> 4+8+16 UAVs)",
+    )
+    p.add_argument(
         "--hparams", default=None, help="JSON object overriding hyperparameters of the preset"
     )
     p.add_argument(
@@ -200,6 +207,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         framework=framework,
         scenario=scenario,
         mix=mix,
+        curriculum=args.curriculum,
         hparams=preset.resolved_hparams(parse_json_object(args.hparams, "--hparams")),
         timesteps=args.timesteps or preset.timesteps,
         arenas=args.arenas or preset.arenas,
@@ -240,6 +248,8 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
         raise SystemExit("uav-env-train: --independent trains with sb3")
     if cfg.mix and (cfg.framework != "sb3" or cfg.independent):
         raise SystemExit("uav-env-train: --mix trains one shared SB3 policy (--framework sb3)")
+    if cfg.curriculum and not cfg.mix:
+        raise SystemExit("uav-env-train: --curriculum stages the --mix scenarios; give --mix")
     if cfg.distributed and not launched_by_torchrun():
         raise SystemExit(
             "uav-env-train: --distributed runs as one rank of a torchrun group; start it with "

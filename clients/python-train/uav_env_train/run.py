@@ -77,6 +77,9 @@ class RunConfig:
     mix: list[Scenario] = field(default_factory=list)
     """More scenarios trained at once with `scenario` (``--mix``; SB3), the arenas split
     evenly among them all."""
+    curriculum: bool = False
+    """Train `scenario` and `mix` in stages (``--curriculum``, `uav_env_train.curriculum`):
+    stage k on the first k + 1, equal shares of the budget."""
     hparams: dict[str, Any] = field(default_factory=dict)
     timesteps: int = 1_000_000
     arenas: int = 16

@@ -14,6 +14,8 @@ execution). The run directory holds:
 
 from __future__ import annotations
 
+import io
+import pickle
 import time
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from uav_env.sb3 import UavVecEnv
 
 from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
+from .curriculum import RunProgress, Stage, stages
 from .distributed import resolve_device
 from .mixture import ScenarioMix, split_arenas
 from .presets import activation_class
@@ -34,7 +37,7 @@ from .run import (
     save_atomically,
     write_summary,
 )
-from .scenario import save_resolved
+from .scenario import SCENARIO_FILE, save_resolved
 from .wrappers import EpisodeInfo, SyncedArenas
 
 #: File names inside a run directory.
@@ -52,13 +55,15 @@ class LinearSchedule:
         return self.initial * progress_remaining
 
 
-def make_envs(cfg: RunConfig) -> list[UavVecEnv]:
-    """One VecEnv of A·U slots (RESPAWN) per scenario of `cfg` (its scenario, then its
-    ``--mix``), the arenas split among them, each spread over every server given; scenario k
-    starts at seed ``seed + (arenas before it)``, so no two arenas share a layout stream."""
-    scenarios = [cfg.scenario, *cfg.mix]
+def make_envs(cfg: RunConfig, stage: Stage | None = None, index: int = 0) -> list[UavVecEnv]:
+    """One VecEnv of A·U slots (RESPAWN) per scenario of `stage` (default: all of `cfg`'s,
+    its scenario then its ``--mix``), the arenas split among them, each spread over every
+    server given; scenario k of stage `index` starts at seed ``seed + index · arenas +
+    (arenas before it)``, so no two arenas of a run share a layout stream."""
+    every = [cfg.scenario, *cfg.mix]
+    scenarios = [every[k] for k in stage.scenarios] if stage else every
     envs: list[UavVecEnv] = []
-    first = 0
+    first = index * cfg.arenas
     try:
         for scenario, arenas in zip(
             scenarios, split_arenas(cfg.arenas, len(scenarios)), strict=True
@@ -81,13 +86,46 @@ def make_envs(cfg: RunConfig) -> list[UavVecEnv]:
     return envs
 
 
-def _training_env(cfg: RunConfig, raws: list[UavVecEnv]):
+def _training_env(cfg: RunConfig, raws: list[UavVecEnv], names: list[str]):
     """The scenarios' VecEnvs, each with arena restarts when asked for, as one VecEnv."""
     synced = [SyncedArenas(raw, cfg.seed) if cfg.hparams["sync_arenas"] else raw for raw in raws]
     if len(synced) == 1:
         return EpisodeInfo(synced[0])
-    names = [s.describe() for s in [cfg.scenario, *cfg.mix]]
     return EpisodeInfo(ScenarioMix(synced, names))
+
+
+def _open_stage(cfg: RunConfig, stage: Stage, index: int):
+    """The training VecEnv of `stage` (stage `index` of the run); saves the resolved scenario
+    of each of its scenarios (``scenario.json``, ``scenario_mix<k>.json``)."""
+    every = [cfg.scenario, *cfg.mix]
+    raws = make_envs(cfg, stage, index)
+    try:
+        env = _training_env(cfg, raws, [every[k].describe() for k in stage.scenarios])
+        for k, raw in zip(stage.scenarios, raws, strict=True):
+            name = f"scenario_mix{k}.json" if k else SCENARIO_FILE
+            save_resolved(raw.client.spec.scenario_json, cfg.out, name=name)
+    except BaseException:
+        for raw in raws:
+            raw.close()
+        raise
+    return env
+
+
+def _normalized(env, h: dict[str, Any], carried: VecNormalize | None, stats: Path | None):
+    """`env` under VecNormalize, its statistics carried from the last stage's env, else loaded
+    from `stats` when it exists, else fresh."""
+    if carried is not None:
+        # VecNormalize pickles without its venv (what `VecNormalize.load` reads back).
+        norm = pickle.loads(pickle.dumps(carried))
+        norm.set_venv(env)
+    elif stats is not None and stats.exists():
+        norm = VecNormalize.load(str(stats), env)
+    else:
+        return VecNormalize(
+            env, norm_obs=h["normalize_obs"], norm_reward=h["normalize_reward"], gamma=h["gamma"]
+        )
+    norm.training = True
+    return norm
 
 
 def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
@@ -114,83 +152,89 @@ def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
     }
 
 
+def _resume_stats(out: Path, resume_from: tuple[Path, int] | None) -> Path | None:
+    """The normalization statistics saved with the model `train` resumes from."""
+    if resume_from is None:
+        return None
+    path, steps = resume_from
+    return out / VECNORMALIZE if steps < 0 else path.with_name(f"model_vecnormalize_{steps}_steps.pkl")
+
+
+def _model(cfg: RunConfig, env, source) -> PPO:
+    """A new PPO on `env`, or the one saved at `source` (a path or bytes) continued on it."""
+    kwargs = _ppo_kwargs(cfg.hparams, env.num_envs)
+    if source is None:
+        return PPO(
+            "MlpPolicy",
+            env,
+            seed=cfg.seed,
+            device=sb3_device(cfg.device),
+            tensorboard_log=str(cfg.out / "tb"),
+            verbose=cfg.verbose,
+            **kwargs,
+        )
+    return PPO.load(
+        source,
+        env=env,
+        device=sb3_device(cfg.device),
+        tensorboard_log=str(cfg.out / "tb"),
+        custom_objects={"n_steps": kwargs["n_steps"], "batch_size": kwargs["batch_size"]},
+    )
+
+
 def train(cfg: RunConfig) -> dict[str, Any]:
-    """Trains (or resumes) the run `cfg` describes; returns the summary written to disk."""
+    """Trains (or resumes) the run `cfg` describes, stage by stage with ``--curriculum``;
+    returns the summary written to disk."""
     out = cfg.out
     h = cfg.hparams
     resume_from = latest_checkpoint(out, ".zip") if cfg.resume else None
     if cfg.resume and resume_from is None and not (out / FINAL_MODEL).exists():
         raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
+    if resume_from is None and cfg.resume:
+        resume_from = (out / FINAL_MODEL, -1)  # finished run: continue from its final model
     started = time.monotonic()
-    raws = make_envs(cfg)
-    try:
-        env = _training_env(cfg, raws)
-    except BaseException:
-        for raw in raws:
-            raw.close()
-        raise
+    plan = stages(1 + len(cfg.mix), cfg.timesteps, cfg.curriculum)
+    # A resumed run picks up in the stage its model's step count is in.
+    done = PPO.load(str(resume_from[0]), device="cpu").num_timesteps if resume_from else 0
+    first = next((k for k, s in enumerate(plan) if s.end > done), len(plan) - 1)
     normalize = h["normalize_obs"] or h["normalize_reward"]
+    metrics = EpisodeMetricsCallback()
+    callbacks: list = [metrics]
+    if cfg.checkpoint_every > 0:
+        callbacks.append(UpdateCheckpoint(cfg.checkpoint_every, str(out / CHECKPOINTS), normalize))
+    env, model, already, log = None, None, None, []
     try:
         cfg.save()
-        save_resolved(raws[0].client.spec.scenario_json, out)
-        for k, raw in enumerate(raws[1:], start=1):
-            save_resolved(raw.client.spec.scenario_json, out, name=f"scenario_mix{k}.json")
-        if resume_from is None and cfg.resume:
-            resume_from = (out / FINAL_MODEL, -1)  # finished run: continue from its final model
-        if normalize:
-            stats = None
-            if resume_from is not None:
-                path, steps = resume_from
-                stats = (
-                    out / VECNORMALIZE
-                    if steps < 0
-                    else path.with_name(f"model_vecnormalize_{steps}_steps.pkl")
+        for index in range(first, len(plan)):
+            stage = plan[index]
+            previous, source = env, str(resume_from[0]) if resume_from else None
+            if model is not None:
+                source = io.BytesIO()
+                model.save(source)
+                source.seek(0)
+            env = _open_stage(cfg, stage, index)
+            if normalize:
+                carried = previous if isinstance(previous, VecNormalize) else None
+                env = _normalized(env, h, carried, _resume_stats(out, resume_from))
+            if previous is not None:
+                previous.close()
+            model = _model(cfg, env, source)
+            if len(plan) > 1:
+                model.lr_schedule = RunProgress(model.lr_schedule, stage.end, cfg.timesteps)
+            if already is None:
+                already = model.num_timesteps
+            begin = model.num_timesteps
+            remaining = max(stage.end - begin, 0)
+            if remaining > 0:
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=callbacks,
+                    progress_bar=cfg.progress,
+                    tb_log_name="ppo",
+                    reset_num_timesteps=source is None,
                 )
-            if stats is not None and stats.exists():
-                env = VecNormalize.load(str(stats), env)
-                env.training = True
-            else:
-                env = VecNormalize(
-                    env,
-                    norm_obs=h["normalize_obs"],
-                    norm_reward=h["normalize_reward"],
-                    gamma=h["gamma"],
-                )
-        kwargs = _ppo_kwargs(h, env.num_envs)
-        if resume_from is not None:
-            model = PPO.load(
-                str(resume_from[0]),
-                env=env,
-                device=sb3_device(cfg.device),
-                tensorboard_log=str(out / "tb"),
-                custom_objects={"n_steps": kwargs["n_steps"], "batch_size": kwargs["batch_size"]},
-            )
-        else:
-            model = PPO(
-                "MlpPolicy",
-                env,
-                seed=cfg.seed,
-                device=sb3_device(cfg.device),
-                tensorboard_log=str(out / "tb"),
-                verbose=cfg.verbose,
-                **kwargs,
-            )
-        metrics = EpisodeMetricsCallback()
-        callbacks = [metrics]
-        if cfg.checkpoint_every > 0:
-            callbacks.append(
-                UpdateCheckpoint(cfg.checkpoint_every, str(out / CHECKPOINTS), normalize)
-            )
-        already = model.num_timesteps
-        remaining = max(cfg.timesteps - already, 0)
-        if remaining > 0:
-            model.learn(
-                total_timesteps=remaining,
-                callback=callbacks,
-                progress_bar=cfg.progress,
-                tb_log_name="ppo",
-                reset_num_timesteps=resume_from is None,
-            )
+            names = [[cfg.scenario, *cfg.mix][k].describe() for k in stage.scenarios]
+            log.append({"scenarios": names, "start": begin, "end": int(model.num_timesteps)})
         # The statistics first: a final model on disk means a finished run.
         if normalize:
             save_atomically(out / VECNORMALIZE, env.save)
@@ -202,15 +246,15 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             resumed_from=int(already) if resume_from is not None else None,
             wall_s=time.monotonic() - started,
             history=metrics.history,
+            extra={"stages": log} if cfg.curriculum else None,
         )
     finally:
-        env.close()
+        if env is not None:
+            env.close()
 
 
 def load_policy(model_path: Path):
     """(PPO model, VecNormalize stats or None) saved by `train` at `model_path`."""
-    import pickle
-
     model = PPO.load(str(model_path), device="cpu")
     stats = None
     candidates = [model_path.with_name(VECNORMALIZE)]
