@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -135,7 +136,7 @@ def test_a_curriculum_trains_stage_by_stage_on_a_decaying_learning_rate(address,
     # the initial rate after stage 1's 0.625).
     rates = [lr for _, lr in _learning_rates(out / "tb")]
     assert len(rates) >= 6
-    assert all(b < a for a, b in zip(rates, rates[1:], strict=False)), rates
+    assert all(b < a for a, b in itertools.pairwise(rates)), rates
     assert rates[-1] < 0.5 * rates[0]
     with pytest.raises(SystemExit, match="--curriculum stages the --mix scenarios"):
         train_main([*argv[:8], "--curriculum", "--no-progress"])

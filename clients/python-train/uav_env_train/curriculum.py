@@ -27,9 +27,7 @@ def stages(scenarios: int, timesteps: int, curriculum: bool) -> list[Stage]:
     """The stages of a run over `scenarios` scenarios and `timesteps` agent steps."""
     if not curriculum or scenarios == 1:
         return [Stage(tuple(range(scenarios)), timesteps)]
-    return [
-        Stage(tuple(range(k + 1)), timesteps * (k + 1) // scenarios) for k in range(scenarios)
-    ]
+    return [Stage(tuple(range(k + 1)), timesteps * (k + 1) // scenarios) for k in range(scenarios)]
 
 
 class RunProgress:

@@ -157,7 +157,9 @@ def _resume_stats(out: Path, resume_from: tuple[Path, int] | None) -> Path | Non
     if resume_from is None:
         return None
     path, steps = resume_from
-    return out / VECNORMALIZE if steps < 0 else path.with_name(f"model_vecnormalize_{steps}_steps.pkl")
+    if steps < 0:
+        return out / VECNORMALIZE
+    return path.with_name(f"model_vecnormalize_{steps}_steps.pkl")
 
 
 def _model(cfg: RunConfig, env, source) -> PPO:
