@@ -198,6 +198,52 @@ def test_two_ranks_stay_in_sync_on_the_samples_of_one_and_resume_on_one(
     assert "ppo-torchrl" in capsys.readouterr().out
 
 
+def test_a_torchrl_mix_trains_one_scenario_per_rank(server_binary, tmp_path):
+    """`--framework torchrl --nproc-per-node 2 --mix dense-static`: rank 0 steps
+    paper-crossing and rank 1 dense-static (each on its own server, which resolved the
+    scenario saved for it), and the two stay in sync on one policy."""
+    out = tmp_path / "mix"
+    subprocess.run(
+        [sys.executable, *_train_cmd("--out", str(out), "--timesteps", str(UPDATE),
+                                      "--mix", "dense-static", "--nproc-per-node", "2")],
+        env=_env(server_binary), check=True, capture_output=True, timeout=300,
+    )  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["learner"]["rank_scenarios"] == [0, 1]
+    assert summary["learner"]["updates_in_sync"] == 1
+    first = json.loads((out / "scenario.json").read_text())
+    mixed = json.loads((out / "scenario_mix1.json").read_text())
+    assert (first["name"], mixed["name"]) == ("paper-crossing", "dense-static")
+    # The training preset's patch and --override reached the mixed scenario too.
+    assert first["max_steps"] == mixed["max_steps"] == 40
+
+
+def test_a_torchrl_mix_is_refused_unless_every_rank_can_take_a_scenario(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit, match="one scenario per rank: give --nproc-per-node N"):
+        train_main([*TINY, "--mix", "dense-static", "--out", str(out)])
+    with pytest.raises(SystemExit, match=r"world size \(4\) must be a multiple of 3"):
+        train_main([*TINY, "--mix", "dense-static", "--mix", "dynamic", "--nproc-per-node",
+                    "4", "--out", str(out)])  # fmt: skip
+    with pytest.raises(SystemExit, match="--curriculum trains with sb3"):
+        train_main([*TINY, "--mix", "dense-static", "--curriculum", "--nproc-per-node", "2",
+                    "--out", str(out)])  # fmt: skip
+    assert not out.exists()
+
+
+def test_ranks_of_a_mix_must_share_the_uavs_per_arena_and_the_observations():
+    from uav_env_train.torchrl_train import check_mix
+
+    names = ["paper-crossing", "swarm-16", "city-3d"]
+    same = (4, 2, "lidar:64")
+    check_mix([(0, "{}", same), (0, "{}", same), (1, "{}", same)], names)
+    with pytest.raises(SystemExit, match=r"swarm-16 and paper-crossing differ in UAVs per arena "
+                                         r"\(16 and 4\)"):  # fmt: skip
+        check_mix([(0, "{}", same), (1, "{}", (16, 2, "lidar:64"))], names)
+    with pytest.raises(SystemExit, match="city-3d and paper-crossing differ in observations"):
+        check_mix([(0, "{}", same), (2, "{}", (4, 3, "lidar:256"))], names)
+
+
 def _children(pid: int) -> list[int]:
     """Process ids whose parent is `pid` (from /proc)."""
     out = []

@@ -81,8 +81,8 @@ def test_a_mixed_run_trains_and_saves_every_scenario(address, tmp_path):
              ("scenario.json", "scenario_mix1.json", "scenario_mix2.json")]  # fmt: skip
     assert names == ["open", "dense-static", "dynamic"]
     assert (out / "final_model.zip").exists()
-    with pytest.raises(SystemExit, match="--mix trains one shared SB3 policy"):
-        train_main([*argv[:-1], "--framework", "torchrl", "--no-progress"])
+    with pytest.raises(SystemExit, match="--mix trains one shared policy, not --independent"):
+        train_main([*argv[:-1], "--independent", "--no-progress"])
 
 
 def test_stages_cut_the_budget_evenly_and_each_adds_the_next_scenario():

@@ -13,6 +13,7 @@ from .distributed import (
     default_threads,
     launched_by_torchrun,
     shard_arenas,
+    shard_scenarios,
     usable_cpus,
 )
 from .launch import run_torchrun, torchrun_command
@@ -59,9 +60,10 @@ def train_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="SCENARIO",
-        help="sb3: also train on this scenario (as --scenario takes it; repeatable), one shared "
+        help="also train on this scenario (as --scenario takes it; repeatable), one shared "
         "policy over all at once with the arenas split evenly; the preset's patch and "
-        "--override apply to each",
+        "--override apply to each. torchrl: one scenario per rank (--nproc-per-node a "
+        "multiple of the scenarios; the same UAVs per arena)",
     )
     p.add_argument(
         "--curriculum",
@@ -246,10 +248,24 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
         )
     if cfg.independent and cfg.framework != "sb3":
         raise SystemExit("uav-env-train: --independent trains with sb3")
-    if cfg.mix and (cfg.framework != "sb3" or cfg.independent):
-        raise SystemExit("uav-env-train: --mix trains one shared SB3 policy (--framework sb3)")
+    if cfg.mix and cfg.independent:
+        raise SystemExit("uav-env-train: --mix trains one shared policy, not --independent ones")
+    if cfg.mix and cfg.framework == "torchrl":
+        scenarios = 1 + len(cfg.mix)
+        if args.nproc_per_node is None and not cfg.distributed:
+            raise SystemExit(
+                f"uav-env-train: --mix with --framework torchrl trains one scenario per rank: "
+                f"give --nproc-per-node N, N a multiple of the {scenarios} scenarios"
+            )
+        if args.nproc_per_node is not None:
+            try:  # every rank would refuse it; say so once, before starting any
+                shard_scenarios(scenarios, args.nproc_per_node * args.nnodes, 0)
+            except ValueError as e:
+                raise SystemExit(f"uav-env-train: {e}") from None
     if cfg.curriculum and not cfg.mix:
         raise SystemExit("uav-env-train: --curriculum stages the --mix scenarios; give --mix")
+    if cfg.curriculum and cfg.framework != "sb3":
+        raise SystemExit("uav-env-train: --curriculum trains with sb3")
     if cfg.distributed and not launched_by_torchrun():
         raise SystemExit(
             "uav-env-train: --distributed runs as one rank of a torchrun group; start it with "

@@ -89,6 +89,18 @@ def shard_arenas(total: int, world: int, rank: int) -> tuple[int, int]:
     return rank * share, share
 
 
+def shard_scenarios(count: int, world: int, rank: int) -> int:
+    """Which of `count` scenarios (``--scenario`` then each ``--mix``) `rank` trains: equal
+    blocks of consecutive ranks, so scenario k holds a contiguous range of global arenas, in
+    order, as the SB3 mix does. ValueError unless the world size is a multiple of `count`."""
+    if world % count:
+        raise ValueError(
+            f"--mix over {count} scenarios trains one scenario per rank: the world size "
+            f"({world}) must be a multiple of {count}"
+        )
+    return rank * count // world
+
+
 def shard_servers(targets: Sequence[str], world: int, rank: int) -> list[tuple[str, str | None]]:
     """`rank`'s servers among `targets` ("host:port" or "dns:///name:port", each name expanded
     to every address it resolves to, in the sorted order every rank sees), as (address, the
@@ -322,6 +334,7 @@ __all__ = [
     "launched_by_torchrun",
     "resolve_device",
     "shard_arenas",
+    "shard_scenarios",
     "shard_servers",
     "usable_cpus",
 ]

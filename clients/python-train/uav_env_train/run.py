@@ -75,8 +75,8 @@ class RunConfig:
     framework: str = "sb3"
     scenario: Scenario = field(default_factory=Scenario)
     mix: list[Scenario] = field(default_factory=list)
-    """More scenarios trained at once with `scenario` (``--mix``; SB3), the arenas split
-    evenly among them all."""
+    """More scenarios trained at once with `scenario` (``--mix``), the arenas split evenly
+    among them all (TorchRL: one scenario per block of ranks, `distributed.shard_scenarios`)."""
     curriculum: bool = False
     """Train `scenario` and `mix` in stages (``--curriculum``, `uav_env_train.curriculum`):
     stage k on the first k + 1, equal shares of the budget."""

@@ -1,5 +1,6 @@
 """The TorchRL trainer's environment: `UavTorchRLEnv` with episode metrics, return scaling and
-observation normalization (merged over ranks), opened on one rank's share of arenas and servers."""
+observation normalization (merged over ranks), opened on one rank's scenario and its share of
+arenas and servers."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from uav_env.torchrl import UavTorchRLEnv
 from .distributed import Ranks, connect_shard, shard_servers
 from .normalization import MomentsMerger, ObsNormalizer, ReturnScaler, update_together
 from .run import RunConfig
+from .scenario import Scenario
 
 #: The agent group of the TorchRL environment.
 GROUP = "uav"
@@ -82,9 +84,11 @@ class TrainingEnv(UavTorchRLEnv):
         return out
 
 
-def open_env(cfg: RunConfig, ranks: Ranks, first_arena: int, arenas: int, threads: int):
-    """This rank's environment over its servers (its share of ``--server``, else a LocalServer
-    of its own), and what to close after it."""
+def open_env(
+    cfg: RunConfig, scenario: Scenario, ranks: Ranks, first_arena: int, arenas: int, threads: int
+):
+    """This rank's environment of `scenario` over its servers (its share of ``--server``, else
+    a LocalServer of its own), and what to close after it."""
     owned: list[Any] = []
     address: Any = None
     if cfg.servers:
@@ -106,7 +110,7 @@ def open_env(cfg: RunConfig, ranks: Ranks, first_arena: int, arenas: int, thread
             stream=cfg.stream,
             failover=cfg.failover,
             sync_arenas=cfg.hparams["sync_arenas"],
-            **cfg.scenario.client_kwargs(),
+            **scenario.client_kwargs(),
         )
     except BaseException:
         for item in owned:

@@ -24,6 +24,14 @@ digests of their parameters and stop if they differ. Rank 0 writes every file; a
 group (torchrun ``--max-restarts``) resumes from rank 0's last checkpoint, broadcast to every
 rank.
 
+With ``--mix`` (under torchrun only) the ranks split the scenarios as they split the arenas:
+rank r trains scenario ``r·S // W`` of the S (``--scenario``, then each ``--mix``), so the
+gradient every update averages is over every scenario's experience in proportion to its
+arenas, as one SB3 `ScenarioMix` batch is. The scenarios must give the same UAVs per arena and
+the same observation layout and action (checked on every rank after the sessions open: the
+[A, U] agent group, MAPPO's critic and the minibatch split all depend on U). The statistics
+are merged over every rank, so one normalization serves the whole mix, as in SB3.
+
 Agent steps = collected frames × U (a frame is one arena step), summed over ranks. The run
 directory holds ``final_model.pt`` (actor, critic and the metadata `load_actor` needs),
 ``checkpoints/model_<agent steps>_steps.pt`` (with the optimizer, for ``--resume``), ``tb/``
@@ -38,6 +46,7 @@ from typing import Any
 
 import torch
 from torch import nn
+from uav_env.spaces import layout_signature
 
 from .callbacks import summarize
 from .distributed import (
@@ -46,14 +55,40 @@ from .distributed import (
     digest,
     resolve_device,
     shard_arenas,
+    shard_scenarios,
 )
 from .normalization import ObsNormalizer, ReturnScaler
 from .run import CHECKPOINTS, RunConfig, latest_checkpoint, save_atomically, write_summary
-from .scenario import save_resolved
+from .scenario import SCENARIO_FILE, save_resolved
 from .torchrl_env import GROUP, open_env
 from .torchrl_nets import networks
 
 FINAL_MODEL = "final_model.pt"
+
+
+def _shape(spec) -> tuple[int, int, str]:
+    """What the ranks of a mix must share: UAVs per arena, action length, observation layout."""
+    return spec.uavs_per_arena, spec.act_dim, layout_signature(spec)
+
+
+def check_mix(opened: list[tuple[int, str, tuple[int, int, str]]], names: list[str]) -> None:
+    """Refuses (on every rank, which all hold the same `opened`: each rank's scenario index,
+    resolved scenario and `_shape`) a mix whose scenarios differ in what one IPPO/MAPPO batch
+    needs alike: the UAVs per arena (the [A, U] agent group, MAPPO's critic, the minibatch
+    split) and each UAV's observation layout and action."""
+    first_k, _, first = opened[0]
+    for k, _, shape in opened[1:]:
+        if shape != first:
+            what = (
+                f"UAVs per arena ({shape[0]} and {first[0]})"
+                if shape[0] != first[0]
+                else "observations or actions"
+            )
+            raise SystemExit(
+                f"uav-env-train: --mix: {names[k]} and {names[first_k]} differ in {what}; "
+                "TorchRL trains a mix of scenarios with the same UAVs per arena and the same "
+                "observations and actions"
+            )
 
 
 def train(cfg: RunConfig) -> dict[str, Any]:
@@ -74,8 +109,10 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     h = cfg.hparams
     out = cfg.out
     ranks = Ranks.from_env() if cfg.distributed else Ranks()
+    scenarios = [cfg.scenario, *cfg.mix]
     try:
         first_arena, arenas = shard_arenas(cfg.arenas, ranks.world, ranks.rank)
+        mine = shard_scenarios(len(scenarios), ranks.world, ranks.rank)
         device = resolve_device(cfg.device, ranks.local_rank)
     except ValueError as e:
         raise SystemExit(f"uav-env-train: {e}") from None
@@ -87,8 +124,10 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     env = collector = writer = None
     owned: list[Any] = []
     try:
-        env, owned = open_env(cfg, ranks, first_arena, arenas, threads)
+        env, owned = open_env(cfg, scenarios[mine], ranks, first_arena, arenas, threads)
         a, u = env.num_arenas, env.uavs_per_arena
+        opened = ranks.gather((mine, env.client.spec.scenario_json, _shape(env.client.spec)))
+        check_mix(opened, [s.describe() for s in scenarios])
         frames_per_batch = h["n_steps"] * a
         global_frames_per_batch = frames_per_batch * ranks.world
         global_minibatch = max(1, min(h["batch_size"] // u, global_frames_per_batch))
@@ -101,7 +140,12 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         minibatches = max(global_frames_per_batch // global_minibatch, 1)
         if ranks.main:
             cfg.save()
-            save_resolved(env.client.spec.scenario_json, out)
+            saved: set[int] = set()
+            for k, scenario_json, _ in opened:  # each scenario as its first rank resolved it
+                if k not in saved:
+                    saved.add(k)
+                    name = f"scenario_mix{k}.json" if k else SCENARIO_FILE
+                    save_resolved(scenario_json, out, name=name)
         env.merger = ranks.merge_moments if ranks.distributed else None
         if h["normalize_reward"]:
             env.scaler = ReturnScaler(h["gamma"], (a, u))
@@ -351,6 +395,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 progress.close()
         learner = {
             "world_size": ranks.world,
+            "rank_scenarios": [k for k, _, _ in opened],
             "arenas_per_rank": a,
             "device": str(device),
             "torch_threads": torch.get_num_threads(),
