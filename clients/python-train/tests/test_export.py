@@ -4,7 +4,6 @@ policy evaluated with onnxruntime and flown from Rust (the `fly` example) on the
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 from pathlib import Path
 
@@ -23,6 +22,8 @@ from uav_env_train.cli import eval_main, export_main, train_main
 from uav_env_train.evaluation import run_episodes
 from uav_env_train.policies import OnnxController, load_controller
 from uav_env_train.scenario import SCENARIO_FILE, load_resolved
+
+from .fly_outcomes import FLY, identical_episodes
 
 #: A quick-preset run small enough for CI (as test_train's): 4 arenas x 4 UAVs, 64-step rollouts.
 TINY = ["--preset", "quick", "--arenas", "4", "--hparams", '{"n_steps": 64, "batch_size": 256}']
@@ -117,9 +118,6 @@ def test_eval_flies_the_onnx_policy_as_the_pytorch_one(sb3_run, sb3_onnx, addres
     assert "ppo-onnx" in capsys.readouterr().out
 
 
-FLY = os.environ.get("UAV_ENV_FLY")
-
-
 @pytest.mark.skipif(not FLY, reason="UAV_ENV_FLY (the Rust `fly` example, feature onnx) not set")
 def test_rust_flies_the_same_episodes_with_the_same_actions(sb3_run, sb3_onnx, address, tmp_path):
     """The Rust actor (tract) against onnxruntime: actions on the same observations within
@@ -149,9 +147,5 @@ def test_rust_flies_the_same_episodes_with_the_same_actions(sb3_run, sb3_onnx, a
         OnnxController(sb3_onnx), address=address, scenario=scenario, episodes=episodes, arenas=4
     )
     rust = json.loads(outcomes.read_text())
-    same = sum(
-        [u["reached"] for u in r["uavs"]] == [m["reached"] for m in p.uavs]
-        and [u["length"] for u in r["uavs"]] == [m["length"] for m in p.uavs]
-        for r, p in zip(rust, python.episodes, strict=True)
-    )
+    same = identical_episodes(rust, python)
     assert same >= 0.95 * episodes, f"{same}/{episodes} episodes identical"

@@ -5,7 +5,6 @@ Rust slot by slot (the `fly` example, one `--policy` per UAV slot)."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from uav_env_train.evaluation import run_episodes
 from uav_env_train.policies import load_controller
 from uav_env_train.scenario import SCENARIO_FILE, load_resolved
 
-FLY = os.environ.get("UAV_ENV_FLY")
+from .fly_outcomes import FLY, identical_episodes
 
 
 @pytest.fixture(scope="module")
@@ -82,11 +81,7 @@ def test_rust_flies_an_independent_run_slot_by_slot(independent_run, address, tm
                           scenario=load_resolved(run / SCENARIO_FILE), episodes=episodes,
                           arenas=4)  # fmt: skip
     rust = json.loads(outcomes.read_text())
-    same = sum(
-        [u["reached"] for u in r["uavs"]] == [m["reached"] for m in p.uavs]
-        and [u["length"] for u in r["uavs"]] == [m["length"] for m in p.uavs]
-        for r, p in zip(rust, python.episodes, strict=True)
-    )
+    same = identical_episodes(rust, python)
     assert same >= 0.95 * episodes, f"{same}/{episodes} episodes identical"
 
     wrong = [
