@@ -251,7 +251,7 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
     if cfg.mix and cfg.independent:
         raise SystemExit("uav-env-train: --mix trains one shared policy, not --independent ones")
     if cfg.mix and cfg.framework == "torchrl":
-        scenarios = 1 + len(cfg.mix)
+        scenarios = len(cfg.scenarios())
         if args.nproc_per_node is None and not cfg.distributed:
             raise SystemExit(
                 f"uav-env-train: --mix with --framework torchrl trains one scenario per rank: "
@@ -319,7 +319,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     threads = _threads(cfg, ranks.local_world)
     if ranks.main:
         layout = f"{ranks.world} rank{'s' if ranks.world > 1 else ''}"
-        scenarios = " and ".join(s.describe() for s in [cfg.scenario, *cfg.mix])
+        scenarios = " and ".join(s.describe() for s in cfg.scenarios())
         if ranks.distributed:
             layout += f" ({ranks.local_world} on this machine)"
         print(

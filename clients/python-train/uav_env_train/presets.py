@@ -137,9 +137,9 @@ PRESETS: dict[str, TrainPreset] = {
         TrainPreset(
             name="explore",
             description="The coverage task (`explore-4` unless --scenario names another): "
-            "`fast`'s PPO, keeping "
-            "the scenario's own reward (the coverage terms; `fast`'s reward patch would drop "
-            "them), arenas in RESPAWN mode (a mission's end restarts its arena), 2M agent steps.",
+            "`fast`'s PPO, keeping the scenario's own reward (the coverage terms; `fast`'s "
+            "reward patch would drop them), arenas in RESPAWN mode (a mission's end restarts "
+            "its arena), 2M agent steps.",
             timesteps=2_000_000,
             arenas=32,
             hparams={**FAST_HPARAMS, "sync_arenas": False},

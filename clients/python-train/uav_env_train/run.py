@@ -104,6 +104,10 @@ class RunConfig:
     progress: bool = True
     verbose: int = 0
 
+    def scenarios(self) -> list[Scenario]:
+        """Every scenario the run trains on: `scenario`, then each of `mix`."""
+        return [self.scenario, *self.mix]
+
     def address(self) -> list[str] | None:
         """`VectorClient` address: the servers given, or None for an embedded LocalServer."""
         return list(self.servers) or None

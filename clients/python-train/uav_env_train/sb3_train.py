@@ -60,7 +60,7 @@ def make_envs(cfg: RunConfig, stage: Stage | None = None, index: int = 0) -> lis
     its scenario then its ``--mix``), the arenas split among them, each spread over every
     server given; scenario k of stage `index` starts at seed ``seed + index · arenas +
     (arenas before it)``, so no two arenas of a run share a layout stream."""
-    every = [cfg.scenario, *cfg.mix]
+    every = cfg.scenarios()
     scenarios = [every[k] for k in stage.scenarios] if stage else every
     envs: list[UavVecEnv] = []
     first = index * cfg.arenas
@@ -97,7 +97,7 @@ def _training_env(cfg: RunConfig, raws: list[UavVecEnv], names: list[str]):
 def _open_stage(cfg: RunConfig, stage: Stage, index: int):
     """The training VecEnv of `stage` (stage `index` of the run); saves the resolved scenario
     of each of its scenarios (``scenario.json``, ``scenario_mix<k>.json``)."""
-    every = [cfg.scenario, *cfg.mix]
+    every = cfg.scenarios()
     raws = make_envs(cfg, stage, index)
     try:
         env = _training_env(cfg, raws, [every[k].describe() for k in stage.scenarios])
@@ -162,6 +162,15 @@ def _resume_stats(out: Path, resume_from: tuple[Path, int] | None) -> Path | Non
     return path.with_name(f"model_vecnormalize_{steps}_steps.pkl")
 
 
+def _steps_done(resume_from: tuple[Path, int] | None) -> int:
+    """Agent steps the model `train` resumes from has taken: a checkpoint's name says; a
+    finished run's final model is read."""
+    if resume_from is None:
+        return 0
+    path, steps = resume_from
+    return steps if steps >= 0 else PPO.load(str(path), device="cpu").num_timesteps
+
+
 def _model(cfg: RunConfig, env, source) -> PPO:
     """A new PPO on `env`, or the one saved at `source` (a path or bytes) continued on it."""
     kwargs = _ppo_kwargs(cfg.hparams, env.num_envs)
@@ -195,10 +204,12 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     if resume_from is None and cfg.resume:
         resume_from = (out / FINAL_MODEL, -1)  # finished run: continue from its final model
     started = time.monotonic()
-    plan = stages(1 + len(cfg.mix), cfg.timesteps, cfg.curriculum)
-    # A resumed run picks up in the stage its model's step count is in.
-    done = PPO.load(str(resume_from[0]), device="cpu").num_timesteps if resume_from else 0
-    first = next((k for k, s in enumerate(plan) if s.end > done), len(plan) - 1)
+    every = cfg.scenarios()
+    plan = stages(len(every), cfg.timesteps, cfg.curriculum)
+    first = 0
+    if len(plan) > 1:  # a resumed run picks up in the stage its model's step count is in
+        done = _steps_done(resume_from)
+        first = next((k for k, s in enumerate(plan) if s.end > done), len(plan) - 1)
     normalize = h["normalize_obs"] or h["normalize_reward"]
     metrics = EpisodeMetricsCallback()
     callbacks: list = [metrics]
@@ -235,7 +246,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                     tb_log_name="ppo",
                     reset_num_timesteps=source is None,
                 )
-            names = [[cfg.scenario, *cfg.mix][k].describe() for k in stage.scenarios]
+            names = [every[k].describe() for k in stage.scenarios]
             log.append({"scenarios": names, "start": begin, "end": int(model.num_timesteps)})
         # The statistics first: a final model on disk means a finished run.
         if normalize:

@@ -109,7 +109,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     h = cfg.hparams
     out = cfg.out
     ranks = Ranks.from_env() if cfg.distributed else Ranks()
-    scenarios = [cfg.scenario, *cfg.mix]
+    scenarios = cfg.scenarios()
     try:
         first_arena, arenas = shard_arenas(cfg.arenas, ranks.world, ranks.rank)
         mine = shard_scenarios(len(scenarios), ranks.world, ranks.rank)

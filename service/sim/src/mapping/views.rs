@@ -5,14 +5,20 @@ use super::MapState;
 use crate::geometry::Vec3;
 
 impl MapState {
+    /// The cell `(x, y)` that `position` is in (possibly outside the grid) and its layer (the
+    /// nearest one): where a crop and an overview are centred.
+    fn cell_at(&self, position: Vec3) -> (i64, i64, usize) {
+        let g = self.grid;
+        let cell = |v: f64, lo: f64| ((v - lo) / g.cell).floor().clamp(-1e9, 1e9) as i64;
+        let iz = cell(position.z, g.z0).clamp(0, g.n[2] as i64 - 1) as usize;
+        (cell(position.x, 0.0), cell(position.y, 0.0), iz)
+    }
+
     /// Writes the `k × k` crop of UAV `i`'s map around `position` into `out` (layout and values
     /// in [`crate::observation`]).
     pub(crate) fn write_crop(&self, i: usize, position: Vec3, k: usize, out: &mut [f32]) {
-        let g = self.grid;
-        let map = self.map(i);
-        let cell = |v: f64, lo: f64| ((v - lo) / g.cell).floor().clamp(-1e9, 1e9) as i64;
-        let (cx, cy) = (cell(position.x, 0.0), cell(position.y, 0.0));
-        let iz = cell(position.z, g.z0).clamp(0, g.n[2] as i64 - 1) as usize;
+        let (g, map) = (self.grid, self.map(i));
+        let (cx, cy, iz) = self.cell_at(position);
         let h = (k / 2) as i64;
         for (r, row) in out.chunks_mut(k).enumerate() {
             let iy = cy - h + r as i64;
@@ -44,11 +50,8 @@ impl MapState {
         block: usize,
         out: &mut [f32],
     ) {
-        let g = self.grid;
-        let map = self.map(i);
-        let cell = |v: f64, lo: f64| ((v - lo) / g.cell).floor().clamp(-1e9, 1e9) as i64;
-        let (cx, cy) = (cell(position.x, 0.0), cell(position.y, 0.0));
-        let iz = cell(position.z, g.z0).clamp(0, g.n[2] as i64 - 1) as usize;
+        let (g, map) = (self.grid, self.map(i));
+        let (cx, cy, iz) = self.cell_at(position);
         let (h, b) = ((side / 2) as i64, block as i64);
         // The cells of one block along one axis, clipped to the grid's `n` cells.
         let span = |c: i64, k: i64, n: usize| {
