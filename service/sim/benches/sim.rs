@@ -8,7 +8,8 @@
 //! - `batch_256`: 256 arenas on 1 and 2 rayon threads; the ratio is the scaling figure.
 //! - `safety_step`: one arena on one thread with `safety.mode` `off`, `monitor` and `shield`,
 //!   side by side (the same actions): the safety layer's cost per step; under random actions
-//!   and (`to_goal_*`) with every UAV flying at its target, a policy-like stream.
+//!   and (`to_goal_*`) with every UAV flying at its target, a policy-like stream; then both
+//!   again with ended UAVs respawning (`respawn_*`), so every mode steps 4 UAVs every step.
 //!
 //! - `mapping_step`: one arena on one thread with `mapping` off and on (0.25 m cells over the
 //!   20 × 20 m floor, share every step, no loss, no latency), side by side (the same actions):
@@ -39,16 +40,16 @@ fn random_actions(len: usize, steps: usize, seed: u64) -> Vec<Vec<f32>> {
 }
 
 fn batch(num_arenas: usize) -> ArenaBatch {
-    batch_of(scenario::benchmark_scenario(), num_arenas)
+    batch_of(scenario::benchmark_scenario(), num_arenas, DoneMode::Wait)
 }
 
-fn batch_of(cfg: uav_sim::ScenarioConfig, num_arenas: usize) -> ArenaBatch {
+fn batch_of(cfg: uav_sim::ScenarioConfig, num_arenas: usize, done_mode: DoneMode) -> ArenaBatch {
     ArenaBatch::new(
         cfg,
         BatchOptions {
             num_arenas,
             seed: 7,
-            done_mode: DoneMode::Wait,
+            done_mode,
             autoreset: AutoresetMode::SameStep,
         },
     )
@@ -132,7 +133,15 @@ fn bench_batch_of(
     num_arenas: usize,
     threads: usize,
 ) {
-    bench_flying(g, name, cfg, num_arenas, threads, Pilot::Random);
+    bench_flying(
+        g,
+        name,
+        cfg,
+        num_arenas,
+        threads,
+        Pilot::Random,
+        DoneMode::Wait,
+    );
 }
 
 /// Where a benchmark's actions come from.
@@ -152,12 +161,13 @@ fn bench_flying(
     num_arenas: usize,
     threads: usize,
     pilot: Pilot,
+    done_mode: DoneMode,
 ) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .expect("thread pool");
-    let mut b = batch_of(cfg, num_arenas);
+    let mut b = batch_of(cfg, num_arenas, done_mode);
     let t = b.template().clone();
     let mut out = StepBuffers::new(&b);
     b.reset(None, &[], &mut out.obs, &mut out.active)
@@ -218,7 +228,33 @@ fn safety_step(c: &mut Criterion) {
         let mut cfg = scenario::benchmark_scenario();
         cfg.safety.mode = mode;
         bench_batch_of(&mut g, name, cfg.clone(), 1, 1);
-        bench_flying(&mut g, &format!("to_goal_{name}"), cfg, 1, 1, Pilot::ToGoal);
+        let wait = DoneMode::Wait;
+        bench_flying(
+            &mut g,
+            &format!("to_goal_{name}"),
+            cfg.clone(),
+            1,
+            1,
+            Pilot::ToGoal,
+            wait,
+        );
+        // Every UAV acts on every step in every mode (an ended UAV respawns): the modes do
+        // the same work per step, where under WAIT the UAVs the shield keeps alive scan on.
+        for (pilot, label) in [
+            (Pilot::Random, "respawn"),
+            (Pilot::ToGoal, "respawn_to_goal"),
+        ] {
+            let respawn = DoneMode::Respawn;
+            bench_flying(
+                &mut g,
+                &format!("{label}_{name}"),
+                cfg.clone(),
+                1,
+                1,
+                pilot,
+                respawn,
+            );
+        }
     }
     g.finish();
 }

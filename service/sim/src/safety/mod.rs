@@ -17,7 +17,10 @@
 //!   body touching the sensor in that direction), at rest, inflated by
 //!   `collision.d_limit + margin + v_max · dt`: the collision distance, the configured margin,
 //!   and one step of travel of the fastest mover in the scenario, since what the scan saw may
-//!   have moved by the time the command flies;
+//!   have moved by the time the command flies. Only points within *reach* count: no further
+//!   beyond their radius than the UAV flies in the horizon at cruise speed, since no other
+//!   point can conflict with any velocity the shield may choose (so a predicted time to
+//!   collision is exact below the horizon, and longer ones are those of points within reach);
 //! - with `cooperative`, every neighbour slot of the observation is the neighbour's centre at
 //!   its relative position, moving at its velocity, inflated by
 //!   `uav.radius + collision.d_limit + margin + uav.speed · dt`; the neighbour is assumed to
@@ -38,7 +41,7 @@ mod held;
 use crate::config::{ActionMode, LidarPattern, MotionSpec, SafetyMode, ScenarioConfig};
 use crate::geometry::Vec3;
 use crate::metrics::EpisodeMetrics;
-use daa::{Candidate, DaaLimits, Threat, candidates, decide};
+use daa::{Candidate, DaaLimits, Threat, Threats, candidates, decide};
 use held::HeldScans;
 
 /// The largest angle between neighbouring rays of `pattern`, radians.
@@ -119,14 +122,11 @@ pub struct SafetyState {
     max_range: f64,
     scan_radius: f64,
     neighbor_radius: f64,
-    /// Scan points further than this (metres) cannot be reached within the horizon.
-    reach: f64,
-    threats: Vec<Threat>,
-    /// The rays of the scan judged last whose hit is within `reach` (scratch, one UAV at a
-    /// time; as long as the scan).
-    close: Vec<u32>,
-    /// How many of `close` are set.
-    close_len: usize,
+    /// How far a UAV flies within the horizon at cruise speed (metres): a point further than
+    /// this beyond its radius cannot conflict with any velocity the shield may choose.
+    travel: f64,
+    /// What the UAV being judged sensed (scratch, one UAV at a time).
+    threats: Threats,
     /// The last trusted scans, for scans that cannot be true (see [`held`]).
     held: HeldScans,
     dt: f64,
@@ -170,14 +170,12 @@ impl SafetyState {
             max_range: cfg.lidar.max_range,
             scan_radius,
             neighbor_radius: cfg.uav.radius + cfg.collision.d_limit + s.margin + step,
-            reach: scan_radius + cfg.uav.speed * horizon,
-            threats: Vec::with_capacity(if on {
-                rays + cfg.observation.neighbors as usize
+            travel: cfg.uav.speed * horizon,
+            threats: if on {
+                Threats::new(rays, cfg.observation.neighbors as usize)
             } else {
-                0
-            }),
-            close: vec![0; if on { rays } else { 0 }],
-            close_len: 0,
+                Threats::default()
+            },
             held: HeldScans::new(
                 u,
                 rays,
@@ -203,11 +201,9 @@ impl SafetyState {
         } else {
             let spatial = cfg.action == ActionMode::Spatial;
             let table = candidates(spatial, cfg.safety.max_deviation_deg).capacity();
-            (rays as u64 + u64::from(cfg.observation.neighbors))
-                * std::mem::size_of::<Threat>() as u64
+            Threats::heap_bytes(rays, cfg.observation.neighbors as usize, overhead)
                 + (table * std::mem::size_of::<Candidate>()) as u64
-                + rays as u64 * std::mem::size_of::<u32>() as u64
-                + 3 * overhead
+                + overhead
         };
         let held = if cfg.safety.mode == SafetyMode::Off {
             HeldScans::heap_bytes(0, 0, overhead)
@@ -259,30 +255,9 @@ impl SafetyState {
     ) -> Vec3 {
         let speed = self.limits.speed;
         let want = cmd * speed;
-        // The common case, a safe command, needs no threat list: one pass over what was sensed.
-        let flown = daa::reached(&self.limits, vel, want);
         let trusted = self.held.judge(i, sensed.dirs, sensed.scan, vel * self.dt);
-        if trusted {
-            self.find_close(sensed.scan);
-        }
-        let mut ttc = f64::INFINITY;
-        self.for_each_threat(i, trusted, vel, sensed, |th| {
-            ttc = ttc.min(daa::time_to_collision(th.rel, flown - th.vel, th.radius));
-        });
-        let d = if ttc >= self.limits.horizon {
-            daa::Decision {
-                velocity: want,
-                command_ttc: ttc,
-                intervened: false,
-            }
-        } else {
-            let mut threats = std::mem::take(&mut self.threats);
-            threats.clear();
-            self.for_each_threat(i, trusted, vel, sensed, |th| threats.push(th));
-            let d = decide(&self.limits, &self.candidates, vel, want, &threats);
-            self.threats = threats;
-            d
-        };
+        self.collect_threats(i, trusted, vel, sensed);
+        let d = decide(&self.limits, &self.candidates, vel, want, &self.threats);
         let was = self.was_flagged[i];
         self.flagged[i] = d.intervened;
         self.reported[i] = d.intervened;
@@ -301,49 +276,34 @@ impl SafetyState {
         }
     }
 
-    /// Lists in `close` the rays of `scan` whose hit lies within `reach`: one pass without
-    /// branches (every index is written, the count grows only for a close ray), so the threat
-    /// passes visit only those rays, and a UAV with nothing in reach none.
-    fn find_close(&mut self, scan: &[f64]) {
-        let (max, limit) = (self.max_range, self.reach + self.scan_radius);
-        let mut n = 0;
-        for (k, r) in scan.iter().enumerate() {
-            self.close[n] = k as u32;
-            n += usize::from(*r < max && *r <= limit);
-        }
-        self.close_len = n;
-    }
-
-    /// Calls `f` with every threat of UAV `i`'s scan (when `trusted`, else its held hits) and
-    /// (cooperative) observation, in a fixed order: the points in ray order, then the neighbour
-    /// slots.
-    fn for_each_threat(
-        &self,
-        i: usize,
-        trusted: bool,
-        vel: Vec3,
-        sensed: Sensed<'_>,
-        mut f: impl FnMut(Threat),
-    ) {
-        let hit = |rel: Vec3| Threat {
-            rel,
-            vel: Vec3::ZERO,
-            radius: self.scan_radius,
-        };
+    /// Collects in `threats` what UAV `i` sensed: the hits of its scan (when `trusted`, else
+    /// its held points) that lie within reach, in ray order, then (cooperative) the neighbour
+    /// slots of its observation.
+    fn collect_threats(&mut self, i: usize, trusted: bool, vel: Vec3, sensed: Sensed<'_>) {
+        let threats = &mut self.threats;
+        threats.clear();
+        let (max, radius) = (self.max_range, self.scan_radius);
+        let limit = radius + self.travel;
         if trusted {
-            for &k in &self.close[..self.close_len] {
-                let k = k as usize;
-                f(hit(sensed.dirs[k] * sensed.scan[k].max(1e-6)));
+            // By blocks of 64 rays: a word of which are within reach, set without branching,
+            // then only those visited.
+            for (dirs, scan) in sensed.dirs.chunks(64).zip(sensed.scan.chunks(64)) {
+                let mut near = 0u64;
+                for (k, r) in scan.iter().enumerate() {
+                    near |= u64::from(*r < max && *r <= limit) << k;
+                }
+                while near != 0 {
+                    let k = near.trailing_zeros() as usize;
+                    near &= near - 1;
+                    threats.push_point(dirs[k] * scan[k].max(1e-6), radius);
+                }
             }
         } else {
             for (p, spread) in self.held.points(i, sensed.dirs) {
-                let radius = self.scan_radius + spread;
-                if p.length() - radius <= self.reach {
-                    f(Threat {
-                        rel: if p == Vec3::ZERO { Vec3::X * 1e-6 } else { p },
-                        vel: Vec3::ZERO,
-                        radius,
-                    });
+                let radius = radius + spread;
+                if p.length() - radius <= self.travel {
+                    let rel = if p == Vec3::ZERO { Vec3::X * 1e-6 } else { p };
+                    threats.push_point(rel, radius);
                 }
             }
         }
@@ -362,7 +322,7 @@ impl SafetyState {
                 rv[k] = f64::from(frame[base + dims + k]) * 2.0 * self.limits.speed;
             }
             // The neighbour flies at `vel + rv`, assumed held over the horizon.
-            f(Threat {
+            threats.push_moving(Threat {
                 rel,
                 vel: vel + rv,
                 radius: self.neighbor_radius,
