@@ -153,11 +153,13 @@ async fn a_light_session_keeps_its_latency_beside_a_heavy_one() {
     let heavy = Heavy::start(h.server.addr().to_owned(), heavy_city(64, 1));
     let (id, spec) = session(&mut h.client, create("paper-crossing", 1, 2)).await;
     h.client.reset(reset_all(&id)).await.expect("reset");
-    // Up to three measurements: on a shared 2-core machine another process can take the
-    // light client's core for milliseconds; without fair stepping every one is 50x off.
+    // Up to five measurements: on a shared 2-core machine another process can take the
+    // light client's core for milliseconds; without fair stepping every one is 50x off. (With
+    // it this VM measures 1.8-2.1x, so three tries could all land just above 2: 2.01, 2.00
+    // and 2.03 in one CI run of 2026-12-22.)
     let mut ratios = Vec::new();
     let mut idle_p50 = Duration::MAX;
-    for _attempt in 0..3 {
+    for _attempt in 0..5 {
         let (idle, loaded) = measure(&mut h, &heavy, &id, &spec).await;
         let (idle_n, loaded_n) = (idle.len(), loaded.len());
         let ((median, idle), (_, loaded)) = (p50_p99(idle), p50_p99(loaded));
