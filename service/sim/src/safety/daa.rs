@@ -1,12 +1,6 @@
-//! The detect-and-avoid geometry: time to collision of a velocity against what a UAV sensed,
-//! and the search for the nearest safe velocity (a sampled velocity-obstacle method).
-//!
-//! Every sensed body is a *threat*: a point (a LiDAR hit, or a neighbour's centre) at a
-//! relative position, moving at a known velocity (zero for hit points: a scan measures no
-//! velocity), inflated by a radius. Flying at velocity `u`, the UAV is in conflict with a
-//! threat when the relative motion `r − (u − v)·t` enters the radius; the time to collision
-//! (TTC) is the first such `t ≥ 0`. A UAV already inside a radius is in conflict only while it
-//! approaches the point (`r · (u − v) > 0`), so escaping is always allowed.
+//! The detect-and-avoid search: the nearest safe velocity to a command, against the threats a
+//! UAV sensed ([`super::threats`]: what a threat is, and its time to collision, TTC), by a
+//! sampled velocity-obstacle method.
 //!
 //! A velocity is *safe* when its TTC against every threat is at least the horizon: it lies
 //! outside every truncated velocity obstacle (Fiorini & Shiller 1998; the time-truncated form
@@ -16,12 +10,8 @@
 //! flies the first safe one; with none safe, hovering if it is safe, else the candidate whose
 //! collision is furthest away. Candidates are scored by the velocity the UAV actually reaches in one step
 //! (the `max_accel` rate limit applied), so the shield never counts on an unreachable escape.
-//!
-//! The threats are held by columns ([`Threats`]): the points at rest, which are nearly all of
-//! them, go through one branch-free pass in blocks of [`LANES`] that the compiler runs in vector
-//! lanes, with the same arithmetic as [`time_to_collision`], so the verdicts are those of the
-//! plain formula.
 
+use super::threats::Threats;
 use crate::geometry::Vec3;
 
 /// Angle between neighbouring candidate headings, degrees.
@@ -36,216 +26,8 @@ const SPEED_FRACTIONS: [f64; 2] = [1.0, 0.5];
 /// Candidate elevations for spatial actions, degrees (planar actions use 0 only).
 const ELEVATIONS_DEG: [f64; 3] = [0.0, 30.0, -30.0];
 
-/// One sensed body.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Threat {
-    /// Position relative to the UAV centre, metres, world frame.
-    pub rel: Vec3,
-    /// Its velocity, m/s, world frame (zero for LiDAR hits: a scan measures no velocity).
-    pub vel: Vec3,
-    /// Distance from the UAV centre to the point that counts as a conflict, metres.
-    pub radius: f64,
-}
-
-/// Time (seconds) until relative position `rel` comes within `radius` when the UAV moves at
-/// `w` relative to it; infinite when it never does. Zero when already inside and approaching;
-/// infinite when inside and not approaching.
-#[inline]
-pub fn time_to_collision(rel: Vec3, w: Vec3, radius: f64) -> f64 {
-    let b = rel.dot(w);
-    if b <= 0.0 {
-        return f64::INFINITY;
-    }
-    let c = rel.length_squared() - radius * radius;
-    if c <= 0.0 {
-        return 0.0;
-    }
-    let disc = b * b - w.length_squared() * c;
-    if disc < 0.0 {
-        return f64::INFINITY;
-    }
-    // The smaller root of |w|² t² − 2 b t + c = 0, in the cancellation-free form.
-    c / (b + disc.sqrt())
-}
-
 /// How many of the threats that rejected the latest candidates [`decide`] tries first.
 const BLOCKERS: usize = 3;
-
-/// Width of the point pass: [`Threats::nearest`] keeps one running minimum per lane over
-/// blocks of this many points, so the compiler can run the block in vector lanes.
-const LANES: usize = 4;
-
-/// The threats of one check, by columns: the points at rest (scan hits, held points), whose
-/// time to collision one branch-free pass computes for many at once, then the moving ones
-/// (neighbours). Sized once ([`Threats::new`]); filling and clearing it allocates nothing.
-///
-/// The columns are as long as the room rounded up to [`LANES`], and every slot past the
-/// points set holds a point that never conflicts (at the centre: `b = 0`), so the pass runs
-/// over whole blocks.
-#[derive(Debug, Clone, Default)]
-pub struct Threats {
-    /// Point positions relative to the UAV centre, metres, world frame.
-    x: Vec<f64>,
-    y: Vec<f64>,
-    z: Vec<f64>,
-    /// Per point: `|rel|² − radius²`, m² (negative: the UAV is inside the radius); 1 in a
-    /// free slot.
-    c: Vec<f64>,
-    /// Points set.
-    points: usize,
-    moving: Vec<Threat>,
-    /// Moving threats set.
-    movers: usize,
-}
-
-impl Threats {
-    /// Room for `points` points and `moving` moving threats.
-    pub fn new(points: usize, moving: usize) -> Self {
-        let pad = Threat {
-            rel: Vec3::ZERO,
-            vel: Vec3::ZERO,
-            radius: 0.0,
-        };
-        let cols = points.div_ceil(LANES) * LANES;
-        Self {
-            x: vec![0.0; cols],
-            y: vec![0.0; cols],
-            z: vec![0.0; cols],
-            c: vec![1.0; cols],
-            points: 0,
-            moving: vec![pad; moving],
-            movers: 0,
-        }
-    }
-
-    /// Heap bytes of [`Threats::new`], each buffer with the allocator's `overhead`.
-    pub fn heap_bytes(points: usize, moving: usize, overhead: u64) -> u64 {
-        let cols = points.div_ceil(LANES) * LANES;
-        let column = cols as u64 * std::mem::size_of::<f64>() as u64 + overhead;
-        4 * column + moving as u64 * std::mem::size_of::<Threat>() as u64 + overhead
-    }
-
-    /// Empties it (the slots used become free ones again).
-    pub fn clear(&mut self) {
-        let n = self.points;
-        self.x[..n].fill(0.0);
-        self.y[..n].fill(0.0);
-        self.z[..n].fill(0.0);
-        self.c[..n].fill(1.0);
-        self.points = 0;
-        self.movers = 0;
-    }
-
-    /// How many threats it holds.
-    pub fn len(&self) -> usize {
-        self.points + self.movers
-    }
-
-    /// Whether it holds none.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// Adds a point at rest at `rel` inflated by `radius` (beyond the room given to
-    /// [`Threats::new`], dropped).
-    #[inline]
-    pub fn push_point(&mut self, rel: Vec3, radius: f64) {
-        let k = self.points;
-        if k >= self.x.len() {
-            return;
-        }
-        self.x[k] = rel.x;
-        self.y[k] = rel.y;
-        self.z[k] = rel.z;
-        self.c[k] = rel.length_squared() - radius * radius;
-        self.points += 1;
-    }
-
-    /// Adds a threat moving at `th.vel` (beyond the room given, dropped).
-    pub fn push_moving(&mut self, th: Threat) {
-        if let Some(slot) = self.moving.get_mut(self.movers) {
-            *slot = th;
-            self.movers += 1;
-        }
-    }
-
-    /// TTC of velocity `u` against threat `k` (the points in the order pushed, then the moving
-    /// ones); infinite past the end.
-    #[inline]
-    fn ttc(&self, k: usize, u: Vec3) -> f64 {
-        if k < self.points {
-            point_ttc(
-                self.x[k],
-                self.y[k],
-                self.z[k],
-                self.c[k],
-                u,
-                u.length_squared(),
-            )
-        } else {
-            self.moving[..self.movers]
-                .get(k - self.points)
-                .map_or(f64::INFINITY, |th| {
-                    time_to_collision(th.rel, u - th.vel, th.radius)
-                })
-        }
-    }
-
-    /// The smallest TTC of velocity `u` against every threat, and the index of a threat that
-    /// has it (`usize::MAX` when none conflicts).
-    pub fn nearest(&self, u: Vec3) -> (f64, usize) {
-        let ww = u.length_squared();
-        let cols = self.points.div_ceil(LANES) * LANES;
-        let (mut best, mut at) = ([f64::INFINITY; LANES], [usize::MAX; LANES]);
-        let columns = self.x[..cols]
-            .chunks_exact(LANES)
-            .zip(self.y[..cols].chunks_exact(LANES))
-            .zip(self.z[..cols].chunks_exact(LANES))
-            .zip(self.c[..cols].chunks_exact(LANES));
-        for (j, (((x, y), z), c)) in columns.enumerate() {
-            for l in 0..LANES {
-                let t = point_ttc(x[l], y[l], z[l], c[l], u, ww);
-                let better = t < best[l];
-                best[l] = if better { t } else { best[l] };
-                at[l] = if better { j * LANES + l } else { at[l] };
-            }
-        }
-        let (mut t, mut k) = (f64::INFINITY, usize::MAX);
-        for l in 0..LANES {
-            if best[l] < t {
-                (t, k) = (best[l], at[l]);
-            }
-        }
-        for (m, th) in self.moving[..self.movers].iter().enumerate() {
-            let tm = time_to_collision(th.rel, u - th.vel, th.radius);
-            if tm < t {
-                (t, k) = (tm, self.points + m);
-            }
-        }
-        (t, k)
-    }
-
-    /// The smallest TTC of velocity `u` against every threat.
-    pub fn min_ttc(&self, u: Vec3) -> f64 {
-        self.nearest(u).0
-    }
-}
-
-/// [`time_to_collision`] of a point at rest at `(x, y, z)` with `c = |rel|² − radius²`, for
-/// velocity `u` with `ww = |u|²`, the same arithmetic without branches: every lane computes
-/// the root, and the cases choose.
-#[inline(always)]
-fn point_ttc(x: f64, y: f64, z: f64, c: f64, u: Vec3, ww: f64) -> f64 {
-    let b = x * u.x + y * u.y + z * u.z;
-    let disc = b * b - ww * c;
-    let root = c / (b + disc.sqrt());
-    let t = if c <= 0.0 { 0.0 } else { root };
-    if b <= 0.0 || disc < 0.0 {
-        f64::INFINITY
-    } else {
-        t
-    }
-}
 
 /// What the DAA needs about the UAV and its limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -406,46 +188,10 @@ pub fn decide(
     }
     verdict(fallback.1)
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// TTC by marching time in small steps: the first t with |rel − w t| < radius.
-    fn ttc_marching(rel: Vec3, w: Vec3, radius: f64) -> f64 {
-        let dt = 1e-4;
-        for k in 0..200_000 {
-            let t = k as f64 * dt;
-            if (rel - w * t).length() < radius {
-                return t;
-            }
-        }
-        f64::INFINITY
-    }
-
-    #[test]
-    fn ttc_matches_time_marching() {
-        let cases = [
-            (Vec3::new(5.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0), 0.5),
-            (Vec3::new(5.0, 0.4, 0.0), Vec3::new(2.0, 0.0, 0.0), 0.5),
-            (Vec3::new(5.0, 0.6, 0.0), Vec3::new(2.0, 0.0, 0.0), 0.5),
-            (Vec3::new(3.0, 3.0, 1.0), Vec3::new(1.0, 1.2, 0.3), 0.8),
-            (Vec3::new(-3.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0), 0.5),
-        ];
-        for (rel, w, r) in cases {
-            let want = ttc_marching(rel, w, r);
-            let got = time_to_collision(rel, w, r);
-            if want.is_infinite() {
-                assert!(got.is_infinite(), "{rel:?} {w:?}: {got}");
-            } else {
-                assert!((got - want).abs() < 2e-4, "{rel:?} {w:?}: {got} vs {want}");
-            }
-        }
-        // Inside: conflict only while approaching.
-        let rel = Vec3::new(0.3, 0.0, 0.0);
-        assert_eq!(time_to_collision(rel, Vec3::new(1.0, 0.0, 0.0), 0.5), 0.0);
-        assert!(time_to_collision(rel, Vec3::new(-1.0, 0.0, 0.0), 0.5).is_infinite());
-    }
+    use crate::safety::threats::{Threat, time_to_collision};
 
     /// `threats` by columns: at rest as points, the others as moving, in their order.
     fn columns(threats: &[Threat]) -> Threats {
@@ -458,89 +204,6 @@ mod tests {
             }
         }
         t
-    }
-
-    /// The smallest [`time_to_collision`] of `u` over `threats`, one at a time, and the first
-    /// index that has it.
-    fn scalar_min(u: Vec3, threats: &[Threat]) -> (f64, usize) {
-        let mut best = (f64::INFINITY, usize::MAX);
-        for (k, th) in threats.iter().enumerate() {
-            let t = time_to_collision(th.rel, u - th.vel, th.radius);
-            if t < best.0 {
-                best = (t, k);
-            }
-        }
-        best
-    }
-
-    #[test]
-    fn the_column_pass_gives_the_plain_formula_bit_for_bit() {
-        use rand::{RngExt, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
-        let mut any_finite = 0;
-        // One set of columns refilled, the counts out of order: slots a longer fill used
-        // must not count in a shorter one.
-        let mut cols = Threats::new(40, 3);
-        for n in (0..40).map(|k| k * 17 % 40) {
-            // Points first, then movers: the order `columns` keeps, so indices compare.
-            let mut threats: Vec<Threat> = (0..n)
-                .map(|_| Threat {
-                    rel: Vec3::new(
-                        rng.random_range(-4.0..4.0),
-                        rng.random_range(-4.0..4.0),
-                        rng.random_range(-0.5..0.5),
-                    ),
-                    vel: Vec3::ZERO,
-                    radius: rng.random_range(0.1..1.5),
-                })
-                .collect();
-            for _ in 0..n % 3 {
-                threats.push(Threat {
-                    rel: Vec3::new(
-                        rng.random_range(-4.0..4.0),
-                        rng.random_range(-4.0..4.0),
-                        0.0,
-                    ),
-                    vel: Vec3::new(
-                        rng.random_range(-2.0..2.0),
-                        rng.random_range(-2.0..2.0),
-                        0.0,
-                    ),
-                    radius: 0.8,
-                });
-            }
-            cols.clear();
-            for th in &threats {
-                if th.vel == Vec3::ZERO {
-                    cols.push_point(th.rel, th.radius);
-                } else {
-                    cols.push_moving(*th);
-                }
-            }
-            assert_eq!(cols.len(), threats.len());
-            for _ in 0..50 {
-                let u = Vec3::new(
-                    rng.random_range(-2.0..2.0),
-                    rng.random_range(-2.0..2.0),
-                    rng.random_range(-0.3..0.3),
-                );
-                let (want, _) = scalar_min(u, &threats);
-                let (got, k) = cols.nearest(u);
-                assert_eq!(got.to_bits(), want.to_bits(), "{n} threats, u {u:?}");
-                if want.is_finite() {
-                    any_finite += 1;
-                    let th = threats[k];
-                    let tk = time_to_collision(th.rel, u - th.vel, th.radius);
-                    assert_eq!(tk.to_bits(), want.to_bits(), "index {k} has the minimum");
-                } else {
-                    assert_eq!(k, usize::MAX);
-                }
-            }
-        }
-        assert!(
-            any_finite > 200,
-            "{any_finite}: the cases must conflict often"
-        );
     }
 
     fn limits() -> DaaLimits {
@@ -597,7 +260,8 @@ mod tests {
         );
         assert!(d.intervened);
         assert!((d.command_ttc - 0.45).abs() < 1e-12, "{}", d.command_ttc);
-        assert!(scalar_min(d.velocity, &threats).0 >= 1.0);
+        let th = threats[0];
+        assert!(time_to_collision(th.rel, d.velocity, th.radius) >= 1.0);
         assert!(
             d.velocity.y > 0.0,
             "counter-clockwise first: {:?}",

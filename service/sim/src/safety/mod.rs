@@ -37,12 +37,14 @@
 
 pub mod daa;
 mod held;
+pub mod threats;
 
 use crate::config::{ActionMode, LidarPattern, MotionSpec, SafetyMode, ScenarioConfig};
 use crate::geometry::Vec3;
 use crate::metrics::EpisodeMetrics;
-use daa::{Candidate, DaaLimits, Threat, Threats, candidates, decide};
+use daa::{Candidate, DaaLimits, candidates, decide};
 use held::HeldScans;
+use threats::{Threat, Threats};
 
 /// The largest angle between neighbouring rays of `pattern`, radians.
 fn ray_gap(pattern: &LidarPattern) -> f64 {
