@@ -342,6 +342,25 @@ fn the_observation_carries_the_daa_segments_when_asked() {
 }
 
 #[test]
+fn the_hit_speed_reads_and_writes_auto_or_a_speed() {
+    use uav_sim::config::HitSpeed;
+    for (text, want) in [
+        (json!("auto"), HitSpeed::Auto),
+        (json!(0.75), HitSpeed::Fixed(0.75)),
+        (json!(2), HitSpeed::Fixed(2.0)),
+    ] {
+        let patch = json!({"safety": {"mode": "shield", "hit_speed": text}});
+        let cfg = scenario::load(Some("dynamic"), Some(patch)).expect("valid");
+        assert_eq!(cfg.safety.hit_speed, want);
+        let again = scenario::from_json(&serde_json::to_string(&cfg).expect("written"));
+        assert_eq!(again.expect("read back").safety.hit_speed, want);
+    }
+    // Auto: half the top speed of the moving obstacles, none without them.
+    assert_eq!(HitSpeed::Auto.resolve(1.5), 0.75);
+    assert_eq!(HitSpeed::Auto.resolve(0.0), 0.0);
+}
+
+#[test]
 fn bad_safety_sections_are_named() {
     let cases = [
         (
@@ -350,6 +369,9 @@ fn bad_safety_sections_are_named() {
         ),
         (json!({"safety": {"horizon": 0.0}}), "safety.horizon"),
         (json!({"safety": {"margin": -0.5}}), "safety.margin"),
+        (json!({"safety": {"hit_speed": -1.0}}), "safety.hit_speed"),
+        (json!({"safety": {"hit_speed": 1e9}}), "safety.hit_speed"),
+        (json!({"safety": {"hit_speed": "fast"}}), "safety.hit_speed"),
         (
             json!({"safety": {"max_deviation_deg": 270.0}}),
             "safety.max_deviation_deg",
@@ -509,5 +531,56 @@ fn a_blacked_out_or_frozen_lidar_does_not_hide_the_wall_from_the_shield() {
             let (on, _) = fly(with_safety(cfg, SafetyMode::Shield), 0, at_wall);
             assert_eq!(on, 0, "{fault:?} heading {heading}");
         }
+    }
+}
+
+/// One UAV hovering at the box centre (its target far off) and a cylinder patrolling at
+/// `speed` straight through it from 7 m away, from the direction `angle`.
+fn rammed(angle: f64, speed: f64) -> ScenarioConfig {
+    let mut cfg = scenario::preset("open").expect("preset");
+    cfg.uav.count = 1;
+    cfg.layout = LayoutConfig::Fixed {
+        starts: vec![[10.0, 10.0, 5.0]],
+        targets: vec![[2.0, 2.0, 5.0]],
+    };
+    cfg.obstacles.random.static_count = 0;
+    cfg.obstacles.random.moving_count = 0;
+    let (dx, dy) = (angle.cos(), angle.sin());
+    cfg.obstacles.fixed.push(ObstacleSpec {
+        shape: ShapeSpec::Cylinder {
+            radius: 0.5,
+            half_height: 5.0,
+        },
+        center: [10.0 + 7.0 * dx, 10.0 + 7.0 * dy, 5.0],
+        motion: MotionSpec::Patrol {
+            waypoints: vec![[10.0 - 7.0 * dx, 10.0 - 7.0 * dy, 5.0]],
+            speed,
+        },
+    });
+    cfg.safety.mode = SafetyMode::Shield;
+    cfg
+}
+
+fn hover(b: &ArenaBatch, _: &StepBuffers) -> Vec<f32> {
+    vec![0.0; b.template().uavs() * b.template().act_dim()]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    /// Scan hits carry no velocity: held at rest (`hit_speed` 0), a hit closing in on a
+    /// hovering UAV never looks like a conflict, and the obstacle runs it down; grown at the
+    /// default (half the obstacle's speed), the shield gets the UAV out of its way.
+    #[test]
+    fn a_moving_obstacle_is_dodged_at_the_default_hit_speed(
+        angle in 0.0..std::f64::consts::TAU,
+        speed in 0.5f64..1.5,
+    ) {
+        let (hit, _) = fly(rammed(angle, speed), 1, hover);
+        prop_assert_eq!(hit, 0, "auto hit speed: rammed");
+        let mut at_rest = rammed(angle, speed);
+        at_rest.safety.hit_speed = uav_sim::config::HitSpeed::Fixed(0.0);
+        let (hit, _) = fly(at_rest, 1, hover);
+        prop_assert!(hit > 0, "hit speed 0: dodged anyway");
     }
 }

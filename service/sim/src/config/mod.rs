@@ -27,7 +27,7 @@ pub use mapping::{
     MAX_OVERVIEW_BLOCK, MappingConfig,
 };
 pub use reward::RewardConfig;
-pub use safety::{SafetyConfig, SafetyMode, SafetyObservation};
+pub use safety::{HitSpeed, SafetyConfig, SafetyMode, SafetyObservation};
 
 /// Everything that defines an arena. Serialized as JSON or TOML.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

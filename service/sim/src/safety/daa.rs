@@ -195,7 +195,7 @@ mod tests {
 
     /// `threats` by columns: at rest as points, the others as moving, in their order.
     fn columns(threats: &[Threat]) -> Threats {
-        let mut t = Threats::new(threats.len(), threats.len());
+        let mut t = Threats::new(threats.len(), threats.len(), 0.0);
         for th in threats {
             if th.vel == Vec3::ZERO {
                 t.push_point(th.rel, th.radius);

@@ -17,9 +17,12 @@
 //!   body touching the sensor in that direction), at rest, inflated by
 //!   `collision.d_limit + margin + v_max · dt`: the collision distance, the configured margin,
 //!   and one step of travel of the fastest mover in the scenario, since what the scan saw may
-//!   have moved by the time the command flies. Only points within *reach* count: no further
-//!   beyond their radius than the UAV flies in the horizon at cruise speed, since no other
-//!   point can conflict with any velocity the shield may choose (so a predicted time to
+//!   have moved by the time the command flies. The radius also grows by `hit_speed · t`
+//!   over the horizon (by default half the top speed of the scenario's moving obstacles, 0
+//!   where none move): a scan hit may be a body of unknown velocity closing in
+//!   ([`threats`]). Only points within *reach* count: no further beyond their radius than
+//!   the UAV flies in the horizon at cruise speed (plus that growth), since no other point
+//!   can conflict with any velocity the shield may choose (so a predicted time to
 //!   collision is exact below the horizon, and longer ones are those of points within reach);
 //! - with `cooperative`, every neighbour slot of the observation is the neighbour's centre at
 //!   its relative position, moving at its velocity, inflated by
@@ -69,11 +72,17 @@ fn fastest_mover(cfg: &ScenarioConfig) -> f64 {
 /// The fastest speed anything but a UAV itself moves at (m/s): the other UAVs (when there are
 /// any) and moving obstacles. A UAV's own motion is dead-reckoned, not guessed.
 fn fastest_other_mover(cfg: &ScenarioConfig) -> f64 {
-    let mut v = if cfg.uav.count > 1 {
+    let others = if cfg.uav.count > 1 {
         cfg.uav.speed
     } else {
         0.0
     };
+    others.max(fastest_obstacle(cfg))
+}
+
+/// The top speed of `cfg`'s moving obstacles (m/s; 0 without any).
+fn fastest_obstacle(cfg: &ScenarioConfig) -> f64 {
+    let mut v: f64 = 0.0;
     if cfg.obstacles.random.moving_count > 0 {
         v = v.max(cfg.obstacles.random.speed[1]);
     }
@@ -124,8 +133,9 @@ pub struct SafetyState {
     max_range: f64,
     scan_radius: f64,
     neighbor_radius: f64,
-    /// How far a UAV flies within the horizon at cruise speed (metres): a point further than
-    /// this beyond its radius cannot conflict with any velocity the shield may choose.
+    /// How far a UAV at cruise speed and a hit point's growing radius close in within the
+    /// horizon (metres): a point further than this beyond its radius cannot conflict with any
+    /// velocity the shield may choose.
     travel: f64,
     /// What the UAV being judged sensed (scratch, one UAV at a time).
     threats: Threats,
@@ -155,6 +165,7 @@ impl SafetyState {
         let step = cfg.uav.speed * cfg.dt;
         let scan_radius = cfg.collision.d_limit + s.margin + fastest_mover(cfg) * cfg.dt;
         let on = s.mode != SafetyMode::Off;
+        let hit_speed = s.hit_speed.resolve(fastest_obstacle(cfg));
         Self {
             mode: s.mode,
             limits: DaaLimits {
@@ -172,9 +183,9 @@ impl SafetyState {
             max_range: cfg.lidar.max_range,
             scan_radius,
             neighbor_radius: cfg.uav.radius + cfg.collision.d_limit + s.margin + step,
-            travel: cfg.uav.speed * horizon,
+            travel: (cfg.uav.speed + hit_speed) * horizon,
             threats: if on {
-                Threats::new(rays, cfg.observation.neighbors as usize)
+                Threats::new(rays, cfg.observation.neighbors as usize, hit_speed)
             } else {
                 Threats::default()
             },

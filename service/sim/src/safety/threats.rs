@@ -8,6 +8,13 @@
 //! inside a radius is in conflict only while it approaches the point (`r · (u − v) > 0`), so
 //! escaping is always allowed.
 //!
+//! A hit point's radius may also grow with time, `R + s·t`, for a body of unknown velocity
+//! that can close in at up to `s` m/s (`safety.hit_speed`): then the conflict is
+//! `|r − u t| < R + s t`, the quadratic `(|u|² − s²) t² − 2 (r·u + R s) t + |r|² − R² = 0`,
+//! the same formula with `|u|² − s²` for `|u|²` and `r·u + R s` for `r·u`. A velocity slower
+//! than `s` cannot outrun it: such a point conflicts at some time whatever the direction, and
+//! from inside its radius at once.
+//!
 //! The threats of one check are held by columns ([`Threats`]): the points at rest, which are
 //! nearly all of them, go through one branch-free pass in blocks of [`LANES`] that the compiler
 //! runs in vector lanes, with the same arithmetic as [`time_to_collision`], so the verdicts are
@@ -56,17 +63,22 @@ const LANES: usize = 4;
 /// (neighbours). Sized once ([`Threats::new`]); filling and clearing it allocates nothing.
 ///
 /// The columns are as long as the room rounded up to [`LANES`], and every slot past the
-/// points set holds a point that never conflicts (at the centre: `b = 0`), so the pass runs
-/// over whole blocks.
+/// points set holds a point that never conflicts (`c = +∞`), so the pass runs over whole
+/// blocks.
 #[derive(Debug, Clone, Default)]
 pub struct Threats {
     /// Point positions relative to the UAV centre, metres, world frame.
     x: Vec<f64>,
     y: Vec<f64>,
     z: Vec<f64>,
-    /// Per point: `|rel|² − radius²`, m² (negative: the UAV is inside the radius); 1 in a
+    /// Per point: `|rel|² − radius²`, m² (negative: the UAV is inside the radius); +∞ in a
     /// free slot.
     c: Vec<f64>,
+    /// Per point: `radius · hit_speed`, m²/s (0 in a free slot).
+    g: Vec<f64>,
+    /// How fast a point's radius grows, m/s, squared.
+    s2: f64,
+    hit_speed: f64,
     /// Points set.
     points: usize,
     moving: Vec<Threat>,
@@ -75,8 +87,9 @@ pub struct Threats {
 }
 
 impl Threats {
-    /// Room for `points` points and `moving` moving threats.
-    pub fn new(points: usize, moving: usize) -> Self {
+    /// Room for `points` points and `moving` moving threats; each point's radius grows at
+    /// `hit_speed` m/s (0: points at rest).
+    pub fn new(points: usize, moving: usize, hit_speed: f64) -> Self {
         let pad = Threat {
             rel: Vec3::ZERO,
             vel: Vec3::ZERO,
@@ -87,7 +100,10 @@ impl Threats {
             x: vec![0.0; cols],
             y: vec![0.0; cols],
             z: vec![0.0; cols],
-            c: vec![1.0; cols],
+            c: vec![f64::INFINITY; cols],
+            g: vec![0.0; cols],
+            s2: hit_speed * hit_speed,
+            hit_speed,
             points: 0,
             moving: vec![pad; moving],
             movers: 0,
@@ -98,7 +114,7 @@ impl Threats {
     pub fn heap_bytes(points: usize, moving: usize, overhead: u64) -> u64 {
         let cols = points.div_ceil(LANES) * LANES;
         let column = cols as u64 * std::mem::size_of::<f64>() as u64 + overhead;
-        4 * column + moving as u64 * std::mem::size_of::<Threat>() as u64 + overhead
+        5 * column + moving as u64 * std::mem::size_of::<Threat>() as u64 + overhead
     }
 
     /// Empties it (the slots used become free ones again).
@@ -107,7 +123,8 @@ impl Threats {
         self.x[..n].fill(0.0);
         self.y[..n].fill(0.0);
         self.z[..n].fill(0.0);
-        self.c[..n].fill(1.0);
+        self.c[..n].fill(f64::INFINITY);
+        self.g[..n].fill(0.0);
         self.points = 0;
         self.movers = 0;
     }
@@ -134,6 +151,7 @@ impl Threats {
         self.y[k] = rel.y;
         self.z[k] = rel.z;
         self.c[k] = rel.length_squared() - radius * radius;
+        self.g[k] = radius * self.hit_speed;
         self.points += 1;
     }
 
@@ -150,13 +168,14 @@ impl Threats {
     #[inline]
     pub(crate) fn ttc(&self, k: usize, u: Vec3) -> f64 {
         if k < self.points {
-            point_ttc(
+            point_ttc::<true>(
                 self.x[k],
                 self.y[k],
                 self.z[k],
                 self.c[k],
+                self.g[k],
                 u,
-                u.length_squared(),
+                u.length_squared() - self.s2,
             )
         } else {
             self.moving[..self.movers]
@@ -170,17 +189,28 @@ impl Threats {
     /// The smallest TTC of velocity `u` against every threat, and the index of a threat that
     /// has it (`usize::MAX` when none conflicts).
     pub fn nearest(&self, u: Vec3) -> (f64, usize) {
-        let ww = u.length_squared();
+        if self.s2 > 0.0 {
+            self.nearest_of::<true>(u)
+        } else {
+            self.nearest_of::<false>(u)
+        }
+    }
+
+    /// [`Threats::nearest`] with growing radii (`GROW`) or points at rest (then the growth
+    /// terms, which are zero, are not computed).
+    fn nearest_of<const GROW: bool>(&self, u: Vec3) -> (f64, usize) {
+        let a = u.length_squared() - self.s2;
         let cols = self.points.div_ceil(LANES) * LANES;
         let (mut best, mut at) = ([f64::INFINITY; LANES], [usize::MAX; LANES]);
         let columns = self.x[..cols]
             .chunks_exact(LANES)
             .zip(self.y[..cols].chunks_exact(LANES))
             .zip(self.z[..cols].chunks_exact(LANES))
-            .zip(self.c[..cols].chunks_exact(LANES));
-        for (j, (((x, y), z), c)) in columns.enumerate() {
+            .zip(self.c[..cols].chunks_exact(LANES))
+            .zip(self.g[..cols].chunks_exact(LANES));
+        for (j, ((((x, y), z), c), g)) in columns.enumerate() {
             for l in 0..LANES {
-                let t = point_ttc(x[l], y[l], z[l], c[l], u, ww);
+                let t = point_ttc::<GROW>(x[l], y[l], z[l], c[l], g[l], u, a);
                 let better = t < best[l];
                 best[l] = if better { t } else { best[l] };
                 at[l] = if better { j * LANES + l } else { at[l] };
@@ -207,20 +237,30 @@ impl Threats {
     }
 }
 
-/// [`time_to_collision`] of a point at rest at `(x, y, z)` with `c = |rel|² − radius²`, for
-/// velocity `u` with `ww = |u|²`, the same arithmetic without branches: every lane computes
-/// the root, and the cases choose.
+/// The TTC of a point at `(x, y, z)` with `c = |rel|² − radius²` (+∞: a free slot, never)
+/// and `g = radius · s` whose radius grows at `s` m/s, for velocity `u` with `a = |u|² − s²`:
+/// with `s = 0` [`time_to_collision`]'s arithmetic exactly (`b + 0` is `b`, and `a ≥ 0`),
+/// without branches: every lane computes the root, and the cases choose.
+///
+/// With `a < 0` the UAV cannot outrun the growing radius: from inside it at once (`t = 0`),
+/// from outside at the one positive root, which the same cancellation-free form gives
+/// (`disc > b²`, so `b + √disc > 0`).
+///
+/// Without `GROW` (for `s = 0` only) the growth terms are left out, and with them the cases
+/// that need `a < 0` or a free slot's `c`: the same numbers.
 #[inline(always)]
-fn point_ttc(x: f64, y: f64, z: f64, c: f64, u: Vec3, ww: f64) -> f64 {
+fn point_ttc<const GROW: bool>(x: f64, y: f64, z: f64, c: f64, g: f64, u: Vec3, a: f64) -> f64 {
     let b = x * u.x + y * u.y + z * u.z;
-    let disc = b * b - ww * c;
+    let b = if GROW { b + g } else { b };
+    let disc = b * b - a * c;
     let root = c / (b + disc.sqrt());
     let t = if c <= 0.0 { 0.0 } else { root };
-    if b <= 0.0 || disc < 0.0 {
-        f64::INFINITY
+    let never = if GROW {
+        ((b <= 0.0) & (a >= 0.0)) | ((disc < 0.0) & (c > 0.0)) | (c == f64::INFINITY)
     } else {
-        t
-    }
+        b <= 0.0 || disc < 0.0
+    };
+    if never { f64::INFINITY } else { t }
 }
 
 #[cfg(test)]
@@ -263,6 +303,61 @@ mod tests {
         assert!(time_to_collision(rel, Vec3::new(-1.0, 0.0, 0.0), 0.5).is_infinite());
     }
 
+    #[test]
+    fn a_growing_radius_matches_time_marching() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+        let (mut finite, mut slow, mut inside) = (0, 0, 0);
+        for _ in 0..400 {
+            let s = rng.random_range(0.2..2.0);
+            let mut t = Threats::new(1, 0, s);
+            let rel = Vec3::new(
+                rng.random_range(-4.0..4.0),
+                rng.random_range(-4.0..4.0),
+                0.0,
+            );
+            let radius = rng.random_range(0.3..1.5);
+            t.push_point(rel, radius);
+            // Speeds on both sides of `s`: slower ones cannot outrun the growth.
+            let speed = rng.random_range(0.0..3.0);
+            let h = rng.random_range(0.0..std::f64::consts::TAU);
+            let u = Vec3::new(h.cos(), h.sin(), 0.0) * speed;
+            // The squared gap, negative inside the grown radius.
+            let gap = |tt: f64| (rel - u * tt).length_squared() - (radius + s * tt).powi(2);
+            let want = if gap(0.0) <= 0.0 {
+                // Inside: in conflict at once when slower than the growth, or when the gap
+                // shrinks at first; else escaping (and a faster UAV never comes back).
+                if speed < s || gap(1e-7) < gap(0.0) {
+                    0.0
+                } else {
+                    f64::INFINITY
+                }
+            } else {
+                (0..40_000)
+                    .map(|k| k as f64 * 1e-4)
+                    .find(|&tt| gap(tt) < 0.0)
+                    .unwrap_or(f64::INFINITY)
+            };
+            let got = t.min_ttc(u);
+            if want.is_infinite() {
+                // Marching stops at 4 s: a later conflict is beyond every horizon used here.
+                assert!(got > 3.99, "{rel:?} r {radius} s {s} u {u:?}: {got}");
+                continue;
+            }
+            assert!(
+                (got - want).abs() < 2e-4,
+                "{rel:?} r {radius} s {s} u {u:?}: {got} vs {want}"
+            );
+            finite += 1;
+            slow += usize::from(speed < s);
+            inside += usize::from(rel.length() < radius);
+        }
+        assert!(
+            finite > 150 && slow > 40 && inside > 10,
+            "{finite} {slow} {inside}"
+        );
+    }
+
     /// The smallest [`time_to_collision`] of `u` over `threats`, one at a time, and the first
     /// index that has it.
     fn scalar_min(u: Vec3, threats: &[Threat]) -> (f64, usize) {
@@ -283,7 +378,7 @@ mod tests {
         let mut any_finite = 0;
         // One set of columns refilled, the counts out of order: slots a longer fill used
         // must not count in a shorter one.
-        let mut cols = Threats::new(40, 3);
+        let mut cols = Threats::new(40, 3, 0.0);
         for n in (0..40).map(|k| k * 17 % 40) {
             // Points first, then movers: the order `columns` keeps, so indices compare.
             let mut threats: Vec<Threat> = (0..n)
@@ -335,6 +430,8 @@ mod tests {
                     let th = threats[k];
                     let tk = time_to_collision(th.rel, u - th.vel, th.radius);
                     assert_eq!(tk.to_bits(), want.to_bits(), "index {k} has the minimum");
+                    // The one-threat TTC (the growing form, at no growth) gives it too.
+                    assert_eq!(cols.ttc(k, u).to_bits(), want.to_bits(), "ttc of {k}");
                 } else {
                     assert_eq!(k, usize::MAX);
                 }
