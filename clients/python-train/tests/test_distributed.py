@@ -225,10 +225,36 @@ def test_a_torchrl_mix_is_refused_unless_every_rank_can_take_a_scenario(tmp_path
     with pytest.raises(SystemExit, match=r"world size \(4\) must be a multiple of 3"):
         train_main([*TINY, "--mix", "dense-static", "--mix", "dynamic", "--nproc-per-node",
                     "4", "--out", str(out)])  # fmt: skip
-    with pytest.raises(SystemExit, match="--curriculum trains with sb3"):
-        train_main([*TINY, "--mix", "dense-static", "--curriculum", "--nproc-per-node", "2",
-                    "--out", str(out)])  # fmt: skip
+    # Stage 2 of 3 splits 2 scenarios over the ranks: 3 ranks cannot.
+    with pytest.raises(
+        SystemExit, match=r"world size \(3\) must be a multiple of 2 \(stage 2 of 3\)"
+    ):
+        train_main([*TINY, "--mix", "dense-static", "--mix", "dynamic", "--curriculum",
+                    "--nproc-per-node", "3", "--out", str(out)])  # fmt: skip
     assert not out.exists()
+
+
+def test_a_torchrl_curriculum_moves_the_ranks_on_stage_by_stage(server_binary, tmp_path):
+    """`--curriculum` under torchrun: the first stage trains paper-crossing on both ranks, the
+    second splits paper-crossing and dense-static between them; one policy in sync
+    throughout, and the summary says which rank trained what when."""
+    out = tmp_path / "staged"
+    subprocess.run(
+        [sys.executable, *_train_cmd("--out", str(out), "--timesteps", str(2 * UPDATE),
+                                      "--mix", "dense-static", "--curriculum",
+                                      "--nproc-per-node", "2")],
+        env=_env(server_binary), check=True, capture_output=True, timeout=300,
+    )  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    stages = summary["stages"]
+    assert [s["rank_scenarios"] for s in stages] == [[0, 0], [0, 1]]
+    assert [len(s["scenarios"]) for s in stages] == [1, 2]
+    assert [(s["start"], s["end"]) for s in stages] == [(0, UPDATE), (UPDATE, 2 * UPDATE)]
+    assert summary["agent_steps"] == 2 * UPDATE
+    assert summary["learner"]["updates_in_sync"] == 2
+    assert summary["learner"]["rank_scenarios"] == [0, 1]
+    mixed = json.loads((out / "scenario_mix1.json").read_text())
+    assert mixed["name"] == "dense-static"
 
 
 def test_ranks_of_a_mix_must_share_the_uavs_per_arena_and_the_observations():

@@ -8,12 +8,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from .curriculum import stage_scenarios, stages
 from .distributed import (
     Ranks,
     default_threads,
     launched_by_torchrun,
     shard_arenas,
-    shard_scenarios,
     usable_cpus,
 )
 from .launch import run_torchrun, torchrun_command
@@ -68,9 +68,10 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--curriculum",
         action="store_true",
-        help="sb3, with --mix: train the scenarios in stages instead of all at once, equal "
+        help="with --mix: train the scenarios in stages instead of all at once, equal "
         "shares of --timesteps; stage k trains on --scenario and the first k --mix at once "
-        "(e.g. 4 -> 4+8 -> 4+8+16 UAVs)",
+        "(e.g. 4 -> 4+8 -> 4+8+16 UAVs). torchrl: each stage's scenarios split over the "
+        "ranks (--nproc-per-node a multiple of every stage's scenario count)",
     )
     p.add_argument(
         "--hparams", default=None, help="JSON object overriding hyperparameters of the preset"
@@ -259,13 +260,12 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
             )
         if args.nproc_per_node is not None:
             try:  # every rank would refuse it; say so once, before starting any
-                shard_scenarios(scenarios, args.nproc_per_node * args.nnodes, 0)
+                plan = stages(scenarios, cfg.timesteps, cfg.curriculum)
+                stage_scenarios(plan, args.nproc_per_node * args.nnodes, 0)
             except ValueError as e:
                 raise SystemExit(f"uav-env-train: {e}") from None
     if cfg.curriculum and not cfg.mix:
         raise SystemExit("uav-env-train: --curriculum stages the --mix scenarios; give --mix")
-    if cfg.curriculum and cfg.framework != "sb3":
-        raise SystemExit("uav-env-train: --curriculum trains with sb3")
     if cfg.distributed and not launched_by_torchrun():
         raise SystemExit(
             "uav-env-train: --distributed runs as one rank of a torchrun group; start it with "

@@ -40,6 +40,7 @@ and the same ``train_config.json``, ``scenario.json`` and ``summary.json`` as SB
 
 from __future__ import annotations
 
+import itertools
 import time
 from pathlib import Path
 from typing import Any
@@ -49,13 +50,13 @@ from torch import nn
 from uav_env.spaces import layout_signature
 
 from .callbacks import summarize
+from .curriculum import stage_scenarios, stages
 from .distributed import (
     Ranks,
     default_threads,
     digest,
     resolve_device,
     shard_arenas,
-    shard_scenarios,
 )
 from .normalization import ObsNormalizer, ReturnScaler
 from .run import CHECKPOINTS, RunConfig, latest_checkpoint, save_atomically, write_summary
@@ -91,6 +92,20 @@ def check_mix(opened: list[tuple[int, str, tuple[int, int, str]]], names: list[s
             )
 
 
+def _switch(env, owned: list[Any], opened: tuple[Any, list[Any]]):
+    """A curriculum stage's new environment `opened` (env, what to close after it) in place of
+    `env`: the normalization statistics go on (merged over ranks as before), the returns of
+    the episodes `env` leaves unfinished start again; `env` and `owned` are closed."""
+    new, new_owned = opened
+    new.merger, new.normalizer, new.scaler = env.merger, env.normalizer, env.scaler
+    if new.scaler is not None:
+        new.scaler.returns[:] = 0.0
+    env.close()
+    for item in owned:
+        item.close()
+    return new, new_owned
+
+
 def train(cfg: RunConfig) -> dict[str, Any]:
     """Trains (or resumes) IPPO / MAPPO as `cfg` says, as one rank of a torchrun group when
     ``cfg.distributed``; returns the summary (rank 0 writes it and every other file)."""
@@ -110,9 +125,11 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     out = cfg.out
     ranks = Ranks.from_env() if cfg.distributed else Ranks()
     scenarios = cfg.scenarios()
+    plan = stages(len(scenarios), cfg.timesteps, cfg.curriculum)
     try:
         first_arena, arenas = shard_arenas(cfg.arenas, ranks.world, ranks.rank)
-        mine = shard_scenarios(len(scenarios), ranks.world, ranks.rank)
+        # Per stage (one without --curriculum), the scenario this rank trains.
+        assigned = stage_scenarios(plan, ranks.world, ranks.rank)
         device = resolve_device(cfg.device, ranks.local_rank)
     except ValueError as e:
         raise SystemExit(f"uav-env-train: {e}") from None
@@ -124,6 +141,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
     env = collector = writer = None
     owned: list[Any] = []
     try:
+        mine = assigned[0]
         env, owned = open_env(cfg, scenarios[mine], ranks, first_arena, arenas, threads)
         a, u = env.num_arenas, env.uavs_per_arena
         opened = ranks.gather((mine, env.client.spec.scenario_json, _shape(env.client.spec)))
@@ -138,14 +156,19 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             )
         minibatch = global_minibatch // ranks.world
         minibatches = max(global_frames_per_batch // global_minibatch, 1)
-        if ranks.main:
-            cfg.save()
-            saved: set[int] = set()
-            for k, scenario_json, _ in opened:  # each scenario as its first rank resolved it
+        saved: set[int] = set()
+
+        def save_scenarios() -> None:
+            """Each scenario of `opened` not saved yet, as its first rank resolved it."""
+            for k, scenario_json, _ in opened:
                 if k not in saved:
                     saved.add(k)
                     name = f"scenario_mix{k}.json" if k else SCENARIO_FILE
                     save_resolved(scenario_json, out, name=name)
+
+        if ranks.main:
+            cfg.save()
+            save_scenarios()
         env.merger = ranks.merge_moments if ranks.distributed else None
         if h["normalize_reward"]:
             env.scaler = ReturnScaler(h["gamma"], (a, u))
@@ -234,8 +257,16 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                     env.scaler.stats.load(saved["return_norm"])
                 done_steps = resumed_from = int(saved["agent_steps"])
 
-        remaining_frames = max(cfg.timesteps - done_steps, 0) // u
-        batches = -(-remaining_frames // global_frames_per_batch)
+        def batches_to(end: int, done: int) -> int:
+            """Updates that take a run at `done` agent steps to `end` (or just past it)."""
+            return -(-(max(end - done, 0) // u) // global_frames_per_batch)
+
+        # Per stage, its updates (the run's in one stage without --curriculum).
+        stage_batches, reached = [], done_steps
+        for stage in plan:
+            stage_batches.append(batches_to(stage.end, reached))
+            reached += stage_batches[-1] * global_frames_per_batch * u
+        batches = sum(stage_batches)
         meta = {
             "framework": "torchrl",
             "obs_dim": obs_dim,
@@ -278,20 +309,12 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             )
 
         in_sync_updates, last_digest = 0, parameters_digest()
+        stage_log: list[dict[str, Any]] = []
         ranks.check_same(last_digest, "parameters at the start")
         loop_started = time.monotonic()
         # Seconds this rank spent collecting, updating, and checking/gathering after updates.
         timing = {"collect_s": 0.0, "update_s": 0.0, "sync_s": 0.0}
         if batches > 0:
-            collector = Collector(
-                env,
-                actor,
-                frames_per_batch=frames_per_batch,
-                total_frames=batches * frames_per_batch,
-                env_device="cpu",
-                policy_device=device,
-                storing_device=device,
-            )
             buffer = ReplayBuffer(
                 storage=LazyTensorStorage(frames_per_batch, device=device),
                 sampler=SamplerWithoutReplacement(),
@@ -311,86 +334,122 @@ def train(cfg: RunConfig) -> dict[str, Any]:
 
                 progress = tqdm(total=cfg.timesteps, initial=done_steps, unit="step")
             advantage_key = loss.tensor_keys.advantage
-            mark = time.monotonic()
-            for data in collector:
-                timing["collect_s"] += time.monotonic() - mark
-                mark = time.monotonic()
-                with torch.no_grad():
-                    loss.value_estimator(data)
-                buffer.extend(data.reshape(-1))
-                logs: dict[str, list[float]] = {}
-                for _ in range(h["n_epochs"]):
-                    samples = [buffer.sample() for _ in range(minibatches)]
-                    if ranks.distributed:
-                        advantages = [sample.get(advantage_key) for sample in samples]
-                        for sample, adv in zip(
-                            samples, ranks.standardize_advantages(advantages), strict=True
-                        ):
-                            sample.set(advantage_key, adv)
-                    for sample in samples:
-                        values = loss(sample)
-                        total = (
-                            values["loss_objective"]
-                            + values["loss_critic"]
-                            + values["loss_entropy"]
-                        )
-                        optim.zero_grad()
-                        total.backward()
-                        ranks.average_gradients(params)
-                        # Clip the actor's and the critic's gradients separately: the
-                        # critic's loss is on the scale of the returns (tens here), and one
-                        # joint norm would let it shrink every policy step to nothing.
-                        nn.utils.clip_grad_norm_(actor_net.parameters(), h["max_grad_norm"])
-                        nn.utils.clip_grad_norm_(critic_net.parameters(), h["max_grad_norm"])
-                        last_lr = optim.param_groups[0]["lr"]
-                        optim.step()
-                        if schedule is not None:
-                            schedule.step()
-                        for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
-                            if key in values.keys():
-                                logs.setdefault(key, []).append(float(values[key].detach()))
-                collector.update_policy_weights_()
-                timing["update_s"] += time.monotonic() - mark
-                mark = time.monotonic()
-                # Every rank collects the same number of frames (equal shares).
-                frames = data.numel() * ranks.world
-                done_steps += frames * u
-                last_digest = parameters_digest()
-                ranks.check_same(last_digest, f"parameters after {done_steps} agent steps")
-                in_sync_updates += 1
-                ended = [m for part in ranks.gather(env.ended) for m in part]
-                env.ended.clear()
-                timing["sync_s"] += time.monotonic() - mark
-                if not ranks.main:
-                    mark = time.monotonic()
+            for index, stage in enumerate(plan):
+                if stage_batches[index] == 0:
                     continue
-                value = data[GROUP, "state_value"]
-                # GAE writes its targets where its tensor_keys say (the root in torchrl 0.15).
-                target = data.get(loss.value_estimator.tensor_keys.value_target)
-                explained = 1 - float((target - value).var() / target.var().clamp_min(1e-8))
-                for key, vals in logs.items():
-                    writer.add_scalar(f"train/{key}", sum(vals) / len(vals), done_steps)
-                writer.add_scalar("train/explained_variance", explained, done_steps)
-                writer.add_scalar("train/learning_rate", last_lr, done_steps)
-                stats = summarize(ended)
-                for key, v in stats.items():
-                    writer.add_scalar(f"episode/{key}", v, done_steps)
-                if stats:
-                    wall = round(time.monotonic() - started, 1)
-                    history.append({"timesteps": float(done_steps), "wall_s": wall, **stats})
-                if progress is not None:
-                    progress.update(frames * u)
-                    if stats:
-                        progress.set_postfix(
-                            success=f"{stats['success_rate']:.2f}",
-                            coll=f"{stats['collision_rate']:.2f}",
-                        )
-                if next_checkpoint is not None and done_steps >= next_checkpoint:
-                    save(out / CHECKPOINTS / f"model_{done_steps}_steps.pt", True)
-                    next_checkpoint = (done_steps // cfg.checkpoint_every + 1) * (
-                        cfg.checkpoint_every
+                if len(plan) > 1:
+                    if assigned[index] != mine:
+                        mine = assigned[index]
+                        new = open_env(cfg, scenarios[mine], ranks, first_arena, arenas, threads)
+                        env, owned = _switch(env, owned, new)
+                    opened = ranks.gather(
+                        (mine, env.client.spec.scenario_json, _shape(env.client.spec))
                     )
+                    check_mix(opened, [s.describe() for s in scenarios])
+                    if ranks.main:
+                        save_scenarios()
+                begin = done_steps
+                # Endless (-1): a collector that reaches its total closes the environment,
+                # which the next stage may go on with; this stage takes its updates' worth.
+                collector = Collector(
+                    env,
+                    actor,
+                    frames_per_batch=frames_per_batch,
+                    total_frames=-1,
+                    env_device="cpu",
+                    policy_device=device,
+                    storing_device=device,
+                )
                 mark = time.monotonic()
+                for data in itertools.islice(collector, stage_batches[index]):
+                    timing["collect_s"] += time.monotonic() - mark
+                    mark = time.monotonic()
+                    with torch.no_grad():
+                        loss.value_estimator(data)
+                    buffer.extend(data.reshape(-1))
+                    logs: dict[str, list[float]] = {}
+                    for _ in range(h["n_epochs"]):
+                        samples = [buffer.sample() for _ in range(minibatches)]
+                        if ranks.distributed:
+                            advantages = [sample.get(advantage_key) for sample in samples]
+                            for sample, adv in zip(
+                                samples, ranks.standardize_advantages(advantages), strict=True
+                            ):
+                                sample.set(advantage_key, adv)
+                        for sample in samples:
+                            values = loss(sample)
+                            total = (
+                                values["loss_objective"]
+                                + values["loss_critic"]
+                                + values["loss_entropy"]
+                            )
+                            optim.zero_grad()
+                            total.backward()
+                            ranks.average_gradients(params)
+                            # Clip the actor's and the critic's gradients separately: the
+                            # critic's loss is on the scale of the returns (tens here), and one
+                            # joint norm would let it shrink every policy step to nothing.
+                            nn.utils.clip_grad_norm_(actor_net.parameters(), h["max_grad_norm"])
+                            nn.utils.clip_grad_norm_(critic_net.parameters(), h["max_grad_norm"])
+                            last_lr = optim.param_groups[0]["lr"]
+                            optim.step()
+                            if schedule is not None:
+                                schedule.step()
+                            for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
+                                if key in values.keys():
+                                    logs.setdefault(key, []).append(float(values[key].detach()))
+                    collector.update_policy_weights_()
+                    timing["update_s"] += time.monotonic() - mark
+                    mark = time.monotonic()
+                    # Every rank collects the same number of frames (equal shares).
+                    frames = data.numel() * ranks.world
+                    done_steps += frames * u
+                    last_digest = parameters_digest()
+                    ranks.check_same(last_digest, f"parameters after {done_steps} agent steps")
+                    in_sync_updates += 1
+                    ended = [m for part in ranks.gather(env.ended) for m in part]
+                    env.ended.clear()
+                    timing["sync_s"] += time.monotonic() - mark
+                    if not ranks.main:
+                        mark = time.monotonic()
+                        continue
+                    value = data[GROUP, "state_value"]
+                    # GAE writes its targets where its tensor_keys say (the root in torchrl 0.15).
+                    target = data.get(loss.value_estimator.tensor_keys.value_target)
+                    explained = 1 - float((target - value).var() / target.var().clamp_min(1e-8))
+                    for key, vals in logs.items():
+                        writer.add_scalar(f"train/{key}", sum(vals) / len(vals), done_steps)
+                    writer.add_scalar("train/explained_variance", explained, done_steps)
+                    writer.add_scalar("train/learning_rate", last_lr, done_steps)
+                    stats = summarize(ended)
+                    for key, v in stats.items():
+                        writer.add_scalar(f"episode/{key}", v, done_steps)
+                    if stats:
+                        wall = round(time.monotonic() - started, 1)
+                        history.append({"timesteps": float(done_steps), "wall_s": wall, **stats})
+                    if progress is not None:
+                        progress.update(frames * u)
+                        if stats:
+                            progress.set_postfix(
+                                success=f"{stats['success_rate']:.2f}",
+                                coll=f"{stats['collision_rate']:.2f}",
+                            )
+                    if next_checkpoint is not None and done_steps >= next_checkpoint:
+                        save(out / CHECKPOINTS / f"model_{done_steps}_steps.pt", True)
+                        next_checkpoint = (done_steps // cfg.checkpoint_every + 1) * (
+                            cfg.checkpoint_every
+                        )
+                    mark = time.monotonic()
+                collector.shutdown(close_env=False)
+                collector = None
+                stage_log.append(
+                    {
+                        "scenarios": [scenarios[k].describe() for k in stage.scenarios],
+                        "rank_scenarios": [k for k, _, _ in opened],
+                        "start": begin,
+                        "end": done_steps,
+                    }
+                )
             if progress is not None:
                 progress.close()
         learner = {
@@ -418,7 +477,7 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             resumed_from=resumed_from,
             wall_s=time.monotonic() - started,
             history=history,
-            extra={"learner": learner},
+            extra={"learner": learner, **({"stages": stage_log} if cfg.curriculum else {})},
         )
     finally:
         if writer is not None:
