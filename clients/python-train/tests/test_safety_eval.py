@@ -42,6 +42,18 @@ def test_with_safety_merges_the_mode_into_a_resolved_section_and_leaves_the_inpu
     assert with_safety(resolved, None) is resolved
 
 
+def test_plain_rows_fly_without_the_shield_where_the_scenario_turns_it_on(address, capsys):
+    """A run trained with the shield in the loop saves a scenario with it on: beside the
+    ``+DAA`` row, the plain row must still be the policy alone."""
+    shielded = '{"preset": "paper-crossing", "safety": {"mode": "shield"}}'
+    argv = ["--baselines", "straight", "--episodes", "2", "--arenas", "2", "--server", address,
+            "--scenario", shielded, "--safety", "shield", "--no-plot"]  # fmt: skip
+    assert eval_main(argv) == 0
+    rows = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()[2:4]}
+    assert rows["straight"].rstrip().endswith("—")  # no interventions: the layer was off
+    assert not rows["straight+DAA"].rstrip().endswith("—")
+
+
 def test_monitor_rows_fly_the_plain_rows_trajectories_and_count_what_the_shield_would_do(address):
     plain, monitored = _fly(address, None), _fly(address, "monitor")
     assert (plain.name, monitored.name) == ("straight", "straight+DAA(monitor)")

@@ -3,7 +3,10 @@ the table of their statistics (`eval_stats`), the figures (`plots`) and the LiDA
 
 With ``--safety shield|monitor`` every policy gets a second row, ``<name>+DAA`` (or
 ``<name>+DAA(monitor)``), flown on the same episodes with ``{"safety": {"mode": ...}}`` merged
-into the scenario: the server's detect-and-avoid layer between the policy and the UAVs.
+into the scenario: the server's detect-and-avoid layer between the policy and the UAVs. The
+plain rows then fly with the layer off, also where the scenario turns it on (a run trained with
+the shield in the loop saves a scenario that does): plain and ``+DAA`` always compare without
+and with it.
 
 On a scenario that maps, a bare ``--baselines`` also flies the frontier explorer
 (`uav_env_train.frontier`, ``frontier``; asked for by name on a scenario that does not map, its
@@ -42,7 +45,7 @@ SAFETY_MODES = ("shield", "monitor")
 @dataclass(frozen=True)
 class Entry:
     """One row of the table: a controller (made for a perception noise) and the safety mode
-    merged into the scenario (None: the scenario as given)."""
+    merged into the scenario (None: the scenario as given; "off": the layer off)."""
 
     make: Callable[[float], Controller]
     safety: str | None = None
@@ -55,7 +58,7 @@ def with_safety(scenario: Scenario, mode: str | None) -> Scenario:
 
 def row_name(name: str, mode: str | None) -> str:
     """The table's name of a policy flown under safety mode `mode`."""
-    if mode is None:
+    if mode in (None, "off"):
         return name
     return f"{name}+DAA" if mode == "shield" else f"{name}+DAA({mode})"
 
@@ -195,7 +198,7 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
     for name in names:
         make_baseline(name)  # fail early on a bad name
         factories.append(baseline(name))
-    modes = [None, args.safety] if args.safety else [None]
+    modes = ["off", args.safety] if args.safety else [None]
     entries = [Entry(make, mode) for make in factories for mode in modes]
     plot_dir = None
     if not args.no_plot:
