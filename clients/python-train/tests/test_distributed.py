@@ -237,12 +237,13 @@ def test_a_torchrl_mix_is_refused_unless_every_rank_can_take_a_scenario(tmp_path
 def test_a_torchrl_curriculum_moves_the_ranks_on_stage_by_stage(server_binary, tmp_path):
     """`--curriculum` under torchrun: the first stage trains paper-crossing on both ranks, the
     second splits paper-crossing and dense-static between them; one policy in sync
-    throughout, and the summary says which rank trained what when."""
+    throughout, the summary says which rank trained what when, and a run resumed from the
+    first stage's checkpoint goes on in the second."""
     out = tmp_path / "staged"
+    staged = ["--mix", "dense-static", "--curriculum", "--nproc-per-node", "2"]
     subprocess.run(
         [sys.executable, *_train_cmd("--out", str(out), "--timesteps", str(2 * UPDATE),
-                                      "--mix", "dense-static", "--curriculum",
-                                      "--nproc-per-node", "2")],
+                                      "--checkpoint-every", str(UPDATE), *staged)],
         env=_env(server_binary), check=True, capture_output=True, timeout=300,
     )  # fmt: skip
     summary = json.loads((out / "summary.json").read_text())
@@ -255,6 +256,20 @@ def test_a_torchrl_curriculum_moves_the_ranks_on_stage_by_stage(server_binary, t
     assert summary["learner"]["rank_scenarios"] == [0, 1]
     mixed = json.loads((out / "scenario_mix1.json").read_text())
     assert mixed["name"] == "dense-static"
+
+    # Back to the end of stage 1: the resumed run trains stage 2 alone.
+    (out / "final_model.pt").unlink()
+    (out / "checkpoints" / f"model_{2 * UPDATE}_steps.pt").unlink()
+    (out / "scenario_mix1.json").unlink()
+    subprocess.run(
+        [sys.executable, "-m", "uav_env_train.cli", "--resume", "--out", str(out),
+         "--no-progress", "--nproc-per-node", "2"],
+        env=_env(server_binary), check=True, capture_output=True, timeout=300,
+    )  # fmt: skip
+    resumed = json.loads((out / "summary.json").read_text())
+    assert resumed["resumed_from"] == UPDATE and resumed["agent_steps"] == 2 * UPDATE
+    assert [s["rank_scenarios"] for s in resumed["stages"]] == [[0, 1]]
+    assert json.loads((out / "scenario_mix1.json").read_text())["name"] == "dense-static"
 
 
 def test_ranks_of_a_mix_must_share_the_uavs_per_arena_and_the_observations():

@@ -156,13 +156,13 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             )
         minibatch = global_minibatch // ranks.world
         minibatches = max(global_frames_per_batch // global_minibatch, 1)
-        saved: set[int] = set()
+        saved_scenarios: set[int] = set()
 
         def save_scenarios() -> None:
             """Each scenario of `opened` not saved yet, as its first rank resolved it."""
             for k, scenario_json, _ in opened:
-                if k not in saved:
-                    saved.add(k)
+                if k not in saved_scenarios:
+                    saved_scenarios.add(k)
                     name = f"scenario_mix{k}.json" if k else SCENARIO_FILE
                     save_resolved(scenario_json, out, name=name)
 
