@@ -63,8 +63,9 @@ const LANES: usize = 4;
 /// (neighbours). Sized once ([`Threats::new`]); filling and clearing it allocates nothing.
 ///
 /// The columns are as long as the room rounded up to [`LANES`], and every slot past the
-/// points set holds a point that never conflicts (`c = +∞`), so the pass runs over whole
-/// blocks.
+/// points set is a point that never conflicts, so the pass runs over whole blocks: `c = +∞`
+/// alone makes it so whatever the slot's other columns hold (see [`point_ttc`]), so clearing
+/// resets only `c`.
 #[derive(Debug, Clone, Default)]
 pub struct Threats {
     /// Point positions relative to the UAV centre, metres, world frame.
@@ -74,10 +75,9 @@ pub struct Threats {
     /// Per point: `|rel|² − radius²`, m² (negative: the UAV is inside the radius); +∞ in a
     /// free slot.
     c: Vec<f64>,
-    /// Per point: `radius · hit_speed`, m²/s (0 in a free slot).
+    /// Per point: `radius · hit_speed`, m²/s.
     g: Vec<f64>,
-    /// How fast a point's radius grows, m/s, squared.
-    s2: f64,
+    /// How fast a point's radius grows, m/s.
     hit_speed: f64,
     /// Points set.
     points: usize,
@@ -102,7 +102,6 @@ impl Threats {
             z: vec![0.0; cols],
             c: vec![f64::INFINITY; cols],
             g: vec![0.0; cols],
-            s2: hit_speed * hit_speed,
             hit_speed,
             points: 0,
             moving: vec![pad; moving],
@@ -117,14 +116,9 @@ impl Threats {
         5 * column + moving as u64 * std::mem::size_of::<Threat>() as u64 + overhead
     }
 
-    /// Empties it (the slots used become free ones again).
+    /// Empties it (the slots used become free ones again: `c = +∞`).
     pub fn clear(&mut self) {
-        let n = self.points;
-        self.x[..n].fill(0.0);
-        self.y[..n].fill(0.0);
-        self.z[..n].fill(0.0);
-        self.c[..n].fill(f64::INFINITY);
-        self.g[..n].fill(0.0);
+        self.c[..self.points].fill(f64::INFINITY);
         self.points = 0;
         self.movers = 0;
     }
@@ -175,7 +169,7 @@ impl Threats {
                 self.c[k],
                 self.g[k],
                 u,
-                u.length_squared() - self.s2,
+                u.length_squared() - self.hit_speed * self.hit_speed,
             )
         } else {
             self.moving[..self.movers]
@@ -189,7 +183,7 @@ impl Threats {
     /// The smallest TTC of velocity `u` against every threat, and the index of a threat that
     /// has it (`usize::MAX` when none conflicts).
     pub fn nearest(&self, u: Vec3) -> (f64, usize) {
-        if self.s2 > 0.0 {
+        if self.hit_speed > 0.0 {
             self.nearest_of::<true>(u)
         } else {
             self.nearest_of::<false>(u)
@@ -199,7 +193,7 @@ impl Threats {
     /// [`Threats::nearest`] with growing radii (`GROW`) or points at rest (then the growth
     /// terms, which are zero, are not computed).
     fn nearest_of<const GROW: bool>(&self, u: Vec3) -> (f64, usize) {
-        let a = u.length_squared() - self.s2;
+        let a = u.length_squared() - self.hit_speed * self.hit_speed;
         let cols = self.points.div_ceil(LANES) * LANES;
         let (mut best, mut at) = ([f64::INFINITY; LANES], [usize::MAX; LANES]);
         let columns = self.x[..cols]
@@ -247,7 +241,9 @@ impl Threats {
 /// (`disc > b²`, so `b + √disc > 0`).
 ///
 /// Without `GROW` (for `s = 0` only) the growth terms are left out, and with them the cases
-/// that need `a < 0` or a free slot's `c`: the same numbers.
+/// that need `a < 0`: the same numbers. A free slot (`c = +∞`, any position) never conflicts
+/// either way: with `GROW` by its own test; without, `disc = b² − |u|²·∞ = −∞` for a moving
+/// UAV and `b = 0` for a hovering one.
 #[inline(always)]
 fn point_ttc<const GROW: bool>(x: f64, y: f64, z: f64, c: f64, g: f64, u: Vec3, a: f64) -> f64 {
     let b = x * u.x + y * u.y + z * u.z;
