@@ -11,7 +11,7 @@
 //! collision is furthest away. Candidates are scored by the velocity the UAV actually reaches in one step
 //! (the `max_accel` rate limit applied), so the shield never counts on an unreachable escape.
 
-use super::threats::Threats;
+use super::threats::{LANES, Threats, Velocities};
 use crate::geometry::Vec3;
 
 /// Angle between neighbouring candidate headings, degrees.
@@ -26,7 +26,8 @@ const SPEED_FRACTIONS: [f64; 2] = [1.0, 0.5];
 /// Candidate elevations for spatial actions, degrees (planar actions use 0 only).
 const ELEVATIONS_DEG: [f64; 3] = [0.0, 30.0, -30.0];
 
-/// How many of the threats that rejected the latest candidates [`decide`] tries first.
+/// How many of the threats that rejected candidates in a check [`decide`] tries on the
+/// candidates left (the latest ones).
 const BLOCKERS: usize = 3;
 
 /// What the DAA needs about the UAV and its limits.
@@ -125,13 +126,19 @@ pub fn candidates(spatial: bool, max_deviation_deg: f64) -> Vec<Candidate> {
 /// [`candidates`]), else hovering when that is safe, else the candidate whose conflict is
 /// furthest away (the command when none is further than its own). Hovering comes last because
 /// two UAVs facing each other would otherwise both stop for good. Deterministic: a fixed
-/// order, and the first of equals wins; the verdict does not depend on the threats' order.
+/// order, and the first of equals wins; the verdict depends neither on the threats' order nor
+/// on `rejected_by`.
+///
+/// `rejected_by` (as long as `candidates`) holds per candidate the index of a threat that
+/// rejected it on the UAV's last check (any value: a hint only, `u32::MAX` for none); it is
+/// tried first and updated.
 pub fn decide(
     limits: &DaaLimits,
     candidates: &[Candidate],
     v: Vec3,
     cmd: Vec3,
     threats: &Threats,
+    rejected_by: &mut [u32],
 ) -> Decision {
     let (command_ttc, nearest) = threats.nearest(reached(limits, v, cmd));
     let verdict = |velocity: Vec3| Decision {
@@ -154,25 +161,54 @@ pub fn decide(
         );
         Vec3::new(x * c.cos_el, y * c.cos_el, c.sin_el) * (c.frac * limits.speed)
     };
-    // A candidate is rejected by one threat it conflicts with; the ones that rejected the
-    // last candidates (the command's nearest at first) are tried first: neighbouring
-    // candidates tend to fail on the same threats, the sides alternating. Only a candidate
-    // they let through gets the full pass.
-    let mut blockers = [usize::MAX; BLOCKERS];
-    blockers[0] = nearest;
-    let mut next = 1;
-    for c in candidates {
-        let u = velocity(c);
-        let w = reached(limits, v, u);
-        if blockers.iter().any(|&k| threats.ttc(k, w) < limits.horizon) {
-            continue;
+    // A candidate is rejected by one threat it conflicts with. The candidates go by blocks:
+    // first each against the threat that rejected it on the last check (which sees much the
+    // same world, so the same index is likely the same or a neighbouring hit), a block at
+    // once; then the ones left against the threats that rejected candidates in this check
+    // (the command's nearest at first), each against the whole block. Only a candidate they
+    // all let through gets the full pass, whose nearest threat joins them.
+    let mut blockers = Blockers::default();
+    blockers.push(nearest);
+    let h = limits.horizon;
+    for (block, memo) in candidates.chunks(LANES).zip(rejected_by.chunks_mut(LANES)) {
+        let (mut u, mut w, mut last) = (
+            [Vec3::ZERO; LANES],
+            Velocities::default(),
+            [usize::MAX; LANES],
+        );
+        for (l, c) in block.iter().enumerate() {
+            u[l] = velocity(c);
+            w.set(l, reached(limits, v, u[l]));
+            last[l] = memo[l] as usize;
         }
-        let (t, k) = threats.nearest(w);
-        if t >= limits.horizon {
-            return verdict(u);
+        let mut open = (1u32 << block.len()) - 1;
+        if last.iter().any(|&k| k < threats.len()) {
+            open &= !threats.conflicts_each(&last, &w, h);
         }
-        blockers[next] = k;
-        next = (next + 1) % BLOCKERS;
+        // Closes the open lanes `k` conflicts with (and `also`), noting `k` for them.
+        let mut reject = |open: &mut u32, k: usize, also: u32| {
+            let mut hit = (threats.conflicts(k, &w, h) | also) & *open;
+            *open &= !hit;
+            while hit != 0 {
+                memo[hit.trailing_zeros() as usize] = k as u32;
+                hit &= hit - 1;
+            }
+        };
+        for &k in blockers.iter() {
+            if open == 0 {
+                break;
+            }
+            reject(&mut open, k, 0);
+        }
+        while open != 0 {
+            let l = open.trailing_zeros() as usize;
+            let (t, k) = threats.nearest(w.get(l));
+            if t >= h {
+                return verdict(u[l]);
+            }
+            reject(&mut open, k, 1 << l);
+            blockers.push(k);
+        }
     }
     if threats.min_ttc(reached(limits, v, Vec3::ZERO)) >= limits.horizon {
         return verdict(Vec3::ZERO);
@@ -188,6 +224,32 @@ pub fn decide(
     }
     verdict(fallback.1)
 }
+/// The threats that rejected candidates in one check, as indices into its [`Threats`]: the
+/// latest [`BLOCKERS`] of them.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Blockers {
+    at: [usize; BLOCKERS],
+    len: usize,
+    next: usize,
+}
+
+impl Blockers {
+    /// Adds `k` (unless held already), in place of the oldest when full.
+    fn push(&mut self, k: usize) {
+        if self.iter().any(|&b| b == k) {
+            return;
+        }
+        self.at[self.next] = k;
+        self.next = (self.next + 1) % BLOCKERS;
+        self.len = (self.len + 1).min(BLOCKERS);
+    }
+
+    /// The ones held.
+    fn iter(&self) -> impl Iterator<Item = &usize> {
+        self.at[..self.len].iter()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,6 +300,7 @@ mod tests {
             Vec3::ZERO,
             cmd,
             &columns(&threats),
+            &mut [u32::MAX; 48],
         );
         assert!(!d.intervened);
         assert_eq!(d.velocity, cmd);
@@ -257,6 +320,7 @@ mod tests {
             cmd,
             cmd,
             &columns(&threats),
+            &mut [u32::MAX; 48],
         );
         assert!(d.intervened);
         assert!((d.command_ttc - 0.45).abs() < 1e-12, "{}", d.command_ttc);
@@ -283,11 +347,141 @@ mod tests {
             Vec3::ZERO,
             cmd,
             &columns(&threats),
+            &mut [u32::MAX; 48],
         );
         let u = d.velocity;
         assert!(
             u == Vec3::ZERO || u.normalize().dot(Vec3::X) >= 30f64.to_radians().cos() - 1e-9,
             "{u:?}"
         );
+    }
+
+    /// The verdict by brute force: every candidate in order against every threat alone.
+    fn brute_force(
+        limits: &DaaLimits,
+        candidates: &[Candidate],
+        v: Vec3,
+        cmd: Vec3,
+        threats: &[Threat],
+        hit_speed: f64,
+    ) -> Vec3 {
+        let ttc = |u: Vec3| {
+            let one = |th: &Threat| {
+                let mut t = Threats::new(1, 1, hit_speed);
+                if th.vel == Vec3::ZERO {
+                    t.push_point(th.rel, th.radius);
+                } else {
+                    t.push_moving(*th);
+                }
+                t.min_ttc(u)
+            };
+            threats.iter().map(one).fold(f64::INFINITY, f64::min)
+        };
+        let first = ttc(reached(limits, v, cmd));
+        if first >= limits.horizon {
+            return cmd;
+        }
+        let (hx, hy) = {
+            let l = (cmd.x * cmd.x + cmd.y * cmd.y).sqrt();
+            if l > 1e-9 {
+                (cmd.x / l, cmd.y / l)
+            } else {
+                (1.0, 0.0)
+            }
+        };
+        let all: Vec<Vec3> = candidates
+            .iter()
+            .map(|c| {
+                let x = hx * c.cos_dev - hy * c.sin_dev;
+                let y = hy * c.cos_dev + hx * c.sin_dev;
+                Vec3::new(x * c.cos_el, y * c.cos_el, c.sin_el) * (c.frac * limits.speed)
+            })
+            .collect();
+        if let Some(u) = all
+            .iter()
+            .find(|u| ttc(reached(limits, v, **u)) >= limits.horizon)
+        {
+            return *u;
+        }
+        if ttc(reached(limits, v, Vec3::ZERO)) >= limits.horizon {
+            return Vec3::ZERO;
+        }
+        let mut best = (first, cmd);
+        for u in all {
+            let t = ttc(reached(limits, v, u));
+            if t > best.0 {
+                best = (t, u);
+            }
+        }
+        best.1
+    }
+
+    #[test]
+    fn the_verdict_is_the_brute_force_one_whatever_the_memo_holds() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut searched = 0;
+        for case in 0..300 {
+            let spatial = case % 3 == 0;
+            let hit_speed = if case % 2 == 0 { 0.0 } else { 0.6 };
+            let limits = DaaLimits {
+                horizon: 1.0,
+                speed: 2.0,
+                max_dv: (case % 4 == 1).then_some(0.4),
+            };
+            let table = candidates(spatial, if case % 5 == 0 { 60.0 } else { 180.0 });
+            let mut t = Threats::new(24, 3, hit_speed);
+            // A memo carried from check to check (as a UAV's is), and one of garbage.
+            let mut carried = vec![u32::MAX; table.len()];
+            for _ in 0..6 {
+                let threats: Vec<Threat> = (0..rng.random_range(1..24))
+                    .map(|k| Threat {
+                        rel: Vec3::new(
+                            rng.random_range(-3.0..3.0),
+                            rng.random_range(-3.0..3.0),
+                            if spatial {
+                                rng.random_range(-1.0..1.0)
+                            } else {
+                                0.0
+                            },
+                        ),
+                        vel: if k % 7 == 6 {
+                            Vec3::new(
+                                rng.random_range(-1.0..1.0),
+                                rng.random_range(-1.0..1.0),
+                                0.0,
+                            )
+                        } else {
+                            Vec3::ZERO
+                        },
+                        radius: rng.random_range(0.3..0.9),
+                    })
+                    .collect();
+                t.clear();
+                for th in threats.iter().filter(|th| th.vel == Vec3::ZERO) {
+                    t.push_point(th.rel, th.radius);
+                }
+                for th in threats.iter().filter(|th| th.vel != Vec3::ZERO) {
+                    t.push_moving(*th);
+                }
+                let h = rng.random_range(0.0..std::f64::consts::TAU);
+                let cmd = Vec3::new(h.cos(), h.sin(), 0.0) * 2.0;
+                let v = Vec3::new(
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(-2.0..2.0),
+                    0.0,
+                );
+                let want = brute_force(&limits, &table, v, cmd, &threats, hit_speed);
+                let mut garbage: Vec<u32> =
+                    (0..table.len()).map(|_| rng.random_range(0..30)).collect();
+                for memo in [&mut vec![u32::MAX; table.len()], &mut garbage, &mut carried] {
+                    let d = decide(&limits, &table, v, cmd, &t, memo);
+                    assert_eq!(d.velocity, want, "case {case}");
+                    assert_eq!(d.intervened, want != cmd);
+                }
+                searched += usize::from(want != cmd);
+            }
+        }
+        assert!(searched > 300, "{searched}: most checks must search");
     }
 }

@@ -103,15 +103,13 @@ impl HeldScans {
         let (r, max) = (self.rays, self.max_range);
         let fresh = std::mem::replace(&mut self.fresh[i], false);
         self.shift[i] += displacement;
-        // One pass without early exits (so it vectorizes): any return, all touching, the same
-        // bytes as the scan before.
-        let (mut returns, mut touching, mut same) = (false, true, true);
-        for (x, p) in scan.iter().zip(&self.previous[i * r..(i + 1) * r]) {
-            returns |= *x < max;
-            touching &= *x == 0.0;
-            same &= *x == *p;
-        }
-        let frozen = returns && !touching && displacement != Vec3::ZERO && same;
+        // Each test stops at its first telling ray, which for a believable scan is nearly
+        // always one of the first: a return, a ray not touching, a ray unlike the scan before.
+        let returns = scan.iter().any(|x| *x < max);
+        let frozen = returns
+            && displacement != Vec3::ZERO
+            && scan.iter().any(|x| *x != 0.0)
+            && scan == &self.previous[i * r..(i + 1) * r];
         let blank = !fresh && !returns && {
             let shift = self.shift[i];
             self.held(i)

@@ -139,6 +139,9 @@ pub struct SafetyState {
     travel: f64,
     /// What the UAV being judged sensed (scratch, one UAV at a time).
     threats: Threats,
+    /// `[U, candidates]`: per UAV and candidate, the index of the threat that last rejected
+    /// it, which [`decide`] tries first (a hint: it never changes the verdict).
+    rejected_by: Vec<u32>,
     /// The last trusted scans, for scans that cannot be true (see [`held`]).
     held: HeldScans,
     dt: f64,
@@ -166,18 +169,20 @@ impl SafetyState {
         let scan_radius = cfg.collision.d_limit + s.margin + fastest_mover(cfg) * cfg.dt;
         let on = s.mode != SafetyMode::Off;
         let hit_speed = s.hit_speed.resolve(fastest_obstacle(cfg));
+        let candidates = if on {
+            candidates(cfg.action == ActionMode::Spatial, s.max_deviation_deg)
+        } else {
+            Vec::new()
+        };
         Self {
+            rejected_by: vec![u32::MAX; u * candidates.len()],
             mode: s.mode,
             limits: DaaLimits {
                 horizon,
                 speed: cfg.uav.speed,
                 max_dv: cfg.uav.max_accel.map(|a| a * cfg.dt),
             },
-            candidates: if on {
-                candidates(cfg.action == ActionMode::Spatial, s.max_deviation_deg)
-            } else {
-                Vec::new()
-            },
+            candidates,
             cooperative: s.cooperative,
             dims: cfg.action.dims(),
             max_range: cfg.lidar.max_range,
@@ -209,19 +214,17 @@ impl SafetyState {
     /// (the arena's memory estimate).
     pub fn heap_bytes(cfg: &ScenarioConfig, rays: usize, overhead: u64) -> u64 {
         let u = u64::from(cfg.uav.count);
-        let threats = if cfg.safety.mode == SafetyMode::Off {
-            0
+        let (threats, held) = if cfg.safety.mode == SafetyMode::Off {
+            (0, HeldScans::heap_bytes(0, 0, overhead))
         } else {
             let spatial = cfg.action == ActionMode::Spatial;
-            let table = candidates(spatial, cfg.safety.max_deviation_deg).capacity();
-            Threats::heap_bytes(rays, cfg.observation.neighbors as usize, overhead)
-                + (table * std::mem::size_of::<Candidate>()) as u64
+            let table = candidates(spatial, cfg.safety.max_deviation_deg);
+            let memo = u * (table.len() * std::mem::size_of::<u32>()) as u64 + overhead;
+            let threats = Threats::heap_bytes(rays, cfg.observation.neighbors as usize, overhead)
+                + (table.capacity() * std::mem::size_of::<Candidate>()) as u64
                 + overhead
-        };
-        let held = if cfg.safety.mode == SafetyMode::Off {
-            HeldScans::heap_bytes(0, 0, overhead)
-        } else {
-            HeldScans::heap_bytes(u, rays as u64, overhead)
+                + memo;
+            (threats, HeldScans::heap_bytes(u, rays as u64, overhead))
         };
         threats + held + 3 * (u + overhead) + u * std::mem::size_of::<Vec3>() as u64 + overhead
     }
@@ -270,7 +273,15 @@ impl SafetyState {
         let want = cmd * speed;
         let trusted = self.held.judge(i, sensed.dirs, sensed.scan, vel * self.dt);
         self.collect_threats(i, trusted, vel, sensed);
-        let d = decide(&self.limits, &self.candidates, vel, want, &self.threats);
+        let n = self.candidates.len();
+        let d = decide(
+            &self.limits,
+            &self.candidates,
+            vel,
+            want,
+            &self.threats,
+            &mut self.rejected_by[i * n..(i + 1) * n],
+        );
         let was = self.was_flagged[i];
         self.flagged[i] = d.intervened;
         self.reported[i] = d.intervened;

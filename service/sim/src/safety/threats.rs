@@ -56,7 +56,7 @@ pub fn time_to_collision(rel: Vec3, w: Vec3, radius: f64) -> f64 {
 
 /// Width of the point pass: [`Threats::nearest`] keeps one running minimum per lane over
 /// blocks of this many points, so the compiler can run the block in vector lanes.
-const LANES: usize = 4;
+pub const LANES: usize = 4;
 
 /// The threats of one check, by columns: the points at rest (scan hits, held points), whose
 /// time to collision one branch-free pass computes for many at once, then the moving ones
@@ -157,26 +157,57 @@ impl Threats {
         }
     }
 
-    /// TTC of velocity `u` against threat `k` (the points in the order pushed, then the moving
-    /// ones); infinite past the end.
-    #[inline]
-    pub(crate) fn ttc(&self, k: usize, u: Vec3) -> f64 {
+    /// Which velocities of block `w` conflict with threat `k` (an index as
+    /// [`Threats::nearest`] gives; none past the end) before `horizon`: bit `l` for lane `l`,
+    /// by [`Threats::nearest`]'s arithmetic, in one branch-free pass over the lanes.
+    pub(crate) fn conflicts(&self, k: usize, w: &Velocities, horizon: f64) -> u32 {
+        let mut mask = 0;
         if k < self.points {
-            point_ttc::<true>(
-                self.x[k],
-                self.y[k],
-                self.z[k],
-                self.c[k],
-                self.g[k],
-                u,
-                u.length_squared() - self.hit_speed * self.hit_speed,
-            )
+            let (x, y, z, c, g) = (self.x[k], self.y[k], self.z[k], self.c[k], self.g[k]);
+            for l in 0..LANES {
+                mask |= u32::from(self.point_ttc_of(x, y, z, c, g, w.get(l)) < horizon) << l;
+            }
+        } else if let Some(th) = self.moving[..self.movers].get(k - self.points) {
+            for l in 0..LANES {
+                let t = time_to_collision(th.rel, w.get(l) - th.vel, th.radius);
+                mask |= u32::from(t < horizon) << l;
+            }
+        }
+        mask
+    }
+
+    /// [`Threats::conflicts`] with a threat per lane: lane `l` against threat `ks[l]`.
+    pub(crate) fn conflicts_each(&self, ks: &[usize; LANES], w: &Velocities, horizon: f64) -> u32 {
+        // Gathered by columns; a lane not on a point gets a free slot (`c = +∞`, never).
+        let [mut x, mut y, mut z, mut g] = [[0.0; LANES]; 4];
+        let mut c = [f64::INFINITY; LANES];
+        for (l, &k) in ks.iter().enumerate() {
+            if k < self.points {
+                (x[l], y[l], z[l], c[l], g[l]) =
+                    (self.x[k], self.y[k], self.z[k], self.c[k], self.g[k]);
+            }
+        }
+        let mut mask = 0;
+        for l in 0..LANES {
+            let t = self.point_ttc_of(x[l], y[l], z[l], c[l], g[l], w.get(l));
+            mask |= u32::from(t < horizon) << l;
+        }
+        for (l, &k) in ks.iter().enumerate() {
+            if k >= self.points && k < self.len() {
+                mask |= self.conflicts(k, w, horizon) & (1 << l);
+            }
+        }
+        mask
+    }
+
+    /// [`point_ttc`] for velocity `u` at this hit speed (the growth terms left out at 0).
+    #[inline(always)]
+    fn point_ttc_of(&self, x: f64, y: f64, z: f64, c: f64, g: f64, u: Vec3) -> f64 {
+        if self.hit_speed > 0.0 {
+            let a = u.length_squared() - self.hit_speed * self.hit_speed;
+            point_ttc::<true>(x, y, z, c, g, u, a)
         } else {
-            self.moving[..self.movers]
-                .get(k - self.points)
-                .map_or(f64::INFINITY, |th| {
-                    time_to_collision(th.rel, u - th.vel, th.radius)
-                })
+            point_ttc::<false>(x, y, z, c, g, u, u.length_squared())
         }
     }
 
@@ -228,6 +259,28 @@ impl Threats {
     /// The smallest TTC of velocity `u` against every threat.
     pub fn min_ttc(&self, u: Vec3) -> f64 {
         self.nearest(u).0
+    }
+}
+
+/// A block of [`LANES`] velocities by columns, m/s ([`Threats::conflicts`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Velocities {
+    x: [f64; LANES],
+    y: [f64; LANES],
+    z: [f64; LANES],
+}
+
+impl Velocities {
+    /// Lane `l`'s velocity.
+    #[inline]
+    pub fn get(&self, l: usize) -> Vec3 {
+        Vec3::new(self.x[l], self.y[l], self.z[l])
+    }
+
+    /// Sets lane `l` to `u`.
+    #[inline]
+    pub fn set(&mut self, l: usize, u: Vec3) {
+        (self.x[l], self.y[l], self.z[l]) = (u.x, u.y, u.z);
     }
 }
 
@@ -335,6 +388,16 @@ mod tests {
                     .unwrap_or(f64::INFINITY)
             };
             let got = t.min_ttc(u);
+            // The block test judges by the same growing radius.
+            let mut w = Velocities::default();
+            w.set(1, u);
+            for horizon in [0.5, 1.0, 2.0] {
+                let mask = t.conflicts_each(&[usize::MAX, 0, 1, 0], &w, horizon);
+                assert_eq!(t.conflicts(0, &w, horizon) & 0b1010, mask, "one threat");
+                let hover = t.min_ttc(Vec3::ZERO) < horizon;
+                let want = u32::from(hover) << 3 | u32::from(got < horizon) << 1;
+                assert_eq!(mask, want, "{rel:?} r {radius} s {s} u {u:?} h {horizon}");
+            }
             if want.is_infinite() {
                 // Marching stops at 4 s: a later conflict is beyond every horizon used here.
                 assert!(got > 3.99, "{rel:?} r {radius} s {s} u {u:?}: {got}");
@@ -426,10 +489,23 @@ mod tests {
                     let th = threats[k];
                     let tk = time_to_collision(th.rel, u - th.vel, th.radius);
                     assert_eq!(tk.to_bits(), want.to_bits(), "index {k} has the minimum");
-                    // The one-threat TTC (the growing form, at no growth) gives it too.
-                    assert_eq!(cols.ttc(k, u).to_bits(), want.to_bits(), "ttc of {k}");
                 } else {
                     assert_eq!(k, usize::MAX);
+                }
+                // A block of velocities, each lane against its own threat (some past the
+                // end, some free slots): the plain formula's verdicts.
+                let ks: [usize; LANES] = std::array::from_fn(|_| rng.random_range(0..n + 3));
+                let mut w = Velocities::default();
+                for l in 0..LANES {
+                    w.set(l, u * (0.5 + l as f64 * 0.25));
+                }
+                let horizon = rng.random_range(0.1..3.0);
+                let mask = cols.conflicts_each(&ks, &w, horizon);
+                for (l, &k) in ks.iter().enumerate() {
+                    let want = threats.get(k).is_some_and(|th| {
+                        time_to_collision(th.rel, w.get(l) - th.vel, th.radius) < horizon
+                    });
+                    assert_eq!(mask >> l & 1 == 1, want, "lane {l}, threat {k} of {n}");
                 }
             }
         }
