@@ -224,9 +224,10 @@ pub fn decide(
     }
     verdict(fallback.1)
 }
+
 /// The threats that rejected candidates in one check, as indices into its [`Threats`]: the
 /// latest [`BLOCKERS`] of them.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Default)]
 struct Blockers {
     at: [usize; BLOCKERS],
     len: usize,
