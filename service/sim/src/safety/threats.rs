@@ -56,7 +56,7 @@ pub fn time_to_collision(rel: Vec3, w: Vec3, radius: f64) -> f64 {
 
 /// Width of the point pass: [`Threats::nearest`] keeps one running minimum per lane over
 /// blocks of this many points, so the compiler can run the block in vector lanes.
-pub const LANES: usize = 4;
+pub(crate) const LANES: usize = 4;
 
 /// The threats of one check, by columns: the points at rest (scan hits, held points), whose
 /// time to collision one branch-free pass computes for many at once, then the moving ones
@@ -264,7 +264,7 @@ impl Threats {
 
 /// A block of [`LANES`] velocities by columns, m/s ([`Threats::conflicts`]).
 #[derive(Debug, Clone, Copy, Default)]
-pub struct Velocities {
+pub(crate) struct Velocities {
     x: [f64; LANES],
     y: [f64; LANES],
     z: [f64; LANES],
@@ -273,13 +273,13 @@ pub struct Velocities {
 impl Velocities {
     /// Lane `l`'s velocity.
     #[inline]
-    pub fn get(&self, l: usize) -> Vec3 {
+    pub(crate) fn get(&self, l: usize) -> Vec3 {
         Vec3::new(self.x[l], self.y[l], self.z[l])
     }
 
     /// Sets lane `l` to `u`.
     #[inline]
-    pub fn set(&mut self, l: usize, u: Vec3) {
+    pub(crate) fn set(&mut self, l: usize, u: Vec3) {
         (self.x[l], self.y[l], self.z[l]) = (u.x, u.y, u.z);
     }
 }
