@@ -30,6 +30,10 @@ class Controller(Protocol):
     def act(self, obs: np.ndarray, active: np.ndarray, client: VectorClient) -> np.ndarray:
         """Actions [A, U, D] for observations [A, U, O]; rows of inactive UAVs are ignored."""
 
+    # Optional: ``episodes_started(arenas, seeds)``, called after every reset with the arenas
+    # that start an episode and its seed (a recurrent policy zeroes their UAVs' states, a
+    # sampling one restarts their noise streams).
+
 
 class StraightController:
     """Fly straight at the target at cruise speed: the action is the `target_direction`."""

@@ -16,6 +16,7 @@ from .distributed import (
     shard_arenas,
     usable_cpus,
 )
+from .families import FAMILIES, check_family
 from .launch import run_torchrun, torchrun_command
 from .presets import PRESETS, get_preset
 from .run import TRAIN_CONFIG, HelpFormatter, RunConfig
@@ -75,6 +76,24 @@ def train_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--hparams", default=None, help="JSON object overriding hyperparameters of the preset"
+    )
+    p.add_argument(
+        "--policy",
+        default="mlp",
+        metavar="FAMILY",
+        help=f"policy family, of {', '.join(FAMILIES)}: mlp over the whole observation; "
+        "conv1d: Long et al.'s Conv1D encoder over the last K LiDAR scans (needs --frames); "
+        "lstm: sb3-contrib RecurrentPPO (a state per UAV, reset at its episode start). "
+        "Sizes through --hparams (conv_filters, conv_kernels, conv_strides, conv_fc, "
+        "lstm_hidden, lstm_layers)",
+    )
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=None,
+        metavar="K",
+        help="observe the last K frames, newest first (sets the scenario's "
+        "observation.history; conv1d convolves their scans)",
     )
     p.add_argument(
         "--server",
@@ -198,7 +217,16 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
             cfg.resume, cfg.progress, cfg.verbose = True, not args.no_progress, args.verbose
             return cfg
     preset = get_preset(args.preset)
-    patches = (preset.scenario_overrides, parse_json_object(args.override, "--override"))
+    frames = {}
+    if args.frames is not None:
+        if args.frames < 1:
+            raise SystemExit(f"uav-env-train: --frames must be at least 1, got {args.frames}")
+        frames = {"observation": {"history": args.frames}}
+    patches = (
+        preset.scenario_overrides,
+        parse_json_object(args.override, "--override"),
+        frames,
+    )
     scenario = parse_scenario(args.scenario or preset.scenario).with_overrides(*patches)
     mix = [parse_scenario(m).with_overrides(*patches) for m in args.mix]
     framework = args.framework or "sb3"
@@ -212,6 +240,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         mix=mix,
         curriculum=args.curriculum,
         hparams=preset.resolved_hparams(parse_json_object(args.hparams, "--hparams")),
+        policy=args.policy,
         timesteps=args.timesteps or preset.timesteps,
         arenas=args.arenas or preset.arenas,
         seed=args.seed or 0,
@@ -233,6 +262,15 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
 
 def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
     """Refuses combinations that cannot run, before anything is written."""
+    try:
+        check_family(
+            cfg.policy,
+            framework=cfg.framework,
+            independent=cfg.independent,
+            history=min(s.history() for s in cfg.scenarios()),
+        )
+    except ValueError as e:
+        raise SystemExit(f"uav-env-train: {e}") from None
     torchrl_only = [
         flag
         for flag, given in (

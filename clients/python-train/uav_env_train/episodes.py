@@ -68,13 +68,16 @@ def run_episodes(
             done_mode="wait",
             **scenario.client_kwargs(),
         )
-    started = time.monotonic()
+    began = time.monotonic()
     try:
         controller.bind(client)
         a_count = client.num_arenas
         assigned = list(range(a_count))
         next_episode = a_count
+        started = getattr(controller, "episodes_started", None)
         obs, active = client.reset(seeds=[seed + k for k in assigned])
+        if started is not None:
+            started(list(assigned), [seed + k for k in assigned])
         pending: list[list[Any]] = [[] for _ in range(a_count)]
         steps = np.zeros(a_count, dtype=int)
         done: dict[int, ArenaEpisode] = {}
@@ -104,9 +107,10 @@ def run_episodes(
             if finished.size:
                 mask = np.zeros(a_count, dtype=bool)
                 mask[finished] = True
-                obs, active = client.reset(
-                    mask=mask, seeds={int(a): seed + assigned[a] for a in finished}
-                )
+                seeds = {int(a): seed + assigned[a] for a in finished}
+                obs, active = client.reset(mask=mask, seeds=seeds)
+                if started is not None:
+                    started(list(seeds), list(seeds.values()))
             else:
                 obs, active = r.obs, r.active
     finally:
@@ -116,7 +120,7 @@ def run_episodes(
         if close is not None:
             close()
     ordered = [done[k] for k in sorted(done)]
-    wall_s = time.monotonic() - started
+    wall_s = time.monotonic() - began
     return EvalResult(controller.name, ordered, wall_s, recording, safety_mode(scenario))
 
 

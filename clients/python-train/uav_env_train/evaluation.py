@@ -134,6 +134,13 @@ def eval_parser() -> argparse.ArgumentParser:
         f"(bare flag: {','.join(BASELINES)}, and {','.join(MAPPING_BASELINES)} when the "
         "scenario maps)",
     )
+    p.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="beside the model's deterministic row, a <name>(sampled) row flown with actions "
+        "sampled from its distribution (SB3 and TorchRL models); each episode's noise comes "
+        "from its own seed, so the same seeds give the same episodes at any --arenas",
+    )
     p.add_argument("--noise", type=float, default=None, help="LiDAR noise σ in metres")
     p.add_argument("--dropout", type=float, default=None, help="LiDAR ray dropout probability")
     p.add_argument(
@@ -185,12 +192,25 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
     args = eval_parser().parse_args(argv)
     if args.model is None and not args.baselines:
         raise SystemExit("uav-env-eval: give --model PATH and/or --baselines")
+    if args.stochastic and args.model is None:
+        raise SystemExit(
+            "uav-env-eval: --stochastic samples a learned policy's actions and the heuristics "
+            "(--baselines) have no distribution to sample: give --model"
+        )
     scenario = _scenario_for(args).with_overrides(_lidar(args.noise, args.dropout))
     names = [b.strip() for b in (args.baselines or "").split(",") if b.strip()]
     factories: list[Callable[[float], Controller]] = []
     if args.model is not None:
         controller = load_controller(args.model)
         factories.append(lambda _noise, c=controller: c)
+        if args.stochastic:
+            try:
+                sampled = load_controller(
+                    args.model, f"{controller.name}(sampled)", stochastic=True
+                )
+            except ValueError as e:
+                raise SystemExit(f"uav-env-eval: {e}") from None
+            factories.append(lambda _noise, c=sampled: c)
 
     def baseline(name: str) -> Callable[[float], Controller]:
         return lambda noise: make_baseline(name, noise=noise, seed=args.seed)
@@ -244,6 +264,7 @@ def eval_cli(argv: Sequence[str] | None = None) -> int:
         "seed": args.seed,
         "model": str(args.model) if args.model else None,
         "safety": args.safety,
+        "stochastic": args.stochastic,
         "results": {name: {k: e.to_dict() for k, e in s.items()} for name, s in rows},
         "failures": {r.name: failures(r) for r in results},
     }

@@ -6,6 +6,13 @@ The model is the run's deterministic actor with its observation normalization fo
 - output ``action``: float32 ``[N, act_dim]``, the action the evaluation takes (SB3: the mean
   clipped to the action bounds; TorchRL: tanh of the mean), within ``[action_low, action_high]``.
 
+A recurrent policy (the lstm family) carries its state explicitly: inputs ``state_h`` and
+``state_c``, float32 ``[layers, N, hidden]`` (zeros on a UAV's first step of an episode: the
+caller zeroes a UAV's column when its episode starts), and outputs ``state_h_out`` and
+``state_c_out`` of the same shape, the state to feed back on the UAV's next step. Metadata
+``uav_env.state`` is then ``lstm`` and ``uav_env.state_shape`` ``layers,hidden``; a policy
+without a state has neither.
+
 Metadata properties (``uav_env.*``, read by `uav_env_client::Policy` in Rust and by
 `OnnxController`): ``format`` (``"1"``), ``obs_dim``, ``act_dim``, ``obs_layout`` (the spec's layout
 as `layout_signature` writes it), ``action_low``/``action_high`` (comma-separated), ``scenario``
@@ -37,6 +44,9 @@ from .scenario import SCENARIO_FILE, Scenario, load_resolved
 METADATA_FORMAT = "1"
 INPUT = "obs"
 OUTPUT = "action"
+#: A recurrent policy's state inputs and outputs, in order.
+STATE_INPUTS = ("state_h", "state_c")
+STATE_OUTPUTS = ("state_h_out", "state_c_out")
 
 
 def _torch():
@@ -75,14 +85,36 @@ def sb3_actor(model_path: Path):
                 self.register_buffer("std", norm[1])
             self.clip_obs = norm[2] if norm is not None else None
 
-        def forward(self, obs):
-            if self.clip_obs is not None:
-                obs = torch.clamp((obs - self.mean) / self.std, -self.clip_obs, self.clip_obs)
-            features = self.policy.extract_features(obs, self.policy.pi_features_extractor)
-            latent = self.policy.mlp_extractor.forward_actor(features)
+        def normalized(self, obs):
+            if self.clip_obs is None:
+                return obs
+            return torch.clamp((obs - self.mean) / self.std, -self.clip_obs, self.clip_obs)
+
+        def head(self, latent):
+            latent = self.policy.mlp_extractor.forward_actor(latent)
             return torch.clamp(self.policy.action_net(latent), self.low, self.high)
 
-    return Sb3Actor().eval()
+        def forward(self, obs):
+            obs = self.normalized(obs)
+            return self.head(self.policy.extract_features(obs, self.policy.pi_features_extractor))
+
+    if not hasattr(policy, "lstm_actor"):
+        return Sb3Actor().eval()
+
+    class Sb3RecurrentActor(Sb3Actor):
+        """One step of the actor's LSTM on each row, its state in and out (sb3-contrib's
+        `_process_sequence` for a sequence of length 1, the episode-start reset left to the
+        caller, who zeroes the state)."""
+
+        state = ("lstm", policy.lstm_actor.num_layers, policy.lstm_actor.hidden_size)
+
+        def forward(self, obs, state_h, state_c):
+            obs = self.normalized(obs)
+            features = self.policy.extract_features(obs, self.policy.pi_features_extractor)
+            out, (h, c) = self.policy.lstm_actor(features.unsqueeze(0), (state_h, state_c))
+            return self.head(out.squeeze(0)), h, c
+
+    return Sb3RecurrentActor().eval()
 
 
 def torchrl_actor(path: Path):
@@ -134,19 +166,29 @@ def torchrl_actor(path: Path):
 
 
 def export_module(module: Any, spec: Any, out: Path, *, scenario: str, source: str) -> Path:
-    """Writes `module` (``[N, obs_dim]`` → ``[N, act_dim]``) to `out` with the metadata of
-    `spec` (an `EnvSpec`), checked with ``onnx.checker``."""
+    """Writes `module` (``[N, obs_dim]`` → ``[N, act_dim]``; with a ``state`` attribute, the
+    state in and out too) to `out` with the metadata of `spec` (an `EnvSpec`), checked with
+    ``onnx.checker``."""
     torch = _torch()
     import onnx
 
-    example = torch.zeros(2, spec.obs_dim, dtype=torch.float32)
+    rows = torch.export.Dim("N")
+    example = (torch.zeros(2, spec.obs_dim, dtype=torch.float32),)
+    inputs, outputs, dynamic = [INPUT], [OUTPUT], [{0: rows}]
+    state = getattr(module, "state", None)
+    if state is not None:  # ("lstm", layers, hidden)
+        _, layers, hidden = state
+        example += tuple(torch.zeros(layers, 2, hidden) for _ in STATE_INPUTS)
+        inputs += STATE_INPUTS
+        outputs += STATE_OUTPUTS
+        dynamic += [{1: rows} for _ in STATE_INPUTS]
     out.parent.mkdir(parents=True, exist_ok=True)
     program = torch.onnx.export(
         module,
-        (example,),
-        input_names=[INPUT],
-        output_names=[OUTPUT],
-        dynamic_shapes=({0: torch.export.Dim("N")},),
+        example,
+        input_names=inputs,
+        output_names=outputs,
+        dynamic_shapes=tuple(dynamic),
         dynamo=True,
         verbose=False,
     )
@@ -161,6 +203,9 @@ def export_module(module: Any, spec: Any, out: Path, *, scenario: str, source: s
         "scenario": scenario,
         "source": source,
     }
+    if state is not None:
+        metadata["state"] = state[0]
+        metadata["state_shape"] = f"{state[1]},{state[2]}"
     onnx.helper.set_model_props(model, {f"uav_env.{k}": v for k, v in metadata.items()})
     onnx.checker.check_model(model, full_check=True)
     onnx.save(model, str(out))

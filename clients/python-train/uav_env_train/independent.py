@@ -179,7 +179,7 @@ def learner_main(argv: list[str] | None = None) -> int:
                 device=sb3_device(cfg.device),
                 tensorboard_log=str(out / "tb"),
                 verbose=cfg.verbose,
-                **_ppo_kwargs(h, env.num_envs),
+                **_ppo_kwargs(h, env.num_envs, "mlp", None),
             )
             metrics = EpisodeMetricsCallback()
             callbacks: list[Any] = [metrics]

@@ -12,6 +12,9 @@ Hyperparameters (SB3 PPO's names; TorchRL reads the same keys):
   clip_range, ent_coef, vf_coef, max_grad_norm, target_kl (None: off);
 - net_arch (hidden sizes of the policy and of the value network), activation ("tanh", "relu"),
   log_std_init;
+- the policy families' sizes (`uav_env_train.families`; other families ignore them):
+  conv_filters, conv_kernels, conv_strides, conv_fc (conv1d: Long et al.'s 32/32 filters,
+  kernels 5/3, strides 2/2, a 256-unit layer), lstm_hidden, lstm_layers (lstm: 128 cells, 1);
 - normalize_obs, normalize_reward: SB3 `VecNormalize` (running mean/std; saved with the model);
 - sync_arenas: restart an arena (new obstacles, all its UAVs together) once each of its UAVs
   has finished an episode, as evaluation episodes run (`uav_env.restarts.ArenaRestarts`: SB3's
@@ -45,6 +48,12 @@ PAPER_HPARAMS: dict[str, Any] = {
     "normalize_obs": False,
     "normalize_reward": False,
     "sync_arenas": True,
+    "conv_filters": [32, 32],
+    "conv_kernels": [5, 3],
+    "conv_strides": [2, 2],
+    "conv_fc": 256,
+    "lstm_hidden": 128,
+    "lstm_layers": 1,
 }
 
 

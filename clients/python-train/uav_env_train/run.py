@@ -81,6 +81,8 @@ class RunConfig:
     """Train `scenario` and `mix` in stages (``--curriculum``, `uav_env_train.curriculum`):
     stage k on the first k + 1, equal shares of the budget."""
     hparams: dict[str, Any] = field(default_factory=dict)
+    policy: str = "mlp"
+    """The policy family (``--policy``, `uav_env_train.families`)."""
     timesteps: int = 1_000_000
     arenas: int = 16
     seed: int = 0

@@ -20,13 +20,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 from uav_env.sb3 import UavVecEnv
 
 from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
 from .curriculum import RunProgress, Stage, stages
 from .distributed import resolve_device
+from .families import check_family, saved_algorithm, sb3_algorithm, sb3_policy_kwargs
 from .mixture import ScenarioMix, split_arenas
 from .presets import activation_class
 from .run import (
@@ -95,11 +95,14 @@ def _training_env(cfg: RunConfig, raws: list[UavVecEnv], names: list[str]):
 
 
 def _open_stage(cfg: RunConfig, stage: Stage, index: int):
-    """The training VecEnv of `stage` (stage `index` of the run); saves the resolved scenario
-    of each of its scenarios (``scenario.json``, ``scenario_mix<k>.json``)."""
+    """The training VecEnv of `stage` (stage `index` of the run) and its observation layout;
+    saves the resolved scenario of each of its scenarios (``scenario.json``,
+    ``scenario_mix<k>.json``)."""
     every = cfg.scenarios()
     raws = make_envs(cfg, stage, index)
     try:
+        layout = raws[0].client.layout
+        check_family(cfg.policy, framework="sb3", independent=False, history=layout.history_frames)
         env = _training_env(cfg, raws, [every[k].describe() for k in stage.scenarios])
         for k, raw in zip(stage.scenarios, raws, strict=True):
             name = f"scenario_mix{k}.json" if k else SCENARIO_FILE
@@ -108,7 +111,7 @@ def _open_stage(cfg: RunConfig, stage: Stage, index: int):
         for raw in raws:
             raw.close()
         raise
-    return env
+    return env, layout
 
 
 def _normalized(env, h: dict[str, Any], carried: VecNormalize | None, stats: Path | None):
@@ -128,7 +131,7 @@ def _normalized(env, h: dict[str, Any], carried: VecNormalize | None, stats: Pat
     return norm
 
 
-def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
+def _ppo_kwargs(h: dict[str, Any], num_envs: int, policy: str, layout) -> dict[str, Any]:
     lr = h["learning_rate"]
     rollout = h["n_steps"] * num_envs
     batch = min(h["batch_size"], rollout)
@@ -148,6 +151,7 @@ def _ppo_kwargs(h: dict[str, Any], num_envs: int) -> dict[str, Any]:
             "net_arch": {"pi": list(h["net_arch"]), "vf": list(h["net_arch"])},
             "activation_fn": activation_class(h["activation"]),
             "log_std_init": h["log_std_init"],
+            **sb3_policy_kwargs(policy, h, layout),
         },
     }
 
@@ -168,15 +172,19 @@ def _steps_done(resume_from: tuple[Path, int] | None) -> int:
     if resume_from is None:
         return 0
     path, steps = resume_from
-    return steps if steps >= 0 else PPO.load(str(path), device="cpu").num_timesteps
+    if steps >= 0:
+        return steps
+    return saved_algorithm(path).load(str(path), device="cpu").num_timesteps
 
 
-def _model(cfg: RunConfig, env, source) -> PPO:
-    """A new PPO on `env`, or the one saved at `source` (a path or bytes) continued on it."""
-    kwargs = _ppo_kwargs(cfg.hparams, env.num_envs)
+def _model(cfg: RunConfig, env, source, layout):
+    """A new PPO (RecurrentPPO for a recurrent family) on `env`, or the one saved at `source`
+    (a path or bytes) continued on it."""
+    kwargs = _ppo_kwargs(cfg.hparams, env.num_envs, cfg.policy, layout)
+    algorithm, policy = sb3_algorithm(cfg.policy)
     if source is None:
-        return PPO(
-            "MlpPolicy",
+        return algorithm(
+            policy,
             env,
             seed=cfg.seed,
             device=sb3_device(cfg.device),
@@ -184,7 +192,7 @@ def _model(cfg: RunConfig, env, source) -> PPO:
             verbose=cfg.verbose,
             **kwargs,
         )
-    return PPO.load(
+    return algorithm.load(
         source,
         env=env,
         device=sb3_device(cfg.device),
@@ -225,13 +233,13 @@ def train(cfg: RunConfig) -> dict[str, Any]:
                 source = io.BytesIO()
                 model.save(source)
                 source.seek(0)
-            env = _open_stage(cfg, stage, index)
+            env, layout = _open_stage(cfg, stage, index)
             if normalize:
                 carried = previous if isinstance(previous, VecNormalize) else None
                 env = _normalized(env, h, carried, _resume_stats(out, resume_from))
             if previous is not None:
                 previous.close()
-            model = _model(cfg, env, source)
+            model = _model(cfg, env, source, layout)
             if len(plan) > 1:
                 model.lr_schedule = RunProgress(model.lr_schedule, stage.end, cfg.timesteps)
             if already is None:
@@ -267,8 +275,9 @@ def train(cfg: RunConfig) -> dict[str, Any]:
 
 
 def load_policy(model_path: Path):
-    """(PPO model, VecNormalize stats or None) saved by `train` at `model_path`."""
-    model = PPO.load(str(model_path), device="cpu")
+    """(PPO or RecurrentPPO model, VecNormalize stats or None) saved by `train` at
+    `model_path`."""
+    model = saved_algorithm(model_path).load(str(model_path), device="cpu")
     stats = None
     candidates = [model_path.with_name(VECNORMALIZE)]
     steps = checkpoint_steps(model_path)

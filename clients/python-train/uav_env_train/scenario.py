@@ -45,6 +45,11 @@ class Scenario:
         """What `to_dict` saved."""
         return cls(d.get("preset"), dict(d.get("overrides") or {}))
 
+    def history(self) -> int:
+        """Frames per observation (``observation.history``) as the overrides set it; 1 when
+        they do not (no preset stacks frames)."""
+        return int((self.overrides.get("observation") or {}).get("history", 1) or 1)
+
     def client_kwargs(self) -> dict[str, Any]:
         """`preset` and `config` arguments of `VectorClient` and the adapters."""
         return {"preset": self.preset or "", "config": copy.deepcopy(self.overrides) or None}

@@ -72,10 +72,14 @@ class DeterministicActor(nn.Module):
             self.normalizer = ObsNormalizer(len(obs_norm["mean"]))
             self.normalizer.load(obs_norm)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(loc, scale) of the policy's TanhNormal for `obs`, after the normalization."""
         if self.normalizer is not None:
             obs = torch.from_numpy(self.normalizer(obs.numpy()))
-        loc, _ = self.net(obs)
+        return self.net(obs)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        loc, _ = self.distribution(obs)
         return torch.tanh(loc)
 
 
