@@ -22,6 +22,7 @@ from uav_env_train.cli import eval_main, export_main, train_main
 from uav_env_train.conv1d import LidarEncoder, split_layout
 from uav_env_train.episodes import run_episodes
 from uav_env_train.policies import OnnxController, load_controller
+from uav_env_train.run import model_file
 from uav_env_train.scenario import SCENARIO_FILE, load_resolved
 
 from .fly_outcomes import FLY, identical_episodes
@@ -31,7 +32,11 @@ TINY = ["--preset", "quick", "--arenas", "4", "--hparams", '{"n_steps": 64, "bat
 ROLLOUT = 16 * 64
 #: Short episodes, so that evaluations and respawns come quickly.
 SHORT = '{"max_steps": 60}'
-FAMILY_ARGS = {"conv1d": ["--policy", "conv1d", "--frames", "3"], "lstm": ["--policy", "lstm"]}
+FAMILY_ARGS = {
+    "conv1d": ["--policy", "conv1d", "--frames", "3"],
+    "lstm": ["--policy", "lstm"],
+    "torchrl-conv1d": ["--framework", "torchrl", "--policy", "conv1d", "--frames", "3"],
+}
 
 
 def _train(address: str, out: Path, family: str, *extra: str) -> Path:
@@ -43,12 +48,13 @@ def _train(address: str, out: Path, family: str, *extra: str) -> Path:
 
 @pytest.fixture(scope="module")
 def runs(address, tmp_path_factory) -> dict[str, Path]:
+    pytest.importorskip("torchrl")
     root = tmp_path_factory.mktemp("families")
     return {f: _train(address, root / f, f) for f in FAMILY_ARGS}
 
 
 def _episodes(run: Path, address: str, arenas: int, *, stochastic: bool = False) -> list[dict]:
-    controller = load_controller(run / "final_model.zip", stochastic=stochastic)
+    controller = load_controller(model_file(run), stochastic=stochastic)
     scenario = load_resolved(run / SCENARIO_FILE)
     result = run_episodes(controller, address=address, scenario=scenario, episodes=8,
                           arenas=arenas)  # fmt: skip
@@ -102,10 +108,21 @@ def test_the_recurrent_state_restarts_when_a_uav_respawns(runs, address):
         env.close()
 
 
-def _weights_sha256(model_zip: Path) -> str:
+def _weights_sha256(run: Path) -> str:
+    """The digest of a run's saved parameters: SB3's policy.pth, TorchRL's actor and critic."""
     import zipfile
 
-    with zipfile.ZipFile(model_zip) as z:
+    import torch
+
+    path = model_file(run)
+    if path.suffix == ".pt":
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+        h = hashlib.sha256()
+        for part in ("actor", "critic"):
+            for key, value in sorted(saved[part].items()):
+                h.update(key.encode() + value.numpy().tobytes())
+        return h.hexdigest()
+    with zipfile.ZipFile(path) as z:
         return hashlib.sha256(z.read("policy.pth")).hexdigest()
 
 
@@ -114,7 +131,7 @@ def test_the_same_seed_trains_the_same_bytes(address, tmp_path, family):
     digests = set()
     for k in range(2):
         run = _train(address, tmp_path / f"run{k}", family, "--seed", "7", "--threads", "1")
-        digests.add(_weights_sha256(run / "final_model.zip"))
+        digests.add(_weights_sha256(run))
     assert len(digests) == 1
 
 
@@ -128,7 +145,7 @@ def test_every_family_round_trips_onnx_with_its_state(runs, address, family, tmp
     run = runs[family]
     out = tmp_path / f"{family}.onnx"
     assert export_main(["--model", str(run), "--out", str(out), "--server", address]) == 0
-    torch_side, onnx_side = load_controller(run / "final_model.zip"), OnnxController(out)
+    torch_side, onnx_side = load_controller(model_file(run)), OnnxController(out)
     assert (onnx_side.state_shape is not None) == (family == "lstm")
     scenario = load_resolved(run / SCENARIO_FILE)
     rng = np.random.default_rng(0)
@@ -200,6 +217,7 @@ def test_the_layout_splits_into_scans_newest_first_and_the_rest(address):
         (["--policy", "gcn"], "--policy"),
         (["--policy", "conv1d"], "--frames"),
         (["--policy", "lstm", "--framework", "torchrl"], "--framework"),
+        (["--policy", "conv1d", "--frames", "3", "--independent"], "--independent"),
         (["--frames", "0"], "--frames"),
     ],
 )
@@ -226,3 +244,71 @@ def test_eval_prints_the_sampled_row_beside_the_mean_one(runs, address, capsys):
                       "--arenas", "2", "--server", address, "--no-plot"]) == 0  # fmt: skip
     rows = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.strip()]
     assert "ppo" in rows and "ppo(sampled)" in rows
+
+
+def test_the_conv1d_actor_is_the_same_network_in_sb3_and_torchrl():
+    """The same layers, shapes and activations before the action: SB3's LidarFeatures and
+    policy head, TorchRL's Encoded actor; and MAPPO's critic reads every UAV's encoding."""
+    pytest.importorskip("torchrl")
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from uav_env_train.families import sb3_policy_kwargs
+    from uav_env_train.presets import PAPER_HPARAMS, activation_class
+    from uav_env_train.torchrl_nets import networks
+
+    h = {**PAPER_HPARAMS, "net_arch": [64, 64]}
+    rays, frames, other, uavs = 16, 3, 7, 4
+    obs_dim = frames * (rays + other)
+    scans = [(k * (rays + other) + other, rays) for k in range(frames)]
+    rest = [i for i in range(obs_dim) if not any(o <= i < o + n for o, n in scans)]
+
+    class Layout(list):  # what split_layout reads: segments with a frame, and obs_dim
+        pass
+
+    layout = Layout()
+    for k, (o, n) in enumerate(scans):
+        layout.append(type("S", (), {"name": "lidar" if k == 0 else f"t-{k}/lidar",
+                                     "offset": o, "length": n, "frame": k})())  # fmt: skip
+    layout.obs_dim = obs_dim
+    box = gym.spaces.Box(-1, 1, (obs_dim,), dtype=np.float32)
+    sb3 = ActorCriticPolicy(
+        box, gym.spaces.Box(-1, 1, (2,), dtype=np.float32), lambda _: 1e-3,
+        net_arch={"pi": [64, 64], "vf": [64, 64]}, activation_fn=activation_class("tanh"),
+        **sb3_policy_kwargs("conv1d", h, layout),
+    )  # fmt: skip
+    split = {"scans": [list(s) for s in scans], "rest": rest}
+    actor, critic = networks(obs_dim, 2, uavs, h, True, split)
+
+    def layers(*modules):
+        return [
+            (type(m).__name__, tuple(p.shape for p in m.parameters(recurse=False)))
+            for module in modules
+            for m in module.modules()
+            if isinstance(m, torch.nn.Conv1d | torch.nn.Linear | torch.nn.Tanh | torch.nn.ReLU)
+        ]
+
+    assert layers(sb3.features_extractor) == layers(actor.net.encoder)
+    sb3_head = [p.shape for m in (sb3.mlp_extractor.policy_net, sb3.action_net)
+                for p in m.parameters()]  # fmt: skip
+    params = actor.net.head.params  # MultiAgentMLP keeps its layers' parameters here
+    layers_in_order = sorted({k[0] for k in params.keys(True, True)}, key=int)
+    torchrl_head = [params[k, n].shape for k in layers_in_order for n in ("weight", "bias")]
+    assert sb3_head == torchrl_head
+    x = torch.zeros(5, uavs, obs_dim)
+    assert actor(x)[0].shape == (5, uavs, 2) and critic(x).shape == (5, uavs, 1)
+    # centralized: one UAV's observation moves every UAV's value
+    y = x.clone()
+    y[:, 0] = 1.0
+    assert not torch.allclose(critic(y)[:, 1], critic(x)[:, 1])
+
+
+def test_a_preset_names_its_family_and_a_flag_overrides_it():
+    from uav_env_train.cli import _run_config, train_parser
+
+    conv = _run_config(train_parser().parse_args(["--preset", "fast-conv1d"]))
+    assert conv.policy == "conv1d" and conv.scenario.history() == 3
+    mlp = _run_config(train_parser().parse_args(["--preset", "fast-conv1d", "--policy", "mlp"]))
+    assert mlp.policy == "mlp"
+    assert _run_config(train_parser().parse_args(["--preset", "fast"])).policy == "mlp"

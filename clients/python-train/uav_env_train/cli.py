@@ -79,9 +79,10 @@ def train_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--policy",
-        default="mlp",
+        default=None,
         metavar="FAMILY",
-        help=f"policy family, of {', '.join(FAMILIES)}: mlp over the whole observation; "
+        help=f"policy family, of {', '.join(FAMILIES)} (default: the preset's; mlp but for "
+        "fast-conv1d): mlp over the whole observation; "
         "conv1d: Long et al.'s Conv1D encoder over the last K LiDAR scans (needs --frames); "
         "lstm: sb3-contrib RecurrentPPO (a state per UAV, reset at its episode start). "
         "Sizes through --hparams (conv_filters, conv_kernels, conv_strides, conv_fc, "
@@ -240,7 +241,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         mix=mix,
         curriculum=args.curriculum,
         hparams=preset.resolved_hparams(parse_json_object(args.hparams, "--hparams")),
-        policy=args.policy,
+        policy=args.policy or preset.policy,
         timesteps=args.timesteps or preset.timesteps,
         arenas=args.arenas or preset.arenas,
         seed=args.seed or 0,

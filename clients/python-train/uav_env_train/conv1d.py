@@ -1,5 +1,6 @@
 """The `conv1d` family's encoder: Long et al.'s (ICRA 2018) convolution over the last K LiDAR
-scans, as a plain torch module that any trainer wraps (SB3: `LidarFeatures`).
+scans, as a plain torch module that either trainer wraps (SB3: `LidarFeatures`; TorchRL:
+`torchrl_nets.Encoded`).
 
 The scans of the K frames are the channels of one 1-D signal over the rays: frame h's ``lidar``
 segment (``lidar`` for the newest, ``t-h/lidar`` for frame h ≥ 1) is channel h. Two convolutions (32
@@ -88,8 +89,10 @@ class LidarEncoder(nn.Module):
         self.out_dim = int(fc) + len(rest)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """``[..., O]`` → ``[..., out_dim]``, any leading dimensions (TorchRL: ``[..., U, O]``)."""
+        lead = obs.shape[:-1]
         scans = obs.index_select(-1, self.scan_index).reshape(-1, self.frames, self.rays)
-        encoded = self.fc(self.convs(scans))
+        encoded = self.fc(self.convs(scans)).reshape(*lead, -1)
         return torch.cat([encoded, obs.index_select(-1, self.rest_index)], dim=-1)
 
 

@@ -121,7 +121,7 @@ def torchrl_actor(path: Path):
     """The deterministic actor of a TorchRL run as a torch module over one row per UAV: the
     shared, decentralized `MultiAgentMLP` of the actor is one MLP applied to each UAV's own
     observation, so it is rebuilt as that MLP (same weights), after the run's observation
-    normalization, with the actor's tanh."""
+    normalization (and the conv1d family's encoder), with the actor's tanh."""
     torch = _torch()
     from torchrl.modules import MLP
 
@@ -130,14 +130,17 @@ def torchrl_actor(path: Path):
 
     actor, meta = load_actor(path)
     h = meta["hparams"]
+    net = actor.net.net  # the mean's network: a MultiAgentMLP, or an Encoded one (conv1d)
+    encoder = getattr(net, "encoder", None)
+    heads = net.head if encoder is not None else net
     mlp = MLP(
-        in_features=meta["obs_dim"],
+        in_features=encoder.out_dim if encoder is not None else meta["obs_dim"],
         out_features=meta["act_dim"],
         depth=len(h["net_arch"]),
         num_cells=list(h["net_arch"]),
         activation_class=activation_class(h["activation"]),
     )
-    shared = actor.net.net.state_dict()
+    shared = heads.state_dict()
     mlp.load_state_dict({k.removeprefix("params."): v for k, v in shared.items()})
     norm = None
     if actor.normalizer is not None:
@@ -151,6 +154,7 @@ def torchrl_actor(path: Path):
     class TorchRLActor(torch.nn.Module):
         def __init__(self) -> None:
             super().__init__()
+            self.encoder = encoder
             self.mlp = mlp
             if norm is not None:
                 self.register_buffer("mean", norm[0])
@@ -160,6 +164,8 @@ def torchrl_actor(path: Path):
         def forward(self, obs):
             if self.clip_obs is not None:
                 obs = torch.clamp((obs - self.mean) / self.std, -self.clip_obs, self.clip_obs)
+            if self.encoder is not None:
+                obs = self.encoder(obs)
             return torch.tanh(self.mlp(obs))
 
     return TorchRLActor().eval()

@@ -3,8 +3,9 @@
 - ``mlp`` (the default): SB3's `MlpPolicy`, fully connected layers (``net_arch``) over the
   whole observation.
 - ``conv1d``: Long et al.'s encoder over the last K LiDAR scans (`uav_env_train.conv1d`), then
-  the ``net_arch`` heads. The observation must hold K ≥ 2 frames (``--frames K`` or
-  ``observation.history`` in the scenario); Long et al. use 3.
+  the ``net_arch`` heads; with SB3 and with TorchRL (`torchrl_nets.Encoded`, IPPO and MAPPO).
+  The observation must hold K ≥ 2 frames (``--frames K`` or ``observation.history`` in the
+  scenario); Long et al. use 3.
 - ``lstm``: sb3-contrib's `RecurrentPPO` with `MlpLstmPolicy`: an LSTM of ``lstm_hidden``
   cells (``lstm_layers`` deep) between the observation and the ``net_arch`` heads, one for the
   actor and one for the critic. Each UAV slot carries its own state, reset at that UAV's own
@@ -16,7 +17,9 @@ Sizes are hyperparameters (``--hparams``): ``conv_filters``, ``conv_kernels``, `
 run's ``train_config.json``; a saved model knows its own (SB3 pickles the policy's class), so
 evaluation and export need no flag.
 
-GRU has no maintained SB3 implementation (sb3-contrib ships LSTM only), so it is not offered.
+GRU has no maintained SB3 implementation (sb3-contrib ships LSTM only), so it is not offered;
+the recurrent family trains with SB3 only (TorchRL's `LSTMModule` needs its own rollout and
+loss wiring, not written yet).
 """
 
 from __future__ import annotations
@@ -33,9 +36,9 @@ def check_family(policy: str, *, framework: str, independent: bool, history: int
     """Refuses a family that cannot train in this set-up, naming the flag (ValueError)."""
     if policy not in FAMILIES:
         raise ValueError(f"--policy {policy!r} is not one of {', '.join(FAMILIES)}")
-    if policy != "mlp" and framework != "sb3":
+    if is_recurrent(policy) and framework != "sb3":
         raise ValueError(
-            f"--policy {policy} trains with --framework sb3; the torchrl trainer has mlp only"
+            f"--policy {policy} trains with --framework sb3; the torchrl trainer has mlp and conv1d"
         )
     if policy != "mlp" and independent:
         raise ValueError(f"--policy {policy}: --independent learners train mlp only")

@@ -72,6 +72,8 @@ class TrainPreset:
     """Patch merged onto the scenario (e.g. the reward preset)."""
     scenario: str | None = None
     """The scenario trained on when ``--scenario`` is not given (None: paper-crossing)."""
+    policy: str = "mlp"
+    """The policy family trained when ``--policy`` is not given (`uav_env_train.families`)."""
 
     def resolved_hparams(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
         """The hyperparameters with `overrides` applied; unknown keys are errors."""
@@ -142,6 +144,18 @@ PRESETS: dict[str, TrainPreset] = {
             arenas=32,
             hparams=FAST_HPARAMS,
             scenario_overrides=FAST_REWARD,
+        ),
+        TrainPreset(
+            name="fast-conv1d",
+            description="`fast`'s PPO and reward with the conv1d family (Long et al.'s Conv1D "
+            "over the last 3 LiDAR scans) on half the budget, 500k agent steps: on "
+            "paper-crossing it beats `fast` in about the same wall time (BENCHMARKS.md, "
+            '"Policy families").',
+            timesteps=500_000,
+            arenas=32,
+            hparams=FAST_HPARAMS,
+            scenario_overrides={**FAST_REWARD, "observation": {"history": 3}},
+            policy="conv1d",
         ),
         TrainPreset(
             name="explore",

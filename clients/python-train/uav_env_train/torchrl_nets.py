@@ -1,5 +1,11 @@
 """The TorchRL trainer's networks, built and initialized as SB3's `MlpPolicy` builds its policy
-and value networks, and the deterministic actor `uav-env-eval` loads from a saved run."""
+and value networks, and the deterministic actor `uav-env-eval` loads from a saved run.
+
+The conv1d family puts `conv1d.LidarEncoder` in front of each head (`Encoded`), as SB3's
+`LidarFeatures` does, with one difference: SB3 shares one encoder between the policy and the
+value heads (its default ``share_features_extractor``), while here the actor and the critic
+each have their own, because this trainer keeps the two apart (their gradients are clipped
+separately, and MAPPO's critic reads every UAV's encoding at once)."""
 
 from __future__ import annotations
 
@@ -39,10 +45,58 @@ def _orthogonal_init(net: nn.Module, out_gain: float) -> None:
             nn.init.zeros_(net.params[layer, "bias"])
 
 
-def networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: bool):
+class Encoded(nn.Module):
+    """``[..., U, O]`` → `head` (a `MultiAgentMLP`) over each UAV's `encoder` output."""
+
+    def __init__(self, encoder: nn.Module, head: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.head = head
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encoder(obs))
+
+
+def _encoder(split: dict[str, Any], h: dict[str, Any]) -> nn.Module:
+    """The conv1d family's encoder for a layout's `split` (``scans``, ``rest``), its linear
+    layer initialized as SB3 initializes a features extractor (orthogonal, gain √2; SB3 leaves
+    1-D convolutions at torch's default)."""
+    from .conv1d import LidarEncoder
+
+    encoder = LidarEncoder(
+        [tuple(s) for s in split["scans"]],
+        split["rest"],
+        filters=h["conv_filters"],
+        kernels=h["conv_kernels"],
+        strides=h["conv_strides"],
+        fc=h["conv_fc"],
+    )
+    with torch.no_grad():
+        for m in encoder.modules():
+            if isinstance(m, nn.Linear):
+                nn.init.orthogonal_(m.weight, gain=math.sqrt(2))
+                nn.init.zeros_(m.bias)
+    return encoder
+
+
+def networks(
+    obs_dim: int,
+    act_dim: int,
+    uavs: int,
+    h: dict[str, Any],
+    mappo: bool,
+    split: dict[str, Any] | None = None,
+):
     """The actor (a `GaussianHead` over a `MultiAgentMLP`) and the critic, built and
-    initialized as SB3's `MlpPolicy` builds its policy and value networks."""
+    initialized as SB3's `MlpPolicy` builds its policy and value networks; with `split` (the
+    conv1d family: `conv1d.split_layout` of the observation as ``scans``/``rest``), each over
+    its own `LidarEncoder`."""
     from torchrl.modules import MultiAgentMLP
+
+    if split is not None:
+        # Built first, so the heads take the same random numbers whichever comes after.
+        encoders = (_encoder(split, h), _encoder(split, h))
+        obs_dim = encoders[0].out_dim
 
     common = {
         "n_agents": uavs,
@@ -57,6 +111,8 @@ def networks(obs_dim: int, act_dim: int, uavs: int, h: dict[str, Any], mappo: bo
     _orthogonal_init(mean, out_gain=0.01)
     critic = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=1, centralized=mappo, **common)
     _orthogonal_init(critic, out_gain=1.0)
+    if split is not None:
+        mean, critic = Encoded(encoders[0], mean), Encoded(encoders[1], critic)
     return GaussianHead(mean, act_dim, h["log_std_init"]), critic
 
 
@@ -88,7 +144,12 @@ def load_actor(path: Path) -> tuple[DeterministicActor, dict[str, Any]]:
     saved = torch.load(path, map_location="cpu", weights_only=False)
     meta = saved["meta"]
     actor, _ = networks(
-        meta["obs_dim"], meta["act_dim"], meta["uavs"], meta["hparams"], meta["mappo"]
+        meta["obs_dim"],
+        meta["act_dim"],
+        meta["uavs"],
+        meta["hparams"],
+        meta["mappo"],
+        meta.get("split"),
     )
     actor.load_state_dict(saved["actor"])
     actor.eval()

@@ -50,6 +50,7 @@ from torch import nn
 from uav_env.spaces import layout_signature
 
 from .callbacks import summarize
+from .conv1d import split_layout
 from .curriculum import stage_scenarios, stages
 from .distributed import (
     Ranks,
@@ -58,6 +59,7 @@ from .distributed import (
     resolve_device,
     shard_arenas,
 )
+from .families import check_family
 from .normalization import ObsNormalizer, ReturnScaler
 from .run import CHECKPOINTS, RunConfig, latest_checkpoint, save_atomically, write_summary
 from .scenario import SCENARIO_FILE, save_resolved
@@ -175,7 +177,17 @@ def train(cfg: RunConfig) -> dict[str, Any]:
         obs_dim, act_dim = env.client.obs_dim, env.client.act_dim
         if h["normalize_obs"]:
             env.normalizer = ObsNormalizer(obs_dim)
-        actor_net, critic_net = networks(obs_dim, act_dim, u, h, cfg.mappo)
+        split = None
+        if cfg.policy == "conv1d":
+            check_family(
+                cfg.policy,
+                framework="torchrl",
+                independent=False,
+                history=env.client.layout.history_frames,
+            )
+            scans, rest = split_layout(env.client.layout)
+            split = {"scans": [list(s) for s in scans], "rest": rest}
+        actor_net, critic_net = networks(obs_dim, act_dim, u, h, cfg.mappo, split)
         actor_net, critic_net = actor_net.to(device), critic_net.to(device)
         # Every rank starts from rank 0's networks (built from the same seed anyway); the
         # averaged gradients keep them equal (checked after every update).
@@ -274,6 +286,8 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             "uavs": u,
             "mappo": cfg.mappo,
             "hparams": h,
+            "policy": cfg.policy,
+            "split": split,
         }
         if ranks.main:
             writer = SummaryWriter(str(out / "tb" / ("mappo" if cfg.mappo else "ippo")))
