@@ -4,7 +4,9 @@
 //! The protocol is `uav-env-eval`'s: arenas run with `AGENT_DONE_MODE_WAIT` and autoreset
 //! disabled; evaluation episode k is an arena reset with seed `--seed + k` (the seed fixes the
 //! layout, the obstacles and the sensor noise), whichever arena runs it, so both commands fly the
-//! same episodes. Each UAV acts on its own observation (decentralized execution).
+//! same episodes. Each UAV acts on its own observation (decentralized execution). A recurrent
+//! policy (`--policy lstm`) carries one state per UAV, zeroed when the UAV's arena starts an
+//! episode, as `uav-env-eval` does.
 //!
 //! ```text
 //! uav-env-export --model runs/quickstart --out policy.onnx
@@ -26,8 +28,8 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Parser, ValueEnum};
 use uav_env_client::{
-    AgentDoneMode, AutoresetMode, Client, EpisodeMetrics, LocalServer, Policy, Session,
-    SessionOptions, StepOutput, StepStream,
+    AgentDoneMode, AutoresetMode, Client, EpisodeMetrics, LocalServer, Policy, PolicyState,
+    Session, SessionOptions, StepOutput, StepStream,
 };
 
 /// Base seed of evaluation episodes, `uav-env-eval`'s default.
@@ -127,14 +129,22 @@ impl Stepper {
     }
 }
 
-/// The policies that fly: one for every UAV, or one per UAV slot (an independent run).
+/// The policies that fly: one for every UAV, or one per UAV slot (an independent run), each
+/// with its recurrent state (empty for a policy without one): one column per row it flies.
 struct Pilots {
     policies: Vec<Policy>,
+    states: Vec<PolicyState>,
+    uavs: usize,
 }
 
 impl Pilots {
-    /// Loads `paths` and checks each against `spec`: one shared policy, or one per UAV slot.
-    fn load(paths: &[PathBuf], spec: &uav_env_client::EnvSpec) -> anyhow::Result<Pilots> {
+    /// Loads `paths` and checks each against `spec`: one shared policy, or one per UAV slot,
+    /// for `arenas` arenas.
+    fn load(
+        paths: &[PathBuf],
+        spec: &uav_env_client::EnvSpec,
+        arenas: usize,
+    ) -> anyhow::Result<Pilots> {
         let uavs = spec.uavs_per_arena as usize;
         if paths.len() != 1 && paths.len() != uavs {
             bail!(
@@ -151,7 +161,29 @@ impl Pilots {
                 .with_context(|| path.display().to_string())?;
             policies.push(policy);
         }
-        Ok(Pilots { policies })
+        let rows = if policies.len() == 1 {
+            arenas * uavs
+        } else {
+            arenas
+        };
+        let states = policies.iter().map(|p| p.initial_state(rows)).collect();
+        Ok(Pilots {
+            policies,
+            states,
+            uavs,
+        })
+    }
+
+    /// Arena `arena` starts an episode: its UAVs' recurrent states are zeroed.
+    fn episode_started(&mut self, arena: usize) {
+        let rows = if self.policies.len() == 1 {
+            arena * self.uavs..(arena + 1) * self.uavs
+        } else {
+            arena..arena + 1
+        };
+        for state in &mut self.states {
+            state.reset(rows.clone());
+        }
     }
 
     fn first(&self) -> &Policy {
@@ -160,9 +192,9 @@ impl Pilots {
 
     /// Actions `[A·U, act_dim]` for observations `[A·U, obs_dim]` (arena-major): UAV slot k's
     /// rows through policy k, or every row through the one policy.
-    fn act(&self, obs: &[f32]) -> anyhow::Result<Vec<f32>> {
-        if let [policy] = self.policies.as_slice() {
-            return Ok(policy.act(obs)?);
+    fn act(&mut self, obs: &[f32]) -> anyhow::Result<Vec<f32>> {
+        if let ([policy], [state]) = (self.policies.as_slice(), self.states.as_mut_slice()) {
+            return Ok(policy.step(obs, state)?);
         }
         let (od, ad, uavs) = (
             self.first().obs_dim(),
@@ -172,12 +204,12 @@ impl Pilots {
         let rows = obs.len() / od;
         let mut actions = vec![0.0; rows * ad];
         let mut slot_obs = Vec::with_capacity(rows.div_ceil(uavs) * od);
-        for (k, policy) in self.policies.iter().enumerate() {
+        for (k, (policy, state)) in self.policies.iter().zip(&mut self.states).enumerate() {
             slot_obs.clear();
             for row in (k..rows).step_by(uavs) {
                 slot_obs.extend_from_slice(&obs[row * od..(row + 1) * od]);
             }
-            let slot_actions = policy.act(&slot_obs)?;
+            let slot_actions = policy.step(&slot_obs, state)?;
             for (j, row) in (k..rows).step_by(uavs).enumerate() {
                 actions[row * ad..(row + 1) * ad]
                     .copy_from_slice(&slot_actions[j * ad..(j + 1) * ad]);
@@ -198,7 +230,7 @@ struct Episode {
 /// Flies `args.episodes` evaluation episodes with `policy` on `session`.
 async fn fly(
     session: &Session,
-    policy: &Pilots,
+    policy: &mut Pilots,
     args: &Args,
     recording: &mut Recording,
 ) -> anyhow::Result<Vec<Episode>> {
@@ -253,6 +285,7 @@ async fn fly(
             assigned[arena] = next;
             next += 1;
             mask[arena] = true;
+            policy.episode_started(arena);
             reseed.push((arena as u32, args.seed + assigned[arena] as u64));
         }
         obs = if reseed.is_empty() {
@@ -495,7 +528,7 @@ async fn main() -> anyhow::Result<()> {
             agent_barrier: None,
         })
         .await?;
-    let policy = Pilots::load(&args.policy, session.spec())?;
+    let mut policy = Pilots::load(&args.policy, session.spec(), session.num_arenas())?;
     let names: Vec<String> = args
         .policy
         .iter()
@@ -511,7 +544,7 @@ async fn main() -> anyhow::Result<()> {
     );
     let started = Instant::now();
     let mut recording = Recording::default();
-    let episodes = fly(&session, &policy, &args, &mut recording).await;
+    let episodes = fly(&session, &mut policy, &args, &mut recording).await;
     session.close().await?;
     let episodes = episodes?;
     eprintln!("  onnx: {:.1} s", started.elapsed().as_secs_f64());

@@ -109,7 +109,7 @@ pub use error::{ClientError, Result};
 pub use local_server::{LocalServer, LocalServerOptions};
 pub use output::{BatchShape, ResetOutput, StepOutput};
 #[cfg(feature = "onnx")]
-pub use policy::{Policy, PolicyError, PolicyMetadata};
+pub use policy::{Policy, PolicyError, PolicyMetadata, PolicyState};
 pub use raw::{BearerToken, RawClient};
 pub use session::{Session, SessionOptions};
 pub use sharded::{Shard, ShardedSession};

@@ -7,6 +7,12 @@
 //! the policy was trained for into the model's metadata properties ([`PolicyMetadata`]), and
 //! [`Policy::check`] refuses a session whose spec differs, naming what differs.
 //!
+//! A recurrent policy (the `lstm` family: metadata `uav_env.state` = `lstm`,
+//! `uav_env.state_shape` = `layers,hidden`) also takes its state, inputs `state_h` and `state_c`,
+//! float32 `[layers, N, hidden]`, and gives the next one back (`state_h_out`, `state_c_out`).
+//! Fly it with [`Policy::step`] and a [`PolicyState`] of one column per UAV, zeroing a UAV's
+//! column with [`PolicyState::reset`] when its episode starts; [`Policy::act`] refuses it.
+//!
 //! ```no_run
 //! # async fn fly(session: &uav_env_client::Session) -> Result<(), Box<dyn std::error::Error>> {
 //! use uav_env_client::Policy;
@@ -18,6 +24,7 @@
 //! # Ok(()) }
 //! ```
 
+use std::ops::Range;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -74,6 +81,10 @@ pub enum PolicyError {
         /// The policy's observation length.
         obs_dim: usize,
     },
+    /// A recurrent policy was asked to act without its state, or given a state of another
+    /// number of rows.
+    #[error("recurrent state: {0}")]
+    State(String),
     /// Inference failed or returned an unexpected shape.
     #[error("inference: {0}")]
     Run(String),
@@ -98,6 +109,43 @@ pub struct PolicyMetadata {
     pub scenario: String,
     /// What produced the policy, e.g. `sb3`, `torchrl`, `independent[2]` (`uav_env.source`).
     pub source: String,
+    /// A recurrent policy's state `(layers, hidden)` (`uav_env.state_shape`, with
+    /// `uav_env.state` = `lstm`); `None` for a policy without a state.
+    pub state_shape: Option<(usize, usize)>,
+}
+
+/// A recurrent policy's state for `rows` UAVs: `h` and `c`, each row-major
+/// `[layers, rows, hidden]` (column r is UAV r's). Empty for a policy without a state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyState {
+    layers: usize,
+    rows: usize,
+    hidden: usize,
+    h: Vec<f32>,
+    c: Vec<f32>,
+}
+
+impl PolicyState {
+    /// The number of UAVs (rows) the state is for.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Zeroes the state of `rows` (UAVs whose episodes start); rows past the end are ignored.
+    pub fn reset(&mut self, rows: Range<usize>) {
+        let (start, end) = (rows.start.min(self.rows), rows.end.min(self.rows));
+        for layer in 0..self.layers {
+            let span =
+                (layer * self.rows + start) * self.hidden..(layer * self.rows + end) * self.hidden;
+            self.h[span.clone()].fill(0.0);
+            self.c[span].fill(0.0);
+        }
+    }
+
+    /// `h` and `c`, each `[layers, rows, hidden]` row-major.
+    pub fn values(&self) -> (&[f32], &[f32]) {
+        (&self.h, &self.c)
+    }
 }
 
 /// A loaded policy: an optimized tract plan plus the metadata it was exported with.
@@ -146,9 +194,20 @@ impl Policy {
             .map_err(load)?;
         let metadata = read_metadata(&model.properties)?;
         let batch = model.symbols.sym("N");
-        let shape = [TDim::from(batch), TDim::from(metadata.obs_dim)];
+        let shape = [TDim::from(batch.clone()), TDim::from(metadata.obs_dim)];
         let fact = InferenceFact::dt_shape(f32::datum_type(), shape);
         model.set_input_fact(0, fact).map_err(load)?;
+        if let Some((layers, hidden)) = metadata.state_shape {
+            for input in 1..=2 {
+                let shape = [
+                    TDim::from(layers),
+                    TDim::from(batch.clone()),
+                    TDim::from(hidden),
+                ];
+                let fact = InferenceFact::dt_shape(f32::datum_type(), shape);
+                model.set_input_fact(input, fact).map_err(load)?;
+            }
+        }
         let plan = model
             .into_optimized()
             .and_then(|m| m.into_runnable())
@@ -202,9 +261,43 @@ impl Policy {
         Ok(())
     }
 
+    /// Whether the policy carries a state from step to step (fly it with [`Policy::step`]).
+    pub fn is_recurrent(&self) -> bool {
+        self.metadata.state_shape.is_some()
+    }
+
+    /// The zero state for `rows` UAVs (every episode's start); empty without a state.
+    pub fn initial_state(&self, rows: usize) -> PolicyState {
+        let (layers, hidden) = self.metadata.state_shape.unwrap_or((0, 0));
+        PolicyState {
+            layers,
+            rows,
+            hidden,
+            h: vec![0.0; layers * rows * hidden],
+            c: vec![0.0; layers * rows * hidden],
+        }
+    }
+
     /// Actions for `obs`, row-major `[N, obs_dim]` (N UAVs, e.g. every UAV of every arena as a
-    /// session's `obs`), as row-major `[N, act_dim]`.
+    /// session's `obs`), as row-major `[N, act_dim]`. A recurrent policy is refused: use
+    /// [`Policy::step`].
     pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>, PolicyError> {
+        if self.is_recurrent() {
+            return Err(PolicyError::State(
+                "the policy is recurrent: fly it with Policy::step and a PolicyState".into(),
+            ));
+        }
+        let mut none = self.initial_state(0);
+        self.run(obs, &mut none)
+    }
+
+    /// Actions for `obs` as [`Policy::act`], a recurrent policy's `state` (one column per row,
+    /// from [`Policy::initial_state`]) moved on one step; a policy without a state ignores it.
+    pub fn step(&self, obs: &[f32], state: &mut PolicyState) -> Result<Vec<f32>, PolicyError> {
+        self.run(obs, state)
+    }
+
+    fn run(&self, obs: &[f32], state: &mut PolicyState) -> Result<Vec<f32>, PolicyError> {
         let (obs_dim, act_dim) = (self.metadata.obs_dim, self.metadata.act_dim);
         if obs_dim == 0 || !obs.len().is_multiple_of(obs_dim) {
             return Err(PolicyError::Rows {
@@ -213,25 +306,62 @@ impl Policy {
             });
         }
         let rows = obs.len() / obs_dim;
+        let recurrent = self.metadata.state_shape;
+        if let Some((layers, hidden)) = recurrent {
+            if (state.layers, state.hidden) != (layers, hidden) {
+                return Err(PolicyError::State(format!(
+                    "a state of {} layers x {} cells for a policy of {layers} x {hidden}",
+                    state.layers, state.hidden
+                )));
+            }
+            if state.rows != rows {
+                return Err(PolicyError::State(format!(
+                    "a state of {} rows for {rows} rows of observations",
+                    state.rows
+                )));
+            }
+        }
         if rows == 0 {
             return Ok(Vec::new());
         }
         let run = |e: tract_onnx::prelude::TractError| PolicyError::Run(format!("{e:#}"));
         let input = Tensor::from_shape(&[rows, obs_dim], obs).map_err(run)?;
-        let outputs = self.plan.run(tvec!(input.into())).map_err(run)?;
-        let out = outputs
-            .first()
-            .ok_or_else(|| PolicyError::Run("the model has no output".into()))?;
-        if out.shape() != [rows, act_dim] {
-            return Err(PolicyError::Run(format!(
-                "output shape {:?}, expected [{rows}, {act_dim}]",
-                out.shape()
-            )));
+        let mut inputs = tvec!(input.into());
+        let state_dims = [state.layers, rows, state.hidden];
+        if recurrent.is_some() {
+            inputs.push(
+                Tensor::from_shape(&state_dims, &state.h)
+                    .map_err(run)?
+                    .into(),
+            );
+            inputs.push(
+                Tensor::from_shape(&state_dims, &state.c)
+                    .map_err(run)?
+                    .into(),
+            );
         }
-        let values = out
-            .try_as_plain_ram()
-            .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec));
-        values.map_err(run)
+        let outputs = self.plan.run(inputs).map_err(run)?;
+        let values = |k: usize, shape: &[usize]| -> Result<Vec<f32>, PolicyError> {
+            let out = outputs
+                .get(k)
+                .ok_or_else(|| PolicyError::Run(format!("the model has no output {k}")))?;
+            if out.shape() != shape {
+                return Err(PolicyError::Run(format!(
+                    "output {k} shape {:?}, expected {shape:?}",
+                    out.shape()
+                )));
+            }
+            let v = out
+                .try_as_plain_ram()
+                .and_then(|v| v.as_slice::<f32>().map(<[f32]>::to_vec));
+            v.map_err(run)
+        };
+        let actions = values(0, &[rows, act_dim])?;
+        if recurrent.is_some() {
+            state.h = values(1, &state_dims)?;
+            state.c = values(2, &state_dims)?;
+        }
+        Ok(actions)
     }
 }
 
@@ -287,6 +417,28 @@ fn read_metadata(
         }
         Ok(values)
     };
+    let state_shape = match get("state") {
+        Err(_) => None,
+        Ok(kind) if kind == "lstm" => {
+            let text = get("state_shape")?;
+            let parts: Vec<_> = text.split(',').map(|v| v.trim().parse::<usize>()).collect();
+            match parts.as_slice() {
+                [Ok(layers), Ok(hidden)] if *layers > 0 && *hidden > 0 => Some((*layers, *hidden)),
+                _ => {
+                    return Err(bad(
+                        "state_shape",
+                        format!("{text:?} is not `layers,hidden` (positive integers)"),
+                    ));
+                }
+            }
+        }
+        Ok(kind) => {
+            return Err(bad(
+                "state",
+                format!("{kind:?}: this crate runs `lstm` states only"),
+            ));
+        }
+    };
     Ok(PolicyMetadata {
         obs_dim,
         act_dim,
@@ -295,5 +447,6 @@ fn read_metadata(
         action_high: bounds("action_high")?,
         scenario: get("scenario")?,
         source: get("source")?,
+        state_shape,
     })
 }

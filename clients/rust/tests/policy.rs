@@ -1,6 +1,7 @@
 //! `Policy` (feature `onnx`) on ONNX models built here, checked against the same network
 //! computed by hand: a two-layer MLP (Gemm, Tanh, Gemm, Clip-free), its metadata, and the
-//! refusals of a mismatched spec or a model without `uav_env.*` metadata.
+//! refusals of a mismatched spec or a model without `uav_env.*` metadata; a recurrent model
+//! (state in, state out) whose actions count the steps since each row's last reset.
 #![cfg(feature = "onnx")]
 
 use prost::Message;
@@ -39,12 +40,28 @@ fn dim(d: tensor_shape_proto::dimension::Value) -> tensor_shape_proto::Dimension
 
 fn value_info(name: &str, cols: usize) -> ValueInfoProto {
     use tensor_shape_proto::dimension::Value;
-    let shape = tract_onnx::pb::TensorShapeProto {
-        dim: vec![
+    typed(
+        name,
+        vec![
             dim(Value::DimParam("N".into())),
             dim(Value::DimValue(cols as i64)),
         ],
-    };
+    )
+}
+
+/// A recurrent state input or output: `[1, N, ACT]` (one layer of ACT cells).
+fn state_info(name: &str) -> ValueInfoProto {
+    use tensor_shape_proto::dimension::Value;
+    let dims = vec![
+        dim(Value::DimValue(1)),
+        dim(Value::DimParam("N".into())),
+        dim(Value::DimValue(ACT as i64)),
+    ];
+    typed(name, dims)
+}
+
+fn typed(name: &str, dims: Vec<tensor_shape_proto::Dimension>) -> ValueInfoProto {
+    let shape = tract_onnx::pb::TensorShapeProto { dim: dims };
     ValueInfoProto {
         name: name.into(),
         r#type: Some(TypeProto {
@@ -120,7 +137,11 @@ impl Net {
     }
 
     fn model(&self, metadata: &[(&str, String)]) -> Vec<u8> {
-        let graph = GraphProto {
+        encode(self.graph(), metadata)
+    }
+
+    fn graph(&self) -> GraphProto {
+        GraphProto {
             name: "actor".into(),
             node: vec![
                 gemm("obs", "w1", "b1", "h"),
@@ -141,25 +162,73 @@ impl Net {
             input: vec![value_info("obs", OBS)],
             output: vec![value_info("action", ACT)],
             ..Default::default()
-        };
-        let model = ModelProto {
-            ir_version: 8,
-            opset_import: vec![OperatorSetIdProto {
-                domain: String::new(),
-                version: 17,
-            }],
-            graph: Some(graph),
-            metadata_props: metadata
-                .iter()
-                .map(|(k, v)| StringStringEntryProto {
-                    key: (*k).into(),
-                    value: v.clone(),
-                })
-                .collect(),
+        }
+    }
+
+    /// A recurrent net with `uav-env-export`'s state inputs and outputs: `state_h_out` =
+    /// `state_h` + 1, `state_c_out` = `state_c` − 1, and `action` = the MLP's output +
+    /// `state_h_out` − `state_c_out` / 2, so after t steps from the zero state a row's action is
+    /// the MLP's + 1.5 t; feeding h and c back swapped, or not at all, changes it.
+    fn recurrent_model(&self, metadata: &[(&str, String)]) -> Vec<u8> {
+        let mut graph = self.graph();
+        let node = |op: &str, inputs: &[&str], output: &str| NodeProto {
+            input: inputs.iter().map(|&i| i.into()).collect(),
+            output: vec![output.into()],
+            op_type: op.into(),
             ..Default::default()
         };
-        model.encode_to_vec()
+        graph.output[0].name = "mlp".into();
+        graph.node.last_mut().expect("a node").output[0] = "mlp".into();
+        graph.node.extend([
+            node("Add", &["state_h", "one"], "state_h_out"),
+            node("Sub", &["state_c", "one"], "state_c_out"),
+            node("Squeeze", &["state_h_out", "axis0"], "h2"),
+            node("Squeeze", &["state_c_out", "axis0"], "c2"),
+            node("Mul", &["c2", "half"], "c_half"),
+            node("Add", &["mlp", "h2"], "with_h"),
+            node("Sub", &["with_h", "c_half"], "action"),
+        ]);
+        graph.initializer.extend([
+            initializer("one", &[ACT], &[1.0; ACT]),
+            initializer("half", &[ACT], &[0.5; ACT]),
+            TensorProto {
+                name: "axis0".into(),
+                dims: vec![1],
+                data_type: tensor_proto::DataType::Int64 as i32,
+                int64_data: vec![0],
+                ..Default::default()
+            },
+        ]);
+        graph
+            .input
+            .extend([state_info("state_h"), state_info("state_c")]);
+        graph.output = vec![
+            value_info("action", ACT),
+            state_info("state_h_out"),
+            state_info("state_c_out"),
+        ];
+        encode(graph, metadata)
     }
+}
+
+fn encode(graph: GraphProto, metadata: &[(&str, String)]) -> Vec<u8> {
+    let model = ModelProto {
+        ir_version: 8,
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: 17,
+        }],
+        graph: Some(graph),
+        metadata_props: metadata
+            .iter()
+            .map(|(k, v)| StringStringEntryProto {
+                key: (*k).into(),
+                value: v.clone(),
+            })
+            .collect(),
+        ..Default::default()
+    };
+    model.encode_to_vec()
 }
 
 fn spec() -> EnvSpec {
@@ -287,4 +356,82 @@ fn observations_that_are_not_whole_rows_are_an_error() {
         matches!(err, PolicyError::Rows { len: 6, obs_dim: 5 }),
         "{err}"
     );
+}
+
+fn recurrent_metadata() -> Vec<(&'static str, String)> {
+    let mut m = metadata(&spec());
+    m.push(("uav_env.state", "lstm".into()));
+    m.push(("uav_env.state_shape", format!("1,{ACT}")));
+    m
+}
+
+#[test]
+fn a_recurrent_policy_carries_each_rows_state_and_zeroes_it_on_reset() {
+    let net = Net::new();
+    let policy = Policy::from_bytes(&net.recurrent_model(&recurrent_metadata())).expect("loads");
+    assert!(policy.is_recurrent());
+    assert_eq!(policy.metadata().state_shape, Some((1, ACT)));
+    let rows = 3;
+    let obs: Vec<f32> = values(rows * OBS, 21);
+    let mut state = policy.initial_state(rows);
+    let mut steps = [0.0f32; 3];
+    for t in 0..5 {
+        if t == 3 {
+            state.reset(1..2); // row 1's UAV starts a new episode
+            steps[1] = 0.0;
+        }
+        let actions = policy.step(&obs, &mut state).expect("runs");
+        for (r, s) in steps.iter_mut().enumerate() {
+            *s += 1.0;
+            let mlp = net.forward(&obs[r * OBS..(r + 1) * OBS]);
+            for k in 0..ACT {
+                let expected = mlp[k] + 1.5 * *s;
+                let got = actions[r * ACT + k];
+                assert!(
+                    (got - expected).abs() <= 1e-5,
+                    "step {t} row {r} action {k}: tract {got}, by hand {expected}"
+                );
+            }
+        }
+    }
+    let (h, c) = state.values();
+    assert_eq!(h.len(), rows * ACT);
+    assert_eq!((h[0], h[ACT], c[0], c[ACT]), (5.0, 2.0, -5.0, -2.0));
+}
+
+#[test]
+fn a_recurrent_policy_is_refused_without_its_state_or_with_a_state_of_other_rows() {
+    let net = Net::new();
+    let policy = Policy::from_bytes(&net.recurrent_model(&recurrent_metadata())).expect("loads");
+    let obs = values(2 * OBS, 5);
+    let err = policy.act(&obs).expect_err("no state");
+    assert!(err.to_string().contains("Policy::step"), "{err}");
+    let mut three = policy.initial_state(3);
+    let err = policy
+        .step(&obs, &mut three)
+        .expect_err("3 rows of state, 2 of obs");
+    assert!(matches!(err, PolicyError::State(_)), "{err}");
+
+    let mut bad = recurrent_metadata();
+    bad.last_mut().expect("state_shape").1 = "1".into();
+    let err = Policy::from_bytes(&net.recurrent_model(&bad)).expect_err("no hidden size");
+    assert!(err.to_string().contains("uav_env.state_shape"), "{err}");
+    let mut gru = recurrent_metadata();
+    let kind = gru.len() - 2;
+    gru[kind].1 = "gru".into();
+    let err = Policy::from_bytes(&net.recurrent_model(&gru)).expect_err("unknown kind");
+    assert!(err.to_string().contains("uav_env.state"), "{err}");
+}
+
+#[test]
+fn a_policy_without_a_state_steps_as_it_acts() {
+    let net = Net::new();
+    let policy = Policy::from_bytes(&net.model(&metadata(&spec()))).expect("loads");
+    let obs = values(4 * OBS, 9);
+    let mut state = policy.initial_state(4);
+    assert_eq!(
+        policy.step(&obs, &mut state).expect("runs"),
+        policy.act(&obs).expect("runs")
+    );
+    assert!(state.values().0.is_empty());
 }
