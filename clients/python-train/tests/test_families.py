@@ -53,7 +53,7 @@ def runs(address, tmp_path_factory) -> dict[str, Path]:
     return {f: _train(address, root / f, f) for f in FAMILY_ARGS}
 
 
-def _episodes(run: Path, address: str, arenas: int, *, stochastic: bool = False) -> list[dict]:
+def _episodes(run: Path, address: str, arenas: int, *, stochastic: bool = False) -> list[tuple]:
     controller = load_controller(model_file(run), stochastic=stochastic)
     scenario = load_resolved(run / SCENARIO_FILE)
     result = run_episodes(controller, address=address, scenario=scenario, episodes=8,
