@@ -217,7 +217,7 @@ def test_the_layout_splits_into_scans_newest_first_and_the_rest(address):
         (["--policy", "gcn"], "--policy"),
         (["--policy", "conv1d"], "--frames"),
         (["--policy", "lstm", "--framework", "torchrl"], "--framework"),
-        (["--policy", "conv1d", "--frames", "3", "--independent"], "--independent"),
+        (["--policy", "lstm", "--independent"], "--independent"),
         (["--frames", "0"], "--frames"),
     ],
 )
@@ -312,3 +312,27 @@ def test_a_preset_names_its_family_and_a_flag_overrides_it():
     mlp = _run_config(train_parser().parse_args(["--preset", "fast-conv1d", "--policy", "mlp"]))
     assert mlp.policy == "mlp"
     assert _run_config(train_parser().parse_args(["--preset", "fast"])).policy == "mlp"
+
+
+def test_range_rates_are_conv1d_channels_beside_their_scans(address):
+    """``--range-rate`` reaches the scenario, the server adds each frame's ``lidar_rate``, and
+    the encoder takes it as a channel after that frame's scan, never among the rest."""
+    from uav_env.vector import VectorClient
+
+    from uav_env_train.cli import _run_config, train_parser
+
+    args = ["--preset", "fast-conv1d", "--range-rate"]
+    scenario = _run_config(train_parser().parse_args(args)).scenario
+    assert scenario.overrides["observation"] == {"history": 3, "range_rate": True}
+    config = {"observation": {"history": 2, "range_rate": True}}
+    with VectorClient(address, num_arenas=1, preset="paper-crossing", config=config) as c:
+        layout = c.layout
+    seg = {s.name: s for s in layout}
+    channels = ["lidar", "lidar_rate", "t-1/lidar", "t-1/lidar_rate"]
+    scans, rest = split_layout(layout)
+    assert scans == [(seg[n].offset, seg[n].length) for n in channels]
+    assert seg["lidar_rate"].low.min() == -1.0 and seg["lidar_rate"].high.max() == 1.0
+    assert "range rate" in seg["t-1/lidar_rate"].description
+    taken = {i for n in channels for i in range(seg[n].offset, seg[n].offset + seg[n].length)}
+    assert rest == [i for i in range(layout.obs_dim) if i not in taken]
+    assert LidarEncoder(scans, rest).channels == 4

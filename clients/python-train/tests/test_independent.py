@@ -24,7 +24,10 @@ from .fly_outcomes import FLY, identical_episodes
 @pytest.fixture(scope="module")
 def independent_run(address, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("independent") / "run"
+    # The conv1d family (the best pilot shared): the learners build it from their agent view's
+    # layout, and export and `fly` carry its encoder (mlp takes the same path, with no encoder).
     argv = ["--independent", "--preset", "quick", "--arenas", "2", "--timesteps", "1024",
+            "--policy", "conv1d", "--frames", "2",
             "--hparams", '{"n_steps": 64, "batch_size": 64}', "--server", address,
             "--out", str(out), "--no-progress"]  # fmt: skip
     assert train_main(argv) == 0

@@ -97,6 +97,12 @@ def train_parser() -> argparse.ArgumentParser:
         "observation.history; conv1d convolves their scans)",
     )
     p.add_argument(
+        "--range-rate",
+        action="store_true",
+        help="add each LiDAR ray's range rate from the UAV's own last two scans (sets the "
+        "scenario's observation.range_rate; conv1d convolves it beside the scans)",
+    )
+    p.add_argument(
         "--server",
         action="append",
         default=None,
@@ -223,6 +229,8 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         if args.frames < 1:
             raise SystemExit(f"uav-env-train: --frames must be at least 1, got {args.frames}")
         frames = {"observation": {"history": args.frames}}
+    if args.range_rate:
+        frames = {"observation": {**frames.get("observation", {}), "range_rate": True}}
     patches = (
         preset.scenario_overrides,
         parse_json_object(args.override, "--override"),

@@ -3,7 +3,9 @@ scans, as a plain torch module that either trainer wraps (SB3: `LidarFeatures`; 
 `torchrl_nets.Encoded`).
 
 The scans of the K frames are the channels of one 1-D signal over the rays: frame h's ``lidar``
-segment (``lidar`` for the newest, ``t-h/lidar`` for frame h ≥ 1) is channel h. Two convolutions (32
+segment (``lidar`` for the newest, ``t-h/lidar`` for frame h ≥ 1) is channel h. With
+``observation.range_rate`` each frame's ``lidar_rate`` (the rays' range rates) is a channel too,
+after that frame's scan. Two convolutions (32
 filters, kernel 5, stride 2; then 32, kernel 3, stride 2), ReLU after each, then a fully connected
 layer of 256 with ReLU. Everything in the observation that is not a scan (the target's direction
 and distance, the velocity, the last action, of every frame, and any optional segment) is passed
@@ -49,8 +51,9 @@ class LidarEncoder(nn.Module):
     """obs ``[B, O]`` → ``[B, fc + len(rest)]``: the scans through the convolutions, beside the
     rest of the observation.
 
-    `scans` holds each frame's ``(offset, rays)``, newest first; `rest` the indices of every
-    other element, in observation order.
+    `scans` holds each channel's ``(offset, rays)`` (`split_layout`: per frame, newest first,
+    the scan, then its range rates if observed); `rest` the indices of every other element, in
+    observation order.
     """
 
     def __init__(
@@ -67,45 +70,52 @@ class LidarEncoder(nn.Module):
             raise ValueError("LidarEncoder: no LiDAR frame in the observation")
         rays = {n for _, n in scans}
         if len(rays) != 1:
-            raise ValueError(f"LidarEncoder: frames of different ray counts {sorted(rays)}")
+            raise ValueError(f"LidarEncoder: channels of different ray counts {sorted(rays)}")
         if not len(filters) == len(kernels) == len(strides) > 0:
             raise ValueError(
                 "hparams conv_filters, conv_kernels and conv_strides must be lists of the same "
                 f"non-zero length, got {list(filters)}, {list(kernels)}, {list(strides)}"
             )
-        self.frames, self.rays = len(scans), rays.pop()
+        self.channels, self.rays = len(scans), rays.pop()
         scan_index = [o + r for o, n in scans for r in range(n)]
         self.register_buffer("scan_index", torch.tensor(scan_index, dtype=torch.long))
         self.register_buffer("rest_index", torch.tensor(list(rest), dtype=torch.long))
         layers: list[nn.Module] = []
-        channels = self.frames
+        channels = self.channels
         for f, k, s in zip(filters, kernels, strides, strict=True):
             layers += [CircularConv1d(channels, int(f), int(k), int(s)), nn.ReLU()]
             channels = int(f)
         self.convs = nn.Sequential(*layers, nn.Flatten())
         with torch.no_grad():
-            flat = self.convs(torch.zeros(1, self.frames, self.rays)).shape[1]
+            flat = self.convs(torch.zeros(1, self.channels, self.rays)).shape[1]
         self.fc = nn.Sequential(nn.Linear(flat, int(fc)), nn.ReLU())
         self.out_dim = int(fc) + len(rest)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """``[..., O]`` → ``[..., out_dim]``, any leading dimensions (TorchRL: ``[..., U, O]``)."""
         lead = obs.shape[:-1]
-        scans = obs.index_select(-1, self.scan_index).reshape(-1, self.frames, self.rays)
+        scans = obs.index_select(-1, self.scan_index).reshape(-1, self.channels, self.rays)
         encoded = self.fc(self.convs(scans)).reshape(*lead, -1)
         return torch.cat([encoded, obs.index_select(-1, self.rest_index)], dim=-1)
 
 
+#: The per-ray segments that are the encoder's channels, in each frame's order.
+RAY_SEGMENTS = ("lidar", "lidar_rate")
+
+
 def split_layout(layout) -> tuple[list[tuple[int, int]], list[int]]:
-    """(each frame's scan ``(offset, rays)`` newest first, the other elements' indices) of an
+    """(each channel's ``(offset, rays)``: per frame, newest first, its scan then its range
+    rates when the layout has them; the other elements' indices) of an
     `uav_env.spaces.ObservationLayout`."""
-    scans = [
-        (s.offset, s.length)
-        for s in sorted(layout, key=lambda s: s.frame)
-        if s.name.rsplit("/", 1)[-1] == "lidar"
-    ]
+
+    def base(s) -> str:
+        return s.name.rsplit("/", 1)[-1]
+
+    rays = [s for s in layout if base(s) in RAY_SEGMENTS]
+    rays.sort(key=lambda s: (s.frame, RAY_SEGMENTS.index(base(s))))
+    scans = [(s.offset, s.length) for s in rays]
     in_scan = {o + r for o, n in scans for r in range(n)}
     return scans, [i for i in range(layout.obs_dim) if i not in in_scan]
 
 
-__all__ = ["FC", "FILTERS", "KERNELS", "STRIDES", "LidarEncoder", "split_layout"]
+__all__ = ["FC", "FILTERS", "KERNELS", "RAY_SEGMENTS", "STRIDES", "LidarEncoder", "split_layout"]

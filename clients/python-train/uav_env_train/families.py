@@ -40,8 +40,11 @@ def check_family(policy: str, *, framework: str, independent: bool, history: int
         raise ValueError(
             f"--policy {policy} trains with --framework sb3; the torchrl trainer has mlp and conv1d"
         )
-    if policy != "mlp" and independent:
-        raise ValueError(f"--policy {policy}: --independent learners train mlp only")
+    if is_recurrent(policy) and independent:
+        raise ValueError(
+            f"--policy {policy}: --independent learners train the feed-forward families "
+            "(mlp, conv1d)"
+        )
     if policy == "conv1d" and history < MIN_CONV_FRAMES:
         raise ValueError(
             f"--policy conv1d convolves the last K LiDAR scans, but the observation holds "

@@ -145,12 +145,13 @@ def learner_main(argv: list[str] | None = None) -> int:
     p.add_argument("--uav", type=int, required=True)
     args = p.parse_args(argv)
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
     from uav_env.agents import AgentView
     from uav_env.sb3 import AgentVecEnv
+    from uav_env.spaces import ObservationLayout
 
     from .callbacks import EpisodeMetricsCallback, UpdateCheckpoint
+    from .families import sb3_algorithm
     from .sb3_train import FINAL_MODEL, VECNORMALIZE, _ppo_kwargs, sb3_device
     from .wrappers import EpisodeInfo
 
@@ -172,14 +173,15 @@ def learner_main(argv: list[str] | None = None) -> int:
                 gamma=h["gamma"],
             )
         try:
-            model = PPO(
-                "MlpPolicy",
+            algorithm, policy = sb3_algorithm(cfg.policy)
+            model = algorithm(
+                policy,
                 env,
                 seed=cfg.seed + args.uav,
                 device=sb3_device(cfg.device),
                 tensorboard_log=str(out / "tb"),
                 verbose=cfg.verbose,
-                **_ppo_kwargs(h, env.num_envs, "mlp", None),
+                **_ppo_kwargs(h, env.num_envs, cfg.policy, ObservationLayout(view.spec)),
             )
             metrics = EpisodeMetricsCallback()
             callbacks: list[Any] = [metrics]

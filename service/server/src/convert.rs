@@ -72,6 +72,10 @@ fn segment_description(name: &str) -> &'static str {
         "velocity" => "own velocity divided by the cruise speed, world frame",
         "last_action" => "the previous action, clipped to norm 1",
         "lidar" => "measured LiDAR range divided by max range, in ray order (see lidar.ray_layout)",
+        "lidar_rate" => {
+            "each ray's range rate from the UAV's own last two scans: (range - last range) / dt / \
+             (2 * cruise speed), clipped to [-1, 1], 0 on an episode's first observation"
+        }
         "neighbor_states" => {
             "per neighbour, nearest first: relative position / LiDAR range, then relative velocity / (2 * cruise speed)"
         }

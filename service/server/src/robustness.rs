@@ -36,6 +36,7 @@ const FIELDS: &[&str] = &[
     "goal_radius",
     "observation.neighbors",
     "observation.history",
+    "observation.range_rate",
     "obstacles.random.static_count",
     "obstacles.random.moving_count",
     "obstacles.random.size",

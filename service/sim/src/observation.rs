@@ -10,6 +10,7 @@
 //! | `velocity`         | D           | [-1, 1]  | own velocity ÷ cruise speed                       |
 //! | `last_action`      | D           | [-1, 1]  | the previous action, clipped to norm 1            |
 //! | `lidar`            | rays        | [0, 1]   | measured range ÷ max range, in ray order          |
+//! | `lidar_rate`       | rays        | [-1, 1]  | each ray's range rate (below), ÷ (2 · speed), clipped |
 //! | `neighbor_states`  | k · 2D      | [-1, 1]  | per neighbour (nearest first): relative position ÷ LiDAR range, relative velocity ÷ (2 · speed) |
 //! | `neighbor_mask`    | k           | [0, 1]   | 1 where that neighbour slot is filled             |
 //! | `daa_active`       | 1           | [0, 1]   | 1 when the safety layer flagged the last command  |
@@ -32,6 +33,13 @@
 //! of its cells inside the grid that the UAV's fused map knows (1 when none is inside): the
 //! coarse "where have we not been" a policy needs to leave a mapped area for an unmapped one
 //! beyond the crop.
+//!
+//! `lidar_rate` exists only when `observation.range_rate` is on: for ray k, (this step's
+//! measured range − the last step's) ÷ `dt` ÷ (2 · `uav.speed`), clipped to [−1, 1], so −1 is
+//! a surface closing at twice the cruise speed or faster. It is derived from the UAV's own two
+//! scans as they were measured (noise, dropouts and faults included), never from other
+//! bodies' true velocities; a ray that sweeps past an edge reads a large rate. It is 0 on the
+//! first observation of the UAV's episode (a respawn included).
 //!
 //! The neighbour segments exist only when `observation.neighbors = k > 0`; neighbours are the
 //! k nearest other UAVs in the world within LiDAR range. The `daa_*` segments exist only when
@@ -94,6 +102,7 @@ pub(crate) struct FrameOffsets {
     pub last_action: usize,
     pub lidar: usize,
     pub rays: usize,
+    pub lidar_rate: Option<usize>,
     pub neighbor_states: usize,
     pub neighbor_mask: usize,
     pub neighbors: usize,
@@ -117,7 +126,8 @@ impl FrameOffsets {
         let velocity = target_distance + 1;
         let last_action = velocity + dims;
         let lidar = last_action + dims;
-        let neighbor_states = lidar + rays;
+        let lidar_rate = cfg.observation.range_rate.then_some(lidar + rays);
+        let neighbor_states = lidar + rays * (1 + usize::from(lidar_rate.is_some()));
         let neighbor_mask = neighbor_states + neighbors * 2 * dims;
         let mut end = neighbor_mask + neighbors;
         let (active, correction) = safety_segments(cfg);
@@ -151,6 +161,7 @@ impl FrameOffsets {
             last_action,
             lidar,
             rays,
+            lidar_rate,
             neighbor_states,
             neighbor_mask,
             neighbors,
@@ -185,6 +196,9 @@ impl ObsLayout {
             ("last_action", f.last_action, f.dims, -1.0, 1.0),
             ("lidar", f.lidar, f.rays, 0.0, 1.0),
         ];
+        if let Some(o) = f.lidar_rate {
+            frame.push(("lidar_rate", o, f.rays, -1.0, 1.0));
+        }
         if f.neighbors > 0 {
             frame.push((
                 "neighbor_states",
@@ -271,5 +285,24 @@ mod tests {
             l.segment("t-2/lidar").map(|s| s.offset),
             Some(2 * l.frame_dim + 7)
         );
+    }
+
+    #[test]
+    fn range_rate_follows_the_scan() {
+        let mut cfg = ScenarioConfig::default();
+        cfg.observation.neighbors = 1;
+        let plain = ObsLayout::new(&cfg);
+        cfg.observation.range_rate = true;
+        let l = ObsLayout::new(&cfg);
+        let lidar = l.segment("lidar").expect("lidar");
+        let rate = l.segment("lidar_rate").expect("lidar_rate");
+        assert_eq!((rate.offset, rate.len), (lidar.offset + 64, 64));
+        assert_eq!((rate.low, rate.high), (-1.0, 1.0));
+        assert_eq!(l.frame_dim, plain.frame_dim + 64);
+        assert_eq!(
+            l.segment("neighbor_states").map(|s| s.offset),
+            Some(rate.offset + 64)
+        );
+        assert!(plain.segment("lidar_rate").is_none());
     }
 }

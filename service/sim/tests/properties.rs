@@ -39,6 +39,7 @@ proptest! {
         cfg.lidar.bias = 0.05;
         cfg.observation.neighbors = neighbors;
         cfg.observation.history = history;
+        cfg.observation.range_rate = seed % 2 == 0;
         cfg.uav.max_accel = accel;
         cfg.collision.ends_episode = seed % 3 != 0;
         let done_mode = if respawn { DoneMode::Respawn } else { DoneMode::Wait };

@@ -19,7 +19,8 @@ impl State {
 
     /// Casts UAV `i`'s rays into `scratch_ranges`, adds the sensor's noise and dropouts, then
     /// its faults when any are configured (`fresh`: the scan starts an episode), and keeps the
-    /// result in `ranges` (and in its map, with mapping on).
+    /// result in `ranges` (and in its map, with mapping on). With `lidar_rate` it first takes
+    /// each ray's change from the last scan into `scratch_rates` (0 when `fresh`).
     fn scan_lidar(&mut self, template: &Template, i: usize, fresh: bool) {
         let origin = self.positions[i];
         let max_range = template.cfg.lidar.max_range;
@@ -56,7 +57,14 @@ impl State {
             let rng = &mut self.fault_rng;
             self.faults.apply(i, fresh, rng, max_range, last, ranges);
         }
-        self.ranges[i * rays..(i + 1) * rays].copy_from_slice(ranges);
+        let last = &mut self.ranges[i * rays..(i + 1) * rays];
+        if template.offsets.lidar_rate.is_some() {
+            let dt = template.cfg.dt;
+            for ((rate, r), l) in self.scratch_rates.iter_mut().zip(ranges.iter()).zip(&*last) {
+                *rate = if fresh { 0.0 } else { (r - l) / dt };
+            }
+        }
+        last.copy_from_slice(ranges);
         let dirs = &template.rays.dirs;
         self.mapping.integrate(i, origin, dirs, ranges, max_range);
     }
@@ -107,6 +115,12 @@ impl State {
         frame[f.target_distance] = (dist / template.diagonal).min(1.0) as f32;
         for (k, r) in self.scratch_ranges.iter().enumerate() {
             frame[f.lidar + k] = (r / max_range) as f32;
+        }
+        if let Some(o) = f.lidar_rate {
+            let norm = 2.0 * speed;
+            for (k, rate) in self.scratch_rates.iter().enumerate() {
+                frame[o + k] = (rate / norm).clamp(-1.0, 1.0) as f32;
+            }
         }
         for slot in 0..f.neighbors {
             let base = f.neighbor_states + slot * 2 * dims;

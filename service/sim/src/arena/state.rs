@@ -95,6 +95,8 @@ pub(super) struct State {
     pub(super) neighbors: Vec<(f64, usize)>,
     /// The ranges of the scan in progress, before they are copied into `ranges`.
     pub(super) scratch_ranges: Vec<f64>,
+    /// The range rates of the scan in progress (m/s), with `observation.range_rate` on.
+    pub(super) scratch_rates: Vec<f64>,
     /// Whether the arena was ever reset (it cannot step before).
     pub(super) was_reset: bool,
     /// WAIT + NEXT_STEP: the arena's episode ended and the next step resets it.
@@ -161,6 +163,7 @@ impl State {
             solids_z: None,
             neighbors: Vec::with_capacity(uavs),
             scratch_ranges: vec![0.0; rays],
+            scratch_rates: vec![0.0; template.offsets.lidar_rate.map_or(0, |_| rays)],
             was_reset: false,
             arena_reset_pending: false,
             arena_ended: false,

@@ -330,6 +330,10 @@ pub struct ObservationConfig {
     pub neighbors: u32,
     /// Stack the last H frames, newest first (the paper's "historical trajectory data").
     pub history: u32,
+    /// Add the `lidar_rate` segment: each ray's range rate, from the UAV's own last two scans
+    /// (motion seen by the sensor, never other bodies' true velocities). Off by default.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub range_rate: bool,
 }
 
 impl Default for ScenarioConfig {
@@ -440,6 +444,7 @@ impl Default for ObservationConfig {
         Self {
             neighbors: 0,
             history: 1,
+            range_rate: false,
         }
     }
 }
