@@ -18,6 +18,8 @@
 //! - [`mapping`]: each UAV's occupancy grid from its measured scans, and the lossy,
 //!   decentralized map exchange between UAVs (off by default).
 //! - [`observation`]: the named observation layout that clients receive in the spec.
+//! - [`global_state`]: the opt-in per-arena global state (every UAV's and obstacle's true
+//!   state) for centralized critics, with its named layout; never part of an observation.
 //! - [`metrics`]: per-episode metrics (success, collisions, separation, efficiency, energy,
 //!   exploration).
 //! - [`arena`]: one arena and its step, phase by phase; [`batch`]: many arenas stepped in
@@ -61,6 +63,7 @@ pub mod config;
 pub mod error;
 pub mod footprint;
 pub mod geometry;
+pub mod global_state;
 pub mod lidar;
 pub mod mapping;
 pub mod metrics;
@@ -75,6 +78,7 @@ pub use arena::{Arena, AutoresetMode, DoneMode, Finished, Readiness, Template};
 pub use batch::{ArenaBatch, BatchOptions, StepBuffers, StepOutputs};
 pub use config::{CollisionConfig, ScenarioConfig};
 pub use error::{ConfigError, StepError};
+pub use global_state::{StateLayout, StateShape};
 pub use metrics::{ArenaEpisodeMetrics, CollisionKind, EpisodeEnd, EpisodeMetrics, MappingMetrics};
 pub use observation::{ObsLayout, Segment};
 pub use reward::RewardConfig;

@@ -330,6 +330,11 @@ pub struct ObservationConfig {
     pub neighbors: u32,
     /// Stack the last H frames, newest first (the paper's "historical trajectory data").
     pub history: u32,
+    /// Also write each arena's global state (every UAV's and obstacle's true position and
+    /// velocity, see [`crate::global_state`]) beside the observations, for a centralized
+    /// critic. It never enters a UAV's observation. Off by default.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub global_state: bool,
 }
 
 impl Default for ScenarioConfig {
@@ -440,6 +445,7 @@ impl Default for ObservationConfig {
         Self {
             neighbors: 0,
             history: 1,
+            global_state: false,
         }
     }
 }
