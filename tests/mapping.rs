@@ -86,7 +86,7 @@ async fn server_info_advertises_mapping_at_minor_4() {
         .await
         .expect("info")
         .into_inner();
-    assert_eq!(info.protocol_minor, 4);
+    assert!(info.protocol_minor >= 4, "{}", info.protocol_minor);
     assert!(info.capabilities.iter().any(|c| c == "mapping"));
 }
 

@@ -45,7 +45,7 @@ pub const PROTOCOL_VERSION: &str = "v1";
 /// Protocol minor version of this crate's `.proto` files, as reported in
 /// [`v1::GetServerInfoResponse::protocol_minor`]. Bump it with every
 /// compatible addition to v1.
-pub const PROTOCOL_MINOR: u32 = 4;
+pub const PROTOCOL_MINOR: u32 = 5;
 
 /// Fully qualified gRPC service name.
 pub const SERVICE_NAME: &str = "uav_env.v1.UavEnv";
@@ -77,6 +77,10 @@ pub mod capabilities {
     /// `map_crop` observation segment, `EpisodeMetrics.mapping` and `GetArenaStateResponse.maps`
     /// (protocol_minor 4).
     pub const MAPPING: &str = "mapping";
+    /// The scenario's `observation.global_state`: `EnvSpec.state_dim` and `state_layout`,
+    /// `ResetResponse.states` and `StepResponse.states`, for centralized critics
+    /// (protocol_minor 5).
+    pub const GLOBAL_STATE: &str = "global_state";
 }
 
 impl v1::Vec3 {

@@ -114,4 +114,5 @@ def fresh_episodes(new: Shard, lost: Shard, wait: bool) -> uav_env_pb2.StepRespo
         active=tensors.encode(new.active),
         episode_start=tensors.encode(np.ones(shape, dtype=bool)),
         arena_done=tensors.encode(np.full(new.count, wait)),
+        states=None if new.states is None else tensors.encode(new.states),
     )

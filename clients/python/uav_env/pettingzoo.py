@@ -5,6 +5,10 @@ fatal collision, or the step limit) leaves the world and `agents`; the episode i
 `agents` is empty, and `reset` starts the next one. Infos of an agent on its last step hold its
 EpisodeMetrics under ``"metrics"``; every step's ``"safety_override"`` says whether the
 scenario's safety layer flagged the agent's command (`uav_env.results.StepResult`).
+
+`state()` and `state_space` are the server's global state of the arena when the scenario sets
+``observation.global_state`` (true positions and velocities of every UAV and obstacle), and
+the concatenated observations of every UAV otherwise.
 """
 
 from __future__ import annotations
@@ -62,7 +66,9 @@ class UavParallelEnv(ParallelEnv):
         self._zero_actions = np.zeros((1, u, self.client.act_dim), dtype=np.float32)
         self._last_obs: np.ndarray | None = None
         obs_space = self.client.observation_space
-        self.state_space = spaces.Box(
+        #: The arena's global state (the server's, see `state`), or every UAV's observation
+        #: concatenated when the scenario has none.
+        self.state_space = self.client.state_space or spaces.Box(
             low=np.tile(obs_space.low, u), high=np.tile(obs_space.high, u), dtype=np.float32
         )
 
@@ -119,10 +125,25 @@ class UavParallelEnv(ParallelEnv):
         return render_arena_of(self.client, 0, width=self.render_width)
 
     def state(self) -> np.ndarray:
-        """Global state: every UAV's current observation, concatenated in slot order."""
+        """The arena's global state, for a centralized critic.
+
+        With ``observation.global_state`` in the scenario, the server's [S] vector after the
+        last reset or step: every UAV's position, velocity, target and presence, then every
+        obstacle's position, velocity and size (`uav_env.spaces.StateLayout`, the
+        `state_layout` property). Without it, every UAV's current observation concatenated
+        in slot order [U · O]. Either way `state_space` describes it."""
         if self._last_obs is None:
             raise RuntimeError("call reset() before state()")
+        states = self.client.states
+        if states is not None:
+            return np.array(states[0])
         return np.array(self._last_obs.reshape(-1))
+
+    @property
+    def state_layout(self):
+        """Named slices of `state` when the server sends it (see
+        `uav_env.spaces.StateLayout`; empty otherwise)."""
+        return self.client.state_layout
 
     def close(self) -> None:
         self.client.close()

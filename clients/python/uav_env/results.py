@@ -62,6 +62,11 @@ class StepResult:
     velocity instead of its action, under "monitor" it would have. All False when it is off."""
     episode_ends: list[EpisodeEnd] = field(default_factory=list)
     """One entry per UAV episode that ended on this step, ordered by (arena, uav)."""
+    states: np.ndarray | None = None
+    """float32 [A, S]: every arena's global state after this step (StepResponse.states, laid
+    out as `uav_env.spaces.StateLayout` says), read when the observations are (after
+    autoresets): for training critics only, never part of an observation. None when the
+    scenario has none (``observation.global_state`` off, the default)."""
 
 
 #: The boolean dense outputs of a step, by StepResponse field name.
@@ -118,6 +123,25 @@ def decode_outputs(r: uav_env_pb2.StepResponse) -> dict[str, np.ndarray]:
     out["observations"] = tensors.decode(r.observations)
     out["rewards"] = tensors.decode(r.rewards)
     return out
+
+
+def decode_states(r: Any, count: int, state_dim: int) -> np.ndarray | None:
+    """The [count, S] global states of a Reset or Step response, None when the scenario has
+    none (state_dim 0); a missing tensor when it has is the server's bug (INTERNAL)."""
+    if state_dim == 0:
+        return None
+    if not r.HasField("states"):
+        raise UavEnvError(
+            grpc.StatusCode.INTERNAL,
+            f"the spec has state_dim {state_dim} but the response carries no states",
+        )
+    states = tensors.decode(r.states)
+    if states.shape != (count, state_dim):
+        raise UavEnvError(
+            grpc.StatusCode.INTERNAL,
+            f"states have shape {list(states.shape)}, expected [{count}, {state_dim}]",
+        )
+    return states
 
 
 def override_flags(indices: Sequence[int], shape: tuple[int, ...]) -> np.ndarray:

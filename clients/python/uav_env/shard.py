@@ -14,10 +14,18 @@ from typing import Any
 import grpc
 import numpy as np
 
+from . import tensors
 from ._proto import spec_pb2, uav_env_pb2
 from .connection import Connection
 from .errors import InvalidArgument, UavEnvError
-from .results import EpisodeEnd, StepResult, concat, episode_end, override_flags
+from .results import (
+    EpisodeEnd,
+    StepResult,
+    concat,
+    decode_states,
+    episode_end,
+    override_flags,
+)
 from .transport import Transport
 
 U64 = 1 << 64
@@ -46,6 +54,14 @@ class Shard:
     #: The observations [count, U, O] and active flags [count, U] last returned.
     obs: np.ndarray | None = None
     active: np.ndarray | None = None
+    #: The global states [count, S] last returned (None when the scenario has none).
+    states: np.ndarray | None = None
+
+    def take_reset(self, response: uav_env_pb2.ResetResponse) -> None:
+        """Keeps what a Reset of this shard returned: observations, active flags, states."""
+        self.obs = tensors.decode(response.observations)
+        self.active = tensors.decode_bool(response.active)
+        self.states = decode_states(response, self.count, self.spec.state_dim)
 
     def holds(self, arena: int) -> bool:
         """Whether global arena `arena` is one of this shard's."""
@@ -71,10 +87,11 @@ def merge_specs(shards: list[Shard], num_arenas: int, seed: int) -> spec_pb2.Env
     first = shards[0].spec
     for shard in shards[1:]:
         s = shard.spec
-        if (s.uavs_per_arena, s.obs_dim, s.act_dim) != (
+        if (s.uavs_per_arena, s.obs_dim, s.act_dim, s.state_dim) != (
             first.uavs_per_arena,
             first.obs_dim,
             first.act_dim,
+            first.state_dim,
         ) or s.scenario_json != first.scenario_json:
             raise UavEnvError(
                 grpc.StatusCode.FAILED_PRECONDITION,
@@ -91,7 +108,9 @@ def merge_specs(shards: list[Shard], num_arenas: int, seed: int) -> spec_pb2.Env
 def combine(shards: list[Shard], responses: list[uav_env_pb2.StepResponse]) -> StepResult:
     """The batch's StepResult from each shard's StepResponse (in shard order); records each
     shard's new observations and active flags."""
-    obs, reward, terminated, truncated, active, start, arena_done, flagged = ([] for _ in range(8))
+    obs, reward, terminated, truncated, active, start, arena_done, flagged, states = (
+        [] for _ in range(9)
+    )
     ends: list[EpisodeEnd] = []
     for shard, r in zip(shards, responses, strict=True):
         out = shard.transport.outputs(r)
@@ -105,6 +124,8 @@ def combine(shards: list[Shard], responses: list[uav_env_pb2.StepResponse]) -> S
         start.append(out["episode_start"])
         arena_done.append(out["arena_done"])
         flagged.append(override_flags(r.safety_overrides, shard.active.shape))
+        shard.states = decode_states(r, shard.count, shard.spec.state_dim)
+        states.append(shard.states)
         ends.extend(episode_end(e, shard.offset) for e in r.episode_ends)
     return StepResult(
         obs=concat(obs),
@@ -116,6 +137,7 @@ def combine(shards: list[Shard], responses: list[uav_env_pb2.StepResponse]) -> S
         arena_done=concat(arena_done),
         safety_override=concat(flagged),
         episode_ends=ends,
+        states=None if states[0] is None else concat(states),
     )
 
 

@@ -63,18 +63,13 @@ class Segment:
         return slice(self.offset, self.offset + self.length)
 
 
-class ObservationLayout:
-    """The observation layout of a spec, by segment name.
+class _Layout:
+    """Named segments tiling a vector of `dim` elements (`field`: the spec's layout field)."""
 
-    layout = ObservationLayout(spec)
-    lidar = obs[..., layout["lidar"]]        # a slice, usable on any batch shape
-    layout.segment("lidar").description
-    """
+    #: What the segments are of, for messages.
+    kind = "observation"
 
-    def __init__(self, spec: spec_pb2.EnvSpec) -> None:
-        self.obs_dim = spec.obs_dim
-        self.history_frames = max(spec.history_frames, 1)
-        self.frame_dim = spec.frame_dim or spec.obs_dim
+    def __init__(self, segments, dim: int, field: str) -> None:
         self.segments: tuple[Segment, ...] = tuple(
             Segment(
                 name=s.name,
@@ -85,16 +80,16 @@ class ObservationLayout:
                 high=np.asarray(s.high, dtype=np.float32),
                 description=s.description,
             )
-            for s in spec.obs_layout
+            for s in segments
         )
         self._by_name = {s.name: s for s in self.segments}
         end = 0
         for s in self.segments:
             if s.offset != end:
-                raise ValueError(f"obs_layout segment {s.name!r} starts at {s.offset}, not {end}")
+                raise ValueError(f"{field} segment {s.name!r} starts at {s.offset}, not {end}")
             end = s.offset + s.length
-        if end != spec.obs_dim:
-            raise ValueError(f"obs_layout covers {end} elements, obs_dim is {spec.obs_dim}")
+        if end != dim:
+            raise ValueError(f"{field} covers {end} elements, the spec says {dim}")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -106,9 +101,8 @@ class ObservationLayout:
         try:
             return self._by_name[name]
         except KeyError:
-            raise KeyError(
-                f"no observation segment {name!r}; known: {list(self._by_name)}"
-            ) from None
+            known = list(self._by_name)
+            raise KeyError(f"no {self.kind} segment {name!r}; known: {known}") from None
 
     def __getitem__(self, name: str) -> slice:
         return self.segment(name).slice
@@ -126,9 +120,57 @@ class ObservationLayout:
         """Views of `obs` (any batch shape, last axis obs_dim) per segment name."""
         return {s.name: obs[..., s.slice] for s in self.segments}
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-element (low, high) over the whole vector, float32."""
+        low = np.concatenate([s.low for s in self.segments] or [np.zeros(0, np.float32)])
+        high = np.concatenate([s.high for s in self.segments] or [np.zeros(0, np.float32)])
+        return low, high
+
     def __repr__(self) -> str:
         parts = ", ".join(f"{s.name}[{s.offset}:{s.offset + s.length}]" for s in self.segments)
-        return f"ObservationLayout({parts})"
+        return f"{type(self).__name__}({parts})"
+
+
+class ObservationLayout(_Layout):
+    """The observation layout of a spec, by segment name.
+
+    layout = ObservationLayout(spec)
+    lidar = obs[..., layout["lidar"]]        # a slice, usable on any batch shape
+    layout.segment("lidar").description
+    """
+
+    def __init__(self, spec: spec_pb2.EnvSpec) -> None:
+        self.obs_dim = spec.obs_dim
+        self.history_frames = max(spec.history_frames, 1)
+        self.frame_dim = spec.frame_dim or spec.obs_dim
+        super().__init__(spec.obs_layout, spec.obs_dim, "obs_layout")
+
+
+class StateLayout(_Layout):
+    """The layout of an arena's global state (`EnvSpec.state_layout`), by segment name: tiles
+    ``uav[i]/position``, ``uav[i]/velocity``, ``uav[i]/target``, ``uav[i]/active``, then
+    ``obstacle[j]/position``, ``obstacle[j]/velocity``, ``obstacle[j]/half_size``. Empty (and
+    `state_dim` 0) when the scenario has no global state. For training critics only: it is
+    never part of an observation.
+
+    layout = StateLayout(spec)
+    positions = states[..., layout["uav[0]/position"]]
+    """
+
+    kind = "global state"
+
+    def __init__(self, spec: spec_pb2.EnvSpec) -> None:
+        self.state_dim = spec.state_dim
+        super().__init__(spec.state_layout, spec.state_dim, "state_layout")
+
+
+def state_space(spec: spec_pb2.EnvSpec) -> spaces.Box | None:
+    """Box of one arena's global state: shape (state_dim,), float32, bounds from the spec's
+    state_layout; None when the scenario has none (state_dim 0)."""
+    if spec.state_dim == 0:
+        return None
+    low, high = StateLayout(spec).bounds()
+    return spaces.Box(low=low, high=high, dtype=np.float32)
 
 
 def layout_signature(spec: spec_pb2.EnvSpec) -> str:

@@ -5,6 +5,11 @@ Every per-agent entry lives under the group, shaped [A, U, ...]:
 ``("uav", "done")``, ``("uav", "terminated")`` and ``("uav", "truncated")`` [A, U, 1], and
 ``("uav", "safety_override")`` [A, U, 1] bool: the scenario's safety layer flagged the agent's
 command on this step (`uav_env.results.StepResult.safety_override`; False after a reset).
+When the scenario sets ``observation.global_state``, ``("uav", "state")`` [A, U, S] holds the
+arena's global state (`uav_env.vector.VectorClient.states`), the same row for every UAV of an
+arena, for a centralized critic: no policy should read it (the trainer's actors do not). On a
+step it is the state the step left (before any arena restart), beside the observations it
+returns.
 
 The arenas run in RESPAWN mode with SAME_STEP autoreset, which maps onto TorchRL's per-agent
 partial resets without extra round trips: a step on which an agent's episode ends returns that
@@ -65,6 +70,8 @@ class UavTorchRLEnv(EnvBase):
         # The observation the server holds for each agent now: after a step that ended an
         # agent's episode, the first observation of its next episode.
         self._server_obs = np.zeros((a, u, self.client.obs_dim), dtype=np.float32)
+        # The global states [A, S] the server holds now (None when the scenario has none).
+        self._server_states: np.ndarray | None = None
         # Agents whose new episode has started on the server but not yet been handed out.
         self._respawned = np.zeros((a, u), dtype=bool)
         self._seed: int | None = None
@@ -93,9 +100,13 @@ class UavTorchRLEnv(EnvBase):
             )
 
         flag = Categorical(n=2, shape=(*agent_shape, 1), dtype=torch.bool, device=self.device)
-        self.observation_spec = group(
-            observation=box(self.client.observation_space), safety_override=flag.clone()
-        )
+        observed = {
+            "observation": box(self.client.observation_space),
+            "safety_override": flag.clone(),
+        }
+        if self.client.state_space is not None:
+            observed["state"] = box(self.client.state_space)
+        self.observation_spec = group(**observed)
         self.action_spec = group(action=box(self.client.action_space))
         self.reward_spec = group(reward=Unbounded(shape=(*agent_shape, 1), device=self.device))
         self.done_spec = group(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone())
@@ -135,6 +146,7 @@ class UavTorchRLEnv(EnvBase):
                 self._seed = None
             obs, _ = self.client.reset(mask=arenas, seeds=seeds)
             self._server_obs = np.array(obs)
+            self._server_states = self._client_states()
             self._respawned[arenas] = False
         shape = (self.num_arenas, self.uavs_per_arena, 1)
         no = np.zeros(shape, dtype=bool)
@@ -144,12 +156,27 @@ class UavTorchRLEnv(EnvBase):
             done=no,
             terminated=no.copy(),
             truncated=no.copy(),
+            **self._state_entry(self._server_states),
         )
+
+    def _client_states(self) -> np.ndarray | None:
+        states = self.client.states
+        return None if states is None else np.array(states)
+
+    def _state_entry(self, states: np.ndarray | None) -> dict[str, np.ndarray]:
+        """``{"state": [A, U, S]}`` (each arena's row for each of its UAVs), or nothing when
+        the scenario has no global state."""
+        if states is None:
+            return {}
+        u = self.uavs_per_arena
+        return {"state": np.repeat(states[:, None, :], u, axis=1)}
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = tensordict.get((self.group, "action")).detach().cpu().numpy()
         r = self.client.step(actions)
         self._server_obs = np.array(r.obs)
+        states = None if r.states is None else np.array(r.states)
+        self._server_states = states
         obs = np.array(r.obs)
         for end in r.episode_ends:
             obs[end.arena, end.uav] = end.final_observation
@@ -163,6 +190,7 @@ class UavTorchRLEnv(EnvBase):
                 done[restart] = True
                 fresh, _ = self.client.reset(mask=restart)
                 self._server_obs[restart] = fresh[restart]
+                self._server_states = self._client_states()
         self._respawned |= done
         return self._agent_td(
             observation=obs,
@@ -171,6 +199,7 @@ class UavTorchRLEnv(EnvBase):
             done=done[..., None].copy(),
             terminated=r.terminated[..., None].copy(),
             truncated=truncated[..., None],
+            **self._state_entry(states),
         )
 
     def _set_seed(self, seed: int | None) -> None:

@@ -40,7 +40,6 @@ from typing import Any
 import grpc
 import numpy as np
 
-from . import tensors
 from ._proto import spec_pb2, uav_env_pb2
 from .calls import CallPool
 from .config import Config, load_config
@@ -60,7 +59,7 @@ from .maps import ArenaMaps, arena_maps
 from .outcome import Outcome
 from .results import EpisodeEnd, StepResult, concat, episode_end, metrics_to_dict
 from .shard import U64, Seeds, Shard, arena_mask, arena_seeds, combine, merge_specs, split_arenas
-from .spaces import ObservationLayout, action_space, observation_space
+from .spaces import ObservationLayout, StateLayout, action_space, observation_space, state_space
 from .transport import open_transport
 
 __all__ = [
@@ -191,6 +190,10 @@ class VectorClient:
             self.close()
             raise
         self.layout = ObservationLayout(self._spec)
+        #: Named slices of an arena's global state (empty when the scenario has none).
+        self.state_layout = StateLayout(self._spec)
+        #: Space of one arena's global state; None when the scenario has none.
+        self.state_space = state_space(self._spec)
         #: Space of one UAV's observation.
         self.observation_space = observation_space(self._spec)
         #: Space of one UAV's action.
@@ -257,6 +260,24 @@ class VectorClient:
         return self._spec.act_dim
 
     @property
+    def state_dim(self) -> int:
+        """S: length of one arena's global state; 0 unless the scenario sets
+        ``observation.global_state`` (see `states`)."""
+        return self._spec.state_dim
+
+    @property
+    def states(self) -> np.ndarray | None:
+        """float32 [A, S]: every arena's global state as the last reset or step returned it
+        (`StepResult.states`): every UAV's position, velocity, target and presence and every
+        obstacle's position, velocity and size, normalized as `state_layout` describes. For
+        training centralized critics only: it is never part of an observation, and no
+        adapter hands it to a policy. None when the scenario has none (``state_dim`` 0) or
+        before the first reset."""
+        if self._spec.state_dim == 0 or any(p.states is None for p in self._shards):
+            return None
+        return concat([p.states for p in self._shards])  # type: ignore[misc]
+
+    @property
     def session_ids(self) -> list[str]:
         """Session id on each server, in server order."""
         return [p.session_id for p in self._shards]
@@ -319,9 +340,7 @@ class VectorClient:
                 # Recreated elsewhere and reset there with the seeds asked for.
                 self._replace(shard, outcome.error, dead, reset_seeds=seed_of)
                 continue
-            response = outcome.get()
-            shard.obs = tensors.decode(response.observations)
-            shard.active = tensors.decode_bool(response.active)
+            shard.take_reset(outcome.get())
         return (
             concat([p.obs for p in self._shards]),  # type: ignore[misc]
             concat([p.active for p in self._shards]),  # type: ignore[misc]
@@ -427,9 +446,7 @@ class VectorClient:
             )
         new_shards = self._create_shards(survivors, lost.offset, lost.count)
         for new in new_shards:
-            response = new.transport.reset(new.reset_request(reset_seeds))
-            new.obs = tensors.decode(response.observations)
-            new.active = tensors.decode_bool(response.active)
+            new.take_reset(new.transport.reset(new.reset_request(reset_seeds)))
         index = next(i for i, p in enumerate(self._shards) if p is lost)
         self._shards[index : index + 1] = new_shards
         lost.transport.close()

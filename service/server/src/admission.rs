@@ -49,14 +49,19 @@ pub fn session_memory_bytes(cfg: &ScenarioConfig, arenas: u64) -> u64 {
     // Session, agent round, response: one actions tensor each at most.
     let action_buffers = 2 * actions + u;
     // The Step response at its largest, and the request's actions tensor.
-    let response = max_step_response_bytes(arenas, u, od) + actions;
-    // The spec, twice (the session's and CreateSession's response): the scenario as JSON and
-    // the observation bounds.
-    let spec = 2 * (json_len(cfg) + 2 * 4 * od + 4096);
+    // The global states ([A, S] floats, none when off): the session's buffer, and the
+    // response's tensor.
+    let states = arenas.saturating_mul(uav_sim::StateShape::new(cfg).dim() as u64 * 4);
+    let response = max_step_response_bytes(arenas, u, od) + actions + states;
+    // The spec, twice (the session's and CreateSession's response): the scenario as JSON, the
+    // observation bounds and the global state's layout (a name and two bounds per element at
+    // most).
+    let sd = uav_sim::StateShape::new(cfg).dim() as u64;
+    let spec = 2 * (json_len(cfg) + 2 * 4 * od + 4096 + sd * (2 * 4 + 64));
     // The info, the agent hub, the registry's entry and the doorbell: a few KiB.
     let bookkeeping = 16 << 10;
     let bytes = footprint::batch_memory_bytes(cfg, arenas)
-        .saturating_add(outputs + action_buffers)
+        .saturating_add(outputs + action_buffers + states)
         .saturating_add(2 * response)
         .saturating_add(spec + bookkeeping);
     // What no term models (the libraries' scratch: parry's queries, rayon's deques): 3 %.

@@ -108,6 +108,7 @@ pub fn env_spec(t: &Template, num_arenas: usize, seed: u64, preset: &str) -> pb:
     let cfg: &ScenarioConfig = &t.cfg;
     let (obs_low, obs_high) = t.layout.bounds();
     let frame_dim = t.layout.frame_dim;
+    let state = uav_sim::StateLayout::new(cfg);
     pb::EnvSpec {
         num_arenas: num_arenas as u32,
         uavs_per_arena: t.uavs() as u32,
@@ -149,6 +150,30 @@ pub fn env_spec(t: &Template, num_arenas: usize, seed: u64, preset: &str) -> pb:
         preset: preset.to_string(),
         cruise_speed_mps: cfg.uav.speed,
         world_size_m: Some(vec3(t.size)),
+        state_dim: state.dim as u32,
+        state_layout: state
+            .segments
+            .iter()
+            .map(|s| pb::ObservationSegment {
+                name: s.name.clone(),
+                offset: s.offset as u32,
+                length: s.len as u32,
+                low: vec![s.low; s.len],
+                high: vec![s.high; s.len],
+                frame: 0,
+                description: uav_sim::global_state::segment_description(&s.name).to_string(),
+            })
+            .collect(),
+    }
+}
+
+/// The spec a learner attached to one UAV slot gets (AttachAgentResponse): the session's,
+/// without the global state, which the agent view never carries.
+pub fn agent_spec(spec: &pb::EnvSpec) -> pb::EnvSpec {
+    pb::EnvSpec {
+        state_dim: 0,
+        state_layout: Vec::new(),
+        ..spec.clone()
     }
 }
 
@@ -352,6 +377,7 @@ pub fn server_info(c: &ServerConfig) -> pb::GetServerInfoResponse {
             uav_env_proto::capabilities::SAFETY_SHIELD,
             uav_env_proto::capabilities::LIDAR_FAULTS,
             uav_env_proto::capabilities::MAPPING,
+            uav_env_proto::capabilities::GLOBAL_STATE,
         ]
         .map(str::to_string)
         .to_vec(),

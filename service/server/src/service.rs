@@ -310,7 +310,7 @@ impl UavEnv for UavEnvService {
         tracing::info!(session = %redact::session_id(&entry.info.id), uav = req.uav, "learner attached");
         Ok(Response::new(pb::AttachAgentResponse {
             attachment_id: token,
-            spec: Some(entry.info.spec.clone()),
+            spec: Some(convert::agent_spec(&entry.info.spec)),
         }))
     }
 

@@ -72,6 +72,8 @@ pub fn new_session_id() -> Result<String, ServiceError> {
 pub struct SessionState {
     batch: ArenaBatch,
     out: StepBuffers,
+    /// `[A, S]` global states (empty when the scenario has none: no cost when off).
+    states: Vec<f32>,
     actions: Vec<f32>,
     step_index: u64,
     /// The same-host shared-memory file, once the client asked for one.
@@ -103,9 +105,11 @@ impl SessionState {
         let out = StepBuffers::new(&batch);
         let t = batch.template();
         let actions = vec![0.0; batch.num_arenas() * t.uavs() * t.act_dim()];
+        let states = vec![0.0; batch.num_arenas() * uav_sim::StateShape::new(&t.cfg).dim()];
         Ok(Self {
             batch,
             out,
+            states,
             actions,
             step_index: 0,
             shared: None,
@@ -209,7 +213,22 @@ impl SessionState {
                     .map_err(|e| ServiceError::Internal(e.to_string()))?,
             ),
             step_index: self.step_index,
+            states: self.global_states()?,
         })
+    }
+
+    /// Reads every arena's global state as it is now into the session's buffer and returns it
+    /// as the `[A, S]` tensor of a response; `None` (nothing done) when the scenario has none.
+    fn global_states(&mut self) -> Result<Option<pb::Tensor>, ServiceError> {
+        if self.states.is_empty() {
+            return Ok(None);
+        }
+        self.batch.write_global_states(&mut self.states)?;
+        let a = self.batch.num_arenas();
+        let s = self.states.len() / a;
+        pb::Tensor::from_f32(vec![a as u64, s as u64], &self.states)
+            .map(Some)
+            .map_err(|e| ServiceError::Internal(e.to_string()))
     }
 
     /// Steps every arena with the actions `input` names: a message's tensor, or the session's
@@ -301,11 +320,14 @@ impl SessionState {
             })?;
         shared.finish(&self.out);
         let episode_ends = self.finish_step()?;
+        // The file has no states region: they are small ([A, S]) and travel in the message.
+        let states = self.global_states()?;
         Ok(pb::StepResponse {
             episode_ends,
             step_index: self.step_index,
             shared_memory: true,
             safety_overrides: self.safety_overrides(),
+            states,
             ..Default::default()
         })
     }
@@ -424,6 +446,7 @@ impl SessionState {
                 pacer.next_round(done)
             })?;
         let episode_ends = self.finish_step()?;
+        let states = self.global_states()?;
         let (a, u) = self.dims();
         let od = self.batch.template().obs_dim() as u64;
         let internal = |e: uav_env_proto::TensorError| ServiceError::Internal(e.to_string());
@@ -442,6 +465,7 @@ impl SessionState {
             ),
             shared_memory: false,
             safety_overrides: self.safety_overrides(),
+            states,
         })
     }
 }

@@ -59,7 +59,7 @@ class LidarSpec(_message.Message):
     def __init__(self, num_rays: _Optional[int] = ..., max_range_m: _Optional[float] = ..., ray_layout: _Optional[str] = ..., directions: _Optional[_Iterable[_Union[_geometry_pb2.Vec3, _Mapping]]] = ...) -> None: ...
 
 class EnvSpec(_message.Message):
-    __slots__ = ("num_arenas", "uavs_per_arena", "obs_dim", "act_dim", "obs_layout", "obs_low", "obs_high", "action_low", "action_high", "max_episode_steps", "reward_preset", "dt_s", "autoreset_mode", "agent_done_mode", "seed", "scenario_json", "lidar", "history_frames", "frame_dim", "preset", "cruise_speed_mps", "world_size_m")
+    __slots__ = ("num_arenas", "uavs_per_arena", "obs_dim", "act_dim", "obs_layout", "obs_low", "obs_high", "action_low", "action_high", "max_episode_steps", "reward_preset", "dt_s", "autoreset_mode", "agent_done_mode", "seed", "scenario_json", "lidar", "history_frames", "frame_dim", "preset", "cruise_speed_mps", "world_size_m", "state_dim", "state_layout")
     NUM_ARENAS_FIELD_NUMBER: _ClassVar[int]
     UAVS_PER_ARENA_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
@@ -82,6 +82,8 @@ class EnvSpec(_message.Message):
     PRESET_FIELD_NUMBER: _ClassVar[int]
     CRUISE_SPEED_MPS_FIELD_NUMBER: _ClassVar[int]
     WORLD_SIZE_M_FIELD_NUMBER: _ClassVar[int]
+    STATE_DIM_FIELD_NUMBER: _ClassVar[int]
+    STATE_LAYOUT_FIELD_NUMBER: _ClassVar[int]
     num_arenas: int
     uavs_per_arena: int
     obs_dim: int
@@ -104,4 +106,6 @@ class EnvSpec(_message.Message):
     preset: str
     cruise_speed_mps: float
     world_size_m: _geometry_pb2.Vec3
-    def __init__(self, num_arenas: _Optional[int] = ..., uavs_per_arena: _Optional[int] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., obs_layout: _Optional[_Iterable[_Union[ObservationSegment, _Mapping]]] = ..., obs_low: _Optional[_Iterable[float]] = ..., obs_high: _Optional[_Iterable[float]] = ..., action_low: _Optional[_Iterable[float]] = ..., action_high: _Optional[_Iterable[float]] = ..., max_episode_steps: _Optional[int] = ..., reward_preset: _Optional[str] = ..., dt_s: _Optional[float] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., agent_done_mode: _Optional[_Union[AgentDoneMode, str]] = ..., seed: _Optional[int] = ..., scenario_json: _Optional[str] = ..., lidar: _Optional[_Union[LidarSpec, _Mapping]] = ..., history_frames: _Optional[int] = ..., frame_dim: _Optional[int] = ..., preset: _Optional[str] = ..., cruise_speed_mps: _Optional[float] = ..., world_size_m: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ...) -> None: ...
+    state_dim: int
+    state_layout: _containers.RepeatedCompositeFieldContainer[ObservationSegment]
+    def __init__(self, num_arenas: _Optional[int] = ..., uavs_per_arena: _Optional[int] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., obs_layout: _Optional[_Iterable[_Union[ObservationSegment, _Mapping]]] = ..., obs_low: _Optional[_Iterable[float]] = ..., obs_high: _Optional[_Iterable[float]] = ..., action_low: _Optional[_Iterable[float]] = ..., action_high: _Optional[_Iterable[float]] = ..., max_episode_steps: _Optional[int] = ..., reward_preset: _Optional[str] = ..., dt_s: _Optional[float] = ..., autoreset_mode: _Optional[_Union[AutoresetMode, str]] = ..., agent_done_mode: _Optional[_Union[AgentDoneMode, str]] = ..., seed: _Optional[int] = ..., scenario_json: _Optional[str] = ..., lidar: _Optional[_Union[LidarSpec, _Mapping]] = ..., history_frames: _Optional[int] = ..., frame_dim: _Optional[int] = ..., preset: _Optional[str] = ..., cruise_speed_mps: _Optional[float] = ..., world_size_m: _Optional[_Union[_geometry_pb2.Vec3, _Mapping]] = ..., state_dim: _Optional[int] = ..., state_layout: _Optional[_Iterable[_Union[ObservationSegment, _Mapping]]] = ...) -> None: ...

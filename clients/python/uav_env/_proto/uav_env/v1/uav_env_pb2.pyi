@@ -141,14 +141,16 @@ class ArenaSeed(_message.Message):
     def __init__(self, arena: _Optional[int] = ..., seed: _Optional[int] = ...) -> None: ...
 
 class ResetResponse(_message.Message):
-    __slots__ = ("observations", "active", "step_index")
+    __slots__ = ("observations", "active", "step_index", "states")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     ACTIVE_FIELD_NUMBER: _ClassVar[int]
     STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
+    STATES_FIELD_NUMBER: _ClassVar[int]
     observations: _tensor_pb2.Tensor
     active: _tensor_pb2.Tensor
     step_index: int
-    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., step_index: _Optional[int] = ...) -> None: ...
+    states: _tensor_pb2.Tensor
+    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., step_index: _Optional[int] = ..., states: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
 
 class StepRequest(_message.Message):
     __slots__ = ("session_id", "actions", "shared_memory")
@@ -161,7 +163,7 @@ class StepRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ...) -> None: ...
 
 class StepResponse(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_ends", "step_index", "episode_start", "shared_memory", "safety_overrides")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_ends", "step_index", "episode_start", "shared_memory", "safety_overrides", "states")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -173,6 +175,7 @@ class StepResponse(_message.Message):
     EPISODE_START_FIELD_NUMBER: _ClassVar[int]
     SHARED_MEMORY_FIELD_NUMBER: _ClassVar[int]
     SAFETY_OVERRIDES_FIELD_NUMBER: _ClassVar[int]
+    STATES_FIELD_NUMBER: _ClassVar[int]
     observations: _tensor_pb2.Tensor
     rewards: _tensor_pb2.Tensor
     terminated: _tensor_pb2.Tensor
@@ -184,7 +187,8 @@ class StepResponse(_message.Message):
     episode_start: _tensor_pb2.Tensor
     shared_memory: bool
     safety_overrides: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ..., safety_overrides: _Optional[_Iterable[int]] = ...) -> None: ...
+    states: _tensor_pb2.Tensor
+    def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., rewards: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., terminated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., truncated: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., arena_done: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., episode_ends: _Optional[_Iterable[_Union[EpisodeEnd, _Mapping]]] = ..., step_index: _Optional[int] = ..., episode_start: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ..., safety_overrides: _Optional[_Iterable[int]] = ..., states: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
 
 class EpisodeEnd(_message.Message):
     __slots__ = ("arena", "uav", "terminated", "truncated", "final_observation", "metrics")
