@@ -118,6 +118,15 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--framework", choices=["sb3", "torchrl"], default=None)
     p.add_argument("--mappo", action="store_true", help="torchrl: centralized critic (MAPPO)")
     p.add_argument(
+        "--critic",
+        choices=["obs", "state"],
+        default=None,
+        help="--mappo: what the critic reads: every UAV's observation of the arena (obs, the "
+        "default) or the server's global state of the arena with the UAV's own observation "
+        "(state; turns on the scenario's observation.global_state). The actor reads only its "
+        "own observation either way",
+    )
+    p.add_argument(
         "--independent",
         action="store_true",
         help="sb3: one PPO learner per UAV index, each in its own process, all driving the "
@@ -248,6 +257,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig:
         servers=list(args.server or []),
         checkpoint_every=args.checkpoint_every or 0,
         mappo=args.mappo,
+        critic=args.critic or "obs",
         stream=args.stream,
         failover=args.failover,
         independent=args.independent,
@@ -285,6 +295,11 @@ def _check_launch(args: argparse.Namespace, cfg: RunConfig) -> None:
         raise SystemExit(
             f"uav-env-train: {', '.join(torchrl_only)} needs --framework torchrl, not {kind} "
             "(SB3 has no data-parallel learner)"
+        )
+    if args.critic is not None and not (cfg.mappo and cfg.framework == "torchrl"):
+        raise SystemExit(
+            f"uav-env-train: --critic {args.critic} chooses MAPPO's critic: it needs "
+            "--framework torchrl --mappo"
         )
     if cfg.independent and cfg.framework != "sb3":
         raise SystemExit("uav-env-train: --independent trains with sb3")

@@ -89,6 +89,9 @@ class RunConfig:
     servers: list[str] = field(default_factory=list)
     checkpoint_every: int = 0
     mappo: bool = False
+    critic: str = "obs"
+    """MAPPO's critic input (``--critic``): "obs" (every UAV's observation of the arena) or
+    "state" (the server's global state and the UAV's own observation)."""
     stream: bool = False
     failover: bool = False
     independent: bool = False

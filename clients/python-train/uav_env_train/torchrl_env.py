@@ -19,6 +19,8 @@ from .scenario import Scenario
 
 #: The agent group of the TorchRL environment.
 GROUP = "uav"
+#: The scenario override that makes the server send each arena's global state.
+GLOBAL_STATE = {"observation": {"global_state": True}}
 
 
 class TrainingEnv(UavTorchRLEnv):
@@ -101,6 +103,9 @@ def open_env(
         server = LocalServer(args=["--threads", str(threads)])
         owned.append(server)
         address = server.address
+    if cfg.mappo and cfg.critic == "state":
+        # The state critic reads the server's global state of each arena.
+        scenario = scenario.with_overrides(GLOBAL_STATE)
     try:
         env = TrainingEnv(
             address,

@@ -79,6 +79,31 @@ def _encoder(split: dict[str, Any], h: dict[str, Any]) -> nn.Module:
     return encoder
 
 
+class StateCritic(nn.Module):
+    """MAPPO's critic over the server's global state: ``(obs [..., U, O], state [..., U, S])``
+    → value [..., U, 1], one MLP shared by every UAV over the arena's global state (the same
+    row for each UAV of an arena) concatenated with the UAV's own observation (after its
+    `encoder`, for the conv1d family). The own observation is what tells the UAVs apart, so
+    each gets its own value (its own progress and reward) from the one state; a one-hot of
+    the slot would say which UAV but not what it sees, and the state's tiles already carry
+    every slot's position and target."""
+
+    def __init__(self, head: nn.Module, encoder: nn.Module | None = None) -> None:
+        super().__init__()
+        self.head = head
+        self.encoder = encoder
+
+    def forward(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        own = obs if self.encoder is None else self.encoder(obs)
+        return self.head(torch.cat([state, own], dim=-1))
+
+
+#: The MAPPO critic's inputs (``--critic``): every UAV's observation of the arena
+#: concatenated (`MultiAgentMLP(centralized=True)`), or the server's global state with the
+#: UAV's own observation (`StateCritic`).
+CRITIC_INPUTS = ("obs", "state")
+
+
 def networks(
     obs_dim: int,
     act_dim: int,
@@ -86,12 +111,22 @@ def networks(
     h: dict[str, Any],
     mappo: bool,
     split: dict[str, Any] | None = None,
+    critic_input: str = "obs",
+    state_dim: int = 0,
 ):
     """The actor (a `GaussianHead` over a `MultiAgentMLP`) and the critic, built and
     initialized as SB3's `MlpPolicy` builds its policy and value networks; with `split` (the
     conv1d family: `conv1d.split_layout` of the observation as ``scans``/``rest``), each over
-    its own `LidarEncoder`."""
+    its own `LidarEncoder`. With `mappo` and ``critic_input="state"`` the critic is a
+    `StateCritic` over the arena's global state of `state_dim` elements; the actor is the
+    same whatever the critic (it reads one UAV's observation, never the state)."""
     from torchrl.modules import MultiAgentMLP
+
+    if critic_input not in CRITIC_INPUTS:
+        raise ValueError(f"critic input must be one of {list(CRITIC_INPUTS)}, got {critic_input!r}")
+    state_critic = mappo and critic_input == "state"
+    if state_critic and state_dim < 1:
+        raise ValueError("a global-state critic needs the scenario's global state (state_dim 0)")
 
     if split is not None:
         # Built first, so the heads take the same random numbers whichever comes after.
@@ -109,9 +144,22 @@ def networks(
         n_agent_inputs=obs_dim, n_agent_outputs=act_dim, centralized=False, **common
     )
     _orthogonal_init(mean, out_gain=0.01)
-    critic = MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=1, centralized=mappo, **common)
+    if state_critic:
+        # Each UAV's value from (state, own observation): decentralized over the agents, the
+        # arena-wide part being the state itself.
+        critic = MultiAgentMLP(
+            n_agent_inputs=state_dim + obs_dim, n_agent_outputs=1, centralized=False, **common
+        )
+    else:
+        critic = MultiAgentMLP(
+            n_agent_inputs=obs_dim, n_agent_outputs=1, centralized=mappo, **common
+        )
     _orthogonal_init(critic, out_gain=1.0)
-    if split is not None:
+    if state_critic:
+        critic = StateCritic(critic, encoders[1] if split is not None else None)
+        if split is not None:
+            mean = Encoded(encoders[0], mean)
+    elif split is not None:
         mean, critic = Encoded(encoders[0], mean), Encoded(encoders[1], critic)
     return GaussianHead(mean, act_dim, h["log_std_init"]), critic
 
@@ -150,6 +198,8 @@ def load_actor(path: Path) -> tuple[DeterministicActor, dict[str, Any]]:
         meta["hparams"],
         meta["mappo"],
         meta.get("split"),
+        meta.get("critic", "obs"),
+        meta.get("state_dim", 0),
     )
     actor.load_state_dict(saved["actor"])
     actor.eval()

@@ -3,8 +3,13 @@
 The environment has batch size [A] (arenas) and the agent group ``"uav"`` of shape [A, U]. The
 policy is one `MultiAgentMLP` shared by every UAV and fed each UAV's own observation only
 (decentralized execution, as with SB3). The critic is shared too; with ``mappo`` it is
-centralized over the arena: each UAV's value is computed from the observations of every UAV of
-its arena (centralized training, decentralized execution). Without, it is IPPO.
+centralized over the arena (centralized training, decentralized execution), reading
+(``--critic``) either the observations of every UAV of its arena (``obs``, the default) or the
+server's global state of the arena (``state``: every UAV's and obstacle's true position and
+velocity, ``("uav", "state")``, which the scenario then turns on with
+``observation.global_state``) with the UAV's own observation (`torchrl_nets.StateCritic`).
+The actor's only input is ``("uav", "observation")`` whatever the critic (`modules`). Without
+``mappo`` it is IPPO.
 
 The PPO details follow SB3's `MlpPolicy`, so the two frameworks train the same algorithm on the
 same hyperparameters: a state-independent learned log-std, orthogonal initialization (gain √2,
@@ -108,15 +113,40 @@ def _switch(env, owned: list[Any], opened: tuple[Any, list[Any]]):
     return new, new_owned
 
 
+def modules(actor_net: nn.Module, critic_net: nn.Module, critic_input: str, action_spec):
+    """The TensorDict actor (a `ProbabilisticActor` over `actor_net`, reading only
+    ``(GROUP, "observation")``) and critic (reading the observation, and ``(GROUP, "state")``
+    too when `critic_input` is ``"state"``) the loss and the collector use."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import ProbabilisticActor, TanhNormal
+
+    actor = ProbabilisticActor(
+        TensorDictModule(
+            actor_net,
+            in_keys=[(GROUP, "observation")],
+            out_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        ),
+        spec=action_spec,
+        in_keys=[(GROUP, "loc"), (GROUP, "scale")],
+        out_keys=[(GROUP, "action")],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -1.0, "high": 1.0},
+        return_log_prob=True,
+    )
+    critic_keys = [(GROUP, "observation")]
+    if critic_input == "state":
+        critic_keys.append((GROUP, "state"))
+    critic = TensorDictModule(critic_net, in_keys=critic_keys, out_keys=[(GROUP, "state_value")])
+    return actor, critic
+
+
 def train(cfg: RunConfig) -> dict[str, Any]:
     """Trains (or resumes) IPPO / MAPPO as `cfg` says, as one rank of a torchrun group when
     ``cfg.distributed``; returns the summary (rank 0 writes it and every other file)."""
     import torchrl.collectors
-    from tensordict.nn import TensorDictModule
     from torch.utils.tensorboard import SummaryWriter
     from torchrl.data import LazyTensorStorage, ReplayBuffer
     from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-    from torchrl.modules import ProbabilisticActor, TanhNormal
     from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
     # TorchRL 0.14 renamed SyncDataCollector to Collector.
@@ -187,7 +217,17 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             )
             scans, rest = split_layout(env.client.layout)
             split = {"scans": [list(s) for s in scans], "rest": rest}
-        actor_net, critic_net = networks(obs_dim, act_dim, u, h, cfg.mappo, split)
+        state_critic = cfg.mappo and cfg.critic == "state"
+        state_dim = env.client.state_dim
+        if state_critic and state_dim == 0:
+            raise SystemExit(
+                "uav-env-train: --critic state: the server sent no global state "
+                "(observation.global_state is off in the scenario it runs)"
+            )
+        critic_input = "state" if state_critic else "obs"
+        actor_net, critic_net = networks(
+            obs_dim, act_dim, u, h, cfg.mappo, split, critic_input, state_dim
+        )
         actor_net, critic_net = actor_net.to(device), critic_net.to(device)
         # Every rank starts from rank 0's networks (built from the same seed anyway); the
         # averaged gradients keep them equal (checked after every update).
@@ -196,25 +236,9 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             # Each rank its own action noise and minibatch order.
             torch.manual_seed(cfg.seed + 7919 * ranks.rank)
 
-        def policy(net: nn.Module) -> ProbabilisticActor:
-            return ProbabilisticActor(
-                TensorDictModule(
-                    net,
-                    in_keys=[(GROUP, "observation")],
-                    out_keys=[(GROUP, "loc"), (GROUP, "scale")],
-                ),
-                spec=env.full_action_spec[GROUP, "action"],
-                in_keys=[(GROUP, "loc"), (GROUP, "scale")],
-                out_keys=[(GROUP, "action")],
-                distribution_class=TanhNormal,
-                distribution_kwargs={"low": -1.0, "high": 1.0},
-                return_log_prob=True,
-            )
-
-        critic = TensorDictModule(
-            critic_net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "state_value")]
+        actor, critic = modules(
+            actor_net, critic_net, critic_input, env.full_action_spec[GROUP, "action"]
         )
-        actor = policy(actor_net)
         loss = ClipPPOLoss(
             actor_network=actor,
             critic_network=critic,
@@ -285,12 +309,15 @@ def train(cfg: RunConfig) -> dict[str, Any]:
             "act_dim": act_dim,
             "uavs": u,
             "mappo": cfg.mappo,
+            "critic": critic_input,
+            "state_dim": state_dim if state_critic else 0,
             "hparams": h,
             "policy": cfg.policy,
             "split": split,
         }
         if ranks.main:
-            writer = SummaryWriter(str(out / "tb" / ("mappo" if cfg.mappo else "ippo")))
+            kind = ("mappo-state" if state_critic else "mappo") if cfg.mappo else "ippo"
+            writer = SummaryWriter(str(out / "tb" / kind))
         history: list[dict[str, float]] = []
         next_checkpoint = (
             (done_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
