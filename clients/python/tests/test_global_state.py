@@ -96,9 +96,7 @@ def _zeros(u: int):
 
 @pytest.mark.parametrize("preset", ["paper-crossing", "dynamic"])
 @pytest.mark.parametrize("transport", ["unary", "stream", "doorbell"])
-def test_states_match_the_arena_state_after_resets_steps_and_autoresets(
-    address, preset, transport
-):
+def test_states_match_the_arena_state_after_resets_steps_and_autoresets(address, preset, transport):
     options = {
         "unary": {"shared_memory": False},
         "stream": {"shared_memory": False, "stream": True},

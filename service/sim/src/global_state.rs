@@ -296,7 +296,8 @@ mod tests {
             assert_eq!(l.dim, u * (3 * dims + 1) + n * 3 * dims, "{preset}");
             let last_uav = u - 1;
             assert_eq!(
-                l.segment(&format!("uav[{last_uav}]/active")).map(|s| s.offset),
+                l.segment(&format!("uav[{last_uav}]/active"))
+                    .map(|s| s.offset),
                 Some(last_uav * (3 * dims + 1) + 3 * dims),
                 "{preset}"
             );
@@ -309,7 +310,11 @@ mod tests {
             }
             let (low, high) = l.bounds();
             assert_eq!((low.len(), high.len()), (l.dim, l.dim));
-            assert!(l.segments.iter().all(|s| !segment_description(&s.name).is_empty()));
+            assert!(
+                l.segments
+                    .iter()
+                    .all(|s| !segment_description(&s.name).is_empty())
+            );
         }
     }
 
@@ -330,7 +335,8 @@ mod tests {
             let l = StateLayout::new(&t.cfg);
             let d = l.shape.dims;
             let mut out = StepBuffers::new(&b);
-            b.reset(None, &[], &mut out.obs, &mut out.active).expect("reset");
+            b.reset(None, &[], &mut out.obs, &mut out.active)
+                .expect("reset");
             let mut states = vec![f32::NAN; 3 * l.dim];
             let actions = vec![0.7_f32; 3 * t.uavs() * t.act_dim()];
             for step in 0..30 {
@@ -390,7 +396,8 @@ mod tests {
         let t = b.template().clone();
         let l = StateLayout::new(&t.cfg);
         let mut out = StepBuffers::new(&b);
-        b.reset(None, &[], &mut out.obs, &mut out.active).expect("reset");
+        b.reset(None, &[], &mut out.obs, &mut out.active)
+            .expect("reset");
         let mut before = vec![0.0; l.dim];
         b.write_global_states(&mut before).expect("write");
         let actions = vec![0.0_f32; t.uavs() * t.act_dim()];
