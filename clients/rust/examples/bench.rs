@@ -256,6 +256,7 @@ fn in_process(args: &Args, codec: bool) -> anyhow::Result<f64> {
             episode_start: Some(Tensor::from_bool(vec![a, u], &out.episode_start)?),
             shared_memory: false,
             safety_overrides: Vec::new(),
+            states: None,
         };
         let wire = prost::bytes::Bytes::from(response.encode_to_vec());
         let decoded = StepResponse::decode(wire)?;

@@ -284,6 +284,7 @@ mod tests {
             step_index: 7,
             shared_memory: false,
             safety_overrides: vec![1, 3],
+            states: None,
         };
         let out = decode_step(s, response.clone())?;
         assert_eq!(out.obs(1, 2), &[20.0, 21.0, 22.0, 23.0]);
