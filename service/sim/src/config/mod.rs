@@ -334,6 +334,11 @@ pub struct ObservationConfig {
     /// (motion seen by the sensor, never other bodies' true velocities). Off by default.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub range_rate: bool,
+    /// Also write each arena's global state (every UAV's and obstacle's true position and
+    /// velocity, see [`crate::global_state`]) beside the observations, for a centralized
+    /// critic. It never enters a UAV's observation. Off by default.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub global_state: bool,
 }
 
 impl Default for ScenarioConfig {
@@ -445,6 +450,7 @@ impl Default for ObservationConfig {
             neighbors: 0,
             history: 1,
             range_rate: false,
+            global_state: false,
         }
     }
 }
