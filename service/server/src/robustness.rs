@@ -37,6 +37,7 @@ const FIELDS: &[&str] = &[
     "observation.neighbors",
     "observation.history",
     "observation.range_rate",
+    "observation.global_state",
     "obstacles.random.static_count",
     "obstacles.random.moving_count",
     "obstacles.random.size",
