@@ -321,7 +321,7 @@ async fn invalid_scenarios_and_modes_are_rejected_with_the_path() {
             r#"{"layout": {"type": "fixed",
                 "starts": [[18, 10, 2.5], [10, 18, 2.5], [2, 10, 2.5], [30, 2, 2.5]],
                 "targets": [[2, 10, 2.5], [10, 2, 2.5], [18, 10, 2.5], [10, 18, 2.5]]}}"#,
-            "`layout.starts[3][0]`: 30 m is not inside the box clear of the walls",
+            "config_json: layout.starts[3][0]: 30 m is not inside the box clear of the walls",
         ),
     ];
     for (json, path) in cases {

@@ -10,27 +10,8 @@ use uav_sim::{BatchOptions, ScenarioConfig, footprint, scenario};
 use crate::budget::MemoryBudget;
 use crate::config::ServerConfig;
 use crate::error::ServiceError;
+use crate::response_size::{self, ArenaStateBytes, Dims};
 use crate::session::SessionState;
-
-/// Upper bound of a Step response's encoded size, in bytes: every tensor, plus the worst case
-/// where every UAV's episode ends on the same step.
-pub fn max_step_response_bytes(arenas: u64, uavs: u64, obs_dim: u64) -> u64 {
-    let slots = arenas * uavs;
-    let tensors = slots * obs_dim * 4 + slots * 4 + 4 * slots + arenas + 6 * 32;
-    let ends = slots * (obs_dim * 4 + 160);
-    tensors + ends + 1024
-}
-
-/// Bytes of the fused maps a GetArenaState response of `cfg` carries (`ArenaMaps`: one byte
-/// per cell of every UAV's map and of the true grid), with room for their headers; 0 when
-/// mapping is off.
-pub fn arena_maps_bytes(cfg: &ScenarioConfig) -> u64 {
-    if !cfg.mapping.enabled {
-        return 0;
-    }
-    let cells = cfg.mapping.grid(cfg).cells();
-    (u64::from(cfg.uav.count) + 1).saturating_mul(cells) + 1024
-}
 
 /// Bytes a session of `arenas` arenas of `cfg` holds at most, besides a shared-memory file
 /// (charged on its own by MapSharedMemory): the batch
@@ -49,7 +30,7 @@ pub fn session_memory_bytes(cfg: &ScenarioConfig, arenas: u64) -> u64 {
     // Session, agent round, response: one actions tensor each at most.
     let action_buffers = 2 * actions + u;
     // The Step response at its largest, and the request's actions tensor.
-    let response = max_step_response_bytes(arenas, u, od) + actions;
+    let response = response_size::step_bytes(&response_size::Dims::of(cfg, arenas)) + actions;
     // The spec, twice (the session's and CreateSession's response): the scenario as JSON and
     // the observation bounds.
     let spec = 2 * (json_len(cfg) + 2 * 4 * od + 4096);
@@ -174,41 +155,21 @@ fn check_scenario_limits(c: &ServerConfig, cfg: &ScenarioConfig) -> Result<(), S
     for (path, value, max, what) in limits {
         if value > max {
             return Err(ServiceError::ResourceExhausted(format!(
-                "scenario config `{path}`: {value} {what} exceeds this server's limit of {max}"
+                "config_json: {path}: {value} {what} exceeds this server's limit of {max}"
             )));
         }
     }
     Ok(())
 }
 
-/// A session of `arenas` arenas of `cfg` within the server's message size, session memory and
-/// step work; returns its estimated bytes ([`session_memory_bytes`]).
+/// A session of `arenas` arenas of `cfg` within the server's message size (every response,
+/// [`check_response_sizes`]), session memory and step work; returns its estimated bytes ([`session_memory_bytes`]).
 fn check_session_cost(
     c: &ServerConfig,
     cfg: &ScenarioConfig,
     arenas: usize,
 ) -> Result<u64, ServiceError> {
-    let uavs = cfg.uav.count as u64;
-    let obs_dim = uav_sim::ObsLayout::new(cfg).dim as u64;
-    let bytes = max_step_response_bytes(arenas as u64, uavs, obs_dim);
-    if bytes > c.max_message_bytes as u64 {
-        return Err(ServiceError::ResourceExhausted(format!(
-            "a Step response of this session can reach {bytes} bytes ({arenas} arenas x {uavs} UAVs x obs_dim {obs_dim}), \
-             over this server's max_message_bytes = {}; use fewer arenas per session",
-            c.max_message_bytes
-        )));
-    }
-    let maps = arena_maps_bytes(cfg);
-    if maps > c.max_message_bytes as u64 {
-        return Err(ServiceError::ResourceExhausted(format!(
-            "mapping.cell_size: {} m cells make GetArenaState's maps {maps} bytes ({uavs} UAVs' \
-             maps and the true grid, {} cells each), over this server's max_message_bytes = {}; \
-             use larger cells",
-            cfg.mapping.cell_size,
-            cfg.mapping.grid(cfg).cells(),
-            c.max_message_bytes
-        )));
-    }
+    check_response_sizes(c, cfg, arenas as u64)?;
     let memory = session_memory_bytes(cfg, arenas as u64);
     if memory > c.max_session_bytes as u64 {
         return Err(ServiceError::ResourceExhausted(format!(
@@ -230,4 +191,101 @@ fn check_session_cost(
         )));
     }
     Ok(memory)
+}
+
+/// Every response a session of `arenas` arenas of `cfg` can send fits `max_message_bytes`
+/// (Step and Reset at their largest, GetArenaState with every trail point and map): else
+/// RESOURCE_EXHAUSTED, naming the config fields and the request field that drive the size.
+fn check_response_sizes(
+    c: &ServerConfig,
+    cfg: &ScenarioConfig,
+    arenas: u64,
+) -> Result<(), ServiceError> {
+    let limit = c.max_message_bytes as u64;
+    let d = Dims::of(cfg, arenas);
+    let (uavs, od) = (d.uavs, d.obs_dim);
+    // Every response over the limit is named, so one refusal says all that must change.
+    let mut over = Vec::new();
+    let batched = [
+        (
+            "Step",
+            response_size::step_bytes(&d),
+            ", every episode ending at once",
+        ),
+        ("Reset", response_size::reset_bytes(&d), ""),
+    ];
+    for (call, bytes, note) in batched {
+        if bytes > limit {
+            over.push(format!(
+                "num_arenas: a {call} response of this session can reach {bytes} bytes ({arenas} \
+                 arenas x uav.count {uavs} x obs_dim {od}{note}), over this server's \
+                 max_message_bytes = {limit}; use fewer arenas per session"
+            ));
+            // Reset is never larger than Step: one is enough.
+            break;
+        }
+    }
+    let state = response_size::arena_state_bytes(&d);
+    if state.total() > limit {
+        over.push(arena_state_refusal(cfg, &d, &state, limit));
+    }
+    if over.is_empty() {
+        Ok(())
+    } else {
+        Err(ServiceError::ResourceExhausted(over.join("; and ")))
+    }
+}
+
+/// Why GetArenaState of `cfg` cannot fit `limit`: its parts, largest first, each with the config
+/// fields that size it; the message begins with the field of the largest.
+fn arena_state_refusal(
+    cfg: &ScenarioConfig,
+    d: &Dims,
+    state: &ArenaStateBytes,
+    limit: u64,
+) -> String {
+    let u = d.uavs;
+    let mut parts = vec![
+        (
+            state.lidar,
+            "lidar.pattern",
+            format!(
+                "LiDAR hit points {} bytes (uav.count {u} x lidar.pattern {} rays)",
+                state.lidar, d.rays
+            ),
+            "fewer UAVs or LiDAR rays",
+        ),
+        (
+            state.trails,
+            "uav.count",
+            format!(
+                "trails {} bytes (uav.count {u} x {} points, with include_trails)",
+                state.trails,
+                response_size::TRAIL_POINTS
+            ),
+            "fewer UAVs",
+        ),
+    ];
+    if state.maps > 0 {
+        parts.push((
+            state.maps,
+            "mapping.cell_size",
+            format!(
+                "maps {} bytes (mapping.cell_size {} m: uav.count {u} maps and the true grid, {} cells each)",
+                state.maps, cfg.mapping.cell_size, d.map_cells
+            ),
+            "larger cells",
+        ));
+    }
+    parts.sort_by(|a, b| b.0.cmp(&a.0));
+    let field = parts[0].1;
+    let remedy = parts[0].3;
+    let detail: Vec<&str> = parts.iter().map(|p| p.2.as_str()).collect();
+    format!(
+        "{field}: a GetArenaState response of this session can reach {} bytes, over this server's \
+         max_message_bytes = {limit}: {}, other fields {} bytes; use {remedy}",
+        state.total(),
+        detail.join(", "),
+        state.rest,
+    )
 }

@@ -141,9 +141,77 @@ pub fn parse_bytes(text: &str) -> Result<u64, String> {
 /// The default budget: [`DEFAULT_FRACTION`] of the memory this process may use, less
 /// [`DEFAULT_RESERVE`] (at least half of the limit). The limit is the tightest of the cgroup
 /// limits on the way from this process's cgroup to the root (v2 `memory.max`, v1
-/// `memory.limit_in_bytes`) and the machine's `MemTotal`; 0 (no limit) where none can be read.
+/// `memory.limit_in_bytes`), the machine's `MemTotal`, and the room the address-space limits
+/// leave ([`address_space_room`]: RLIMIT_AS and RLIMIT_DATA, `ulimit -v` and `ulimit -d`); 0
+/// (no limit) where none can be read.
 pub fn default_memory_budget() -> u64 {
-    memory_limit().map_or(0, budget_of_limit)
+    combined_budget(memory_limit(), address_space_room())
+}
+
+/// The default budget of a memory limit and an address-space room, each optional: the smaller
+/// of the two budgets; never 0 (which would mean no limit) where a limit exists, however small.
+pub fn combined_budget(memory_limit: Option<u64>, address_space_room: Option<u64>) -> u64 {
+    [memory_limit, address_space_room]
+        .into_iter()
+        .flatten()
+        .map(|limit| budget_of_limit(limit).max(1))
+        .min()
+        .unwrap_or(0)
+}
+
+/// Address space a thread the server has yet to start may take: its stack (2 MiB, Rust's
+/// default) and the 64 MiB heap glibc reserves for its malloc arena. Reserved, not used, but
+/// RLIMIT_AS counts reservations.
+pub const THREAD_ADDRESS_SPACE: u64 = 66 << 20;
+
+/// Threads the server may start after the budget is set, beyond one per core (the step pool):
+/// tokio's blocking threads, the stdin watcher, the metrics server.
+pub const LATER_THREADS: u64 = 8;
+
+/// Room for sessions under the soft address-space limits, if any is set: RLIMIT_AS less what
+/// the process maps now (`VmSize`) and the address space of the threads it has yet to start
+/// ([`THREAD_ADDRESS_SPACE`] each: one per core and [`LATER_THREADS`]), and RLIMIT_DATA less
+/// its data now (`VmData`; reservations without write access do not count there), the smaller.
+/// Without it, a server under `ulimit -v 3G` admitted sessions its allocations could not map
+/// and aborted.
+pub fn address_space_room() -> Option<u64> {
+    use rustix::process::{Resource, getrlimit};
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get() as u64);
+    let later_threads = (cores + LATER_THREADS) * THREAD_ADDRESS_SPACE;
+    rlimit_room(
+        getrlimit(Resource::As).current,
+        status_bytes(&status, "VmSize:").saturating_add(later_threads),
+        getrlimit(Resource::Data).current,
+        status_bytes(&status, "VmData:"),
+    )
+}
+
+/// The room of soft limits `address_space` and `data` (`None`: unlimited) above what is mapped
+/// and what is data: the smaller; `None` when neither limit is set.
+pub fn rlimit_room(
+    address_space: Option<u64>,
+    mapped: u64,
+    data: Option<u64>,
+    in_data: u64,
+) -> Option<u64> {
+    [
+        address_space.map(|l| l.saturating_sub(mapped)),
+        data.map(|l| l.saturating_sub(in_data)),
+    ]
+    .into_iter()
+    .flatten()
+    .min()
+}
+
+/// A `kB` line of `/proc/self/status` (e.g. `VmSize:`), in bytes; 0 when absent.
+fn status_bytes(status: &str, key: &str) -> u64 {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(key))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|kib| kib.parse::<u64>().ok())
+        .map_or(0, |kib| kib.saturating_mul(1024))
 }
 
 /// The budget a default derives from a memory limit.
@@ -314,5 +382,62 @@ mod tests {
         );
         // A tiny one keeps half.
         assert_eq!(budget_of_limit(64 << 20), 32 << 20);
+    }
+
+    /// The default budget under `ulimit -v` / `ulimit -d`: the room above what is mapped, not
+    /// the machine's memory.
+    #[test]
+    fn address_space_limits_bound_the_default_budget() {
+        const G: u64 = 1 << 30;
+        const M: u64 = 1 << 20;
+        // Neither limit set: no room to respect.
+        assert_eq!(rlimit_room(None, 300 * M, None, 10 * M), None);
+        // ulimit -v 3 GiB with 1 GiB mapped (and threads to come): 2 GiB of room.
+        assert_eq!(rlimit_room(Some(3 * G), G, None, 10 * M), Some(2 * G));
+        // ulimit -d 1 GiB with 100 MiB of data: 924 MiB, the smaller of the two.
+        assert_eq!(
+            rlimit_room(Some(3 * G), G, Some(G), 100 * M),
+            Some(G - 100 * M)
+        );
+        // More mapped than the limit: no room at all.
+        assert_eq!(rlimit_room(Some(G), 2 * G, None, 0), Some(0));
+        // A 64 GiB machine under ulimit -v 3 GiB: the address space decides.
+        assert_eq!(
+            combined_budget(Some(64 * G), Some(2 * G)),
+            budget_of_limit(2 * G)
+        );
+        // A 2 GiB cgroup with room for 3: the cgroup decides.
+        assert_eq!(
+            combined_budget(Some(2 * G), Some(3 * G)),
+            budget_of_limit(2 * G)
+        );
+        assert_eq!(combined_budget(None, None), 0, "no limit anywhere");
+        // No room left refuses every session; it is not "0, no limit".
+        assert_eq!(combined_budget(Some(64 * G), Some(0)), 1);
+        assert_eq!(
+            status_bytes(
+                "Name:\tx\nVmSize:\t  283368 kB\nVmData:\t 9592 kB\n",
+                "VmSize:"
+            ),
+            283_368 * 1024
+        );
+        assert_eq!(status_bytes("", "VmData:"), 0);
+    }
+
+    /// This process's room follows its own limits: unlimited here unless the test runner set
+    /// one, and never more than the soft RLIMIT_AS.
+    #[test]
+    fn this_process_room_is_within_its_limit() {
+        use rustix::process::{Resource, getrlimit};
+        match (
+            getrlimit(Resource::As).current,
+            getrlimit(Resource::Data).current,
+        ) {
+            (None, None) => assert_eq!(address_space_room(), None),
+            (a, d) => {
+                let room = address_space_room().expect("a limit is set");
+                assert!(room <= a.or(d).unwrap_or(u64::MAX), "{room}");
+            }
+        }
     }
 }

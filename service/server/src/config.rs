@@ -36,7 +36,8 @@ pub struct ServerConfig {
     /// Work one Step of a session may take, in [`uav_sim::footprint::step_work`] units summed over
     /// its arenas (refused at CreateSession); 0 means no limit.
     pub max_step_work: u64,
-    /// Sessions unused for this long are closed.
+    /// Sessions unused for this long are closed; zero means never (the binary's
+    /// `--session-idle-timeout 0`, reported as 0 in `ServerLimits`).
     pub session_idle_timeout: Duration,
     /// Threads of the rayon pool that steps arenas (0: one per core).
     pub threads: usize,
@@ -49,6 +50,11 @@ pub struct ServerConfig {
     pub shutdown_grace: Duration,
     /// Connections open at once on the gRPC port, at most; more wait in the listen backlog.
     pub max_connections: usize,
+    /// HTTP/2 streams (calls) one connection may have open at once, advertised to the client
+    /// as SETTINGS_MAX_CONCURRENT_STREAMS; a stream past it is refused (RST_STREAM
+    /// REFUSED_STREAM) without reaching a handler. gRPC clients queue calls past it instead of
+    /// sending them. At least 1.
+    pub max_streams_per_connection: u32,
     /// Time a new connection gets for its TLS handshake and (plaintext) its HTTP/2 preface
     /// before it is closed.
     pub handshake_timeout: Duration,
@@ -79,6 +85,7 @@ impl Default for ServerConfig {
             step_quantum: Duration::from_micros(100),
             shutdown_grace: Duration::from_secs(5),
             max_connections: 1024,
+            max_streams_per_connection: 64,
             handshake_timeout: Duration::from_secs(5),
             keepalive_interval: Duration::from_secs(60),
             tls: None,

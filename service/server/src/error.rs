@@ -18,8 +18,10 @@ pub enum ServiceError {
         /// What is wrong and what is expected.
         message: String,
     },
-    /// The scenario config is invalid (INVALID_ARGUMENT), naming the config path.
-    #[error("scenario config: {0}")]
+    /// The scenario config is invalid (INVALID_ARGUMENT), naming the config path as the proto
+    /// documents it: `config_json: uav.radius: ...` (a request field such as `preset` or
+    /// `num_arenas` is named alone).
+    #[error("{}", config_message(.0))]
     Config(#[from] ConfigError),
     /// A server limit would be exceeded (RESOURCE_EXHAUSTED).
     #[error("{0}")]
@@ -59,7 +61,7 @@ impl ServiceError {
             Self::InvalidArgument { field, message } => {
                 Self::invalid(field.clone(), message.clone())
             }
-            Self::Config(e) => Self::invalid("config_json", e.to_string()),
+            Self::Config(e) => Self::Config(e.clone()),
             Self::ResourceExhausted(m) => Self::ResourceExhausted(m.clone()),
             Self::FailedPrecondition(m) => Self::FailedPrecondition(m.clone()),
             Self::DeadlineExceeded(m) => Self::DeadlineExceeded(m.clone()),
@@ -79,6 +81,22 @@ impl ServiceError {
             Self::ShuttingDown => Code::Unavailable,
             Self::Internal(_) => Code::Internal,
         }
+    }
+}
+
+/// Fields of CreateSessionRequest itself that the simulator's config checks may name; every
+/// other path is inside `config_json`.
+const REQUEST_FIELDS: [&str; 4] = ["preset", "num_arenas", "agent_done_mode", "autoreset_mode"];
+
+/// A config error as the client reads it: `config_json: <path>: <what>`, `config_json: <what>`
+/// for the document as a whole, or `<field>: <what>` for a request field.
+fn config_message(e: &ConfigError) -> String {
+    if e.path.is_empty() {
+        format!("config_json: {}", e.message)
+    } else if REQUEST_FIELDS.contains(&e.path.as_str()) {
+        format!("{}: {}", e.path, e.message)
+    } else {
+        format!("config_json: {}: {}", e.path, e.message)
     }
 }
 
@@ -104,5 +122,33 @@ impl From<ServiceError> for Status {
         }
         // Client strings in the message (ids, keys, names) are echoed only as bounded prefixes.
         Status::new(code, crate::redact::bounded(&e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The proto's example: "`config_json` followed by the dotted path inside the scenario JSON
+    /// (e.g. `config_json: uav.radius: ...`)".
+    #[test]
+    fn config_errors_read_as_the_proto_documents() {
+        let msg =
+            |path: &str| ServiceError::from(ConfigError::new(path, "must be > 0")).to_string();
+        assert_eq!(msg("uav.radius"), "config_json: uav.radius: must be > 0");
+        assert_eq!(
+            msg("obstacles.fixed[2].shape.radius"),
+            "config_json: obstacles.fixed[2].shape.radius: must be > 0"
+        );
+        assert_eq!(msg(""), "config_json: must be > 0");
+        assert_eq!(msg("preset"), "preset: must be > 0");
+        assert_eq!(msg("num_arenas"), "num_arenas: must be > 0");
+        let e = ServiceError::from(ConfigError::new("uav.radius", "must be > 0"));
+        assert_eq!(e.code(), Code::InvalidArgument);
+        assert_eq!(e.duplicate().to_string(), e.to_string());
+        assert_eq!(
+            Status::from(e).message(),
+            "config_json: uav.radius: must be > 0"
+        );
     }
 }

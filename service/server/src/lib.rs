@@ -22,6 +22,7 @@
 //! - [`convert`]: conversions between the sim's types and the wire's (the sim never sees proto).
 //! - [`error`]: [`ServiceError`] and the one mapping to gRPC status codes.
 //! - [`status_codes`]: RESOURCE_EXHAUSTED for oversize requests, as documented (tonic: OUT_OF_RANGE).
+//! - [`response_size`]: upper bounds of every response's encoded size, checked at CreateSession.
 //! - [`redact`]: bounded echoes of client input in messages; redacted session ids in logs.
 //! - [`metrics`]: Prometheus metrics, the RPC-counting tower layer and the `/metrics` endpoint.
 //! - [`probe`]: the health probe behind `uav-env-server probe`.
@@ -51,6 +52,7 @@ pub mod pool;
 pub mod probe;
 pub mod redact;
 pub mod registry;
+pub mod response_size;
 #[cfg(feature = "fuzzing")]
 pub mod robustness;
 pub mod service;
@@ -145,7 +147,11 @@ pub async fn serve(
     let background = spawn_background(&config, &registry, &metrics, metrics_listener, stop_rx);
 
     let max = config.max_message_bytes;
+    // gzip-compressed requests are accepted (`grpc-encoding: gzip`); responses go
+    // uncompressed: tensors of floats gain little from gzip and would pay for it on every step.
+    // The size limit applies to a request once decompressed.
     let api = UavEnvServer::new(service)
+        .accept_compressed(tonic::codec::CompressionEncoding::Gzip)
         .max_decoding_message_size(max)
         .max_encoding_message_size(max);
     // The API and reflection check the bearer token (a no-op without one); health does not, so
@@ -198,7 +204,10 @@ fn transport(config: &ServerConfig) -> Result<Server, RunError> {
     let ping_timeout = config
         .keepalive_interval
         .min(std::time::Duration::from_secs(20));
+    // A stream limit per connection: without one hyper admits any number of concurrent calls
+    // on one connection (an outside client held 20,000), each with its buffers.
     Ok(builder
+        .max_concurrent_streams(Some(config.max_streams_per_connection.max(1)))
         .http2_keepalive_interval(Some(config.keepalive_interval))
         .http2_keepalive_timeout(Some(ping_timeout))
         .initial_stream_window_size(Some(8 << 20))
@@ -284,7 +293,8 @@ fn drain(
     (signal, grace_over)
 }
 
-/// Closes sessions idle for longer than `timeout`, checking a few times per timeout.
+/// Closes sessions idle for longer than `timeout` (never, if it is zero), checking a few times
+/// per timeout.
 async fn reap_idle_sessions(
     registry: Arc<SessionRegistry>,
     timeout: std::time::Duration,
@@ -292,7 +302,11 @@ async fn reap_idle_sessions(
 ) {
     // Tick at least once a second so memory of closed sessions goes back to the OS promptly;
     // reap every quarter timeout.
-    let period = (timeout / 4).max(std::time::Duration::from_millis(10));
+    let period = if timeout.is_zero() {
+        std::time::Duration::from_secs(1)
+    } else {
+        (timeout / 4).max(std::time::Duration::from_millis(10))
+    };
     let tick_every = period.min(std::time::Duration::from_secs(1));
     let mut tick = tokio::time::interval(tick_every);
     let mut last_reap = tokio::time::Instant::now();
@@ -304,7 +318,7 @@ async fn reap_idle_sessions(
         let now = tokio::time::Instant::now();
         if now.duration_since(last_reap) >= period {
             last_reap = now;
-            if let Some(deadline) = now.checked_sub(timeout) {
+            if let Some(deadline) = idle_deadline(now, timeout) {
                 let n = registry.reap_idle(deadline);
                 if n > 0 {
                     tracing::info!(closed = n, "reaped idle sessions");
@@ -317,8 +331,92 @@ async fn reap_idle_sessions(
     }
 }
 
+/// Sessions last used before the returned instant are idle at `now`; `None` when nothing is
+/// (a zero timeout, which means "never", or a timeout longer than the clock has run).
+fn idle_deadline(
+    now: tokio::time::Instant,
+    timeout: std::time::Duration,
+) -> Option<tokio::time::Instant> {
+    if timeout.is_zero() {
+        return None;
+    }
+    now.checked_sub(timeout)
+}
+
 /// Completes once the server is stopping.
 pub(crate) async fn stopped(stop: &mut watch::Receiver<bool>) {
     // The guard `wait_for` returns is not `Send`; drop it here, before any caller awaits.
     let _ = stop.wait_for(|s| *s).await;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+    use uav_env_proto::v1 as pb;
+
+    /// A registry holding one freshly created paper-crossing session.
+    fn registry_with_a_session() -> Arc<SessionRegistry> {
+        let config = ServerConfig::default();
+        let registry = Arc::new(SessionRegistry::with_budget(
+            8,
+            budget::MemoryBudget::new(0),
+        ));
+        let req = pb::CreateSessionRequest {
+            preset: "paper-crossing".into(),
+            num_arenas: 1,
+            autoreset_mode: pb::AutoresetMode::NextStep as i32,
+            agent_done_mode: pb::AgentDoneMode::Wait as i32,
+            ..Default::default()
+        };
+        let (state, spec, preset) =
+            admission::create(&config, registry.budget(), &req).expect("admitted");
+        let info = session::new_info("s".repeat(32), preset, spec);
+        registry.insert(info, state).expect("inserted");
+        registry
+    }
+
+    /// `--session-idle-timeout 0` means no timeout: an unused session survives an hour.
+    #[tokio::test(start_paused = true)]
+    async fn a_zero_idle_timeout_never_reaps() {
+        let registry = registry_with_a_session();
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let reaper = tokio::spawn(reap_idle_sessions(
+            Arc::clone(&registry),
+            Duration::ZERO,
+            stop_rx,
+        ));
+        tokio::time::sleep(Duration::from_secs(3600)).await;
+        assert_eq!(registry.list().len(), 1, "the session must not be reaped");
+        let _ = stop_tx.send(true);
+        reaper.await.expect("the reaper stops");
+    }
+
+    /// A nonzero timeout still reaps, once the session has been idle for it.
+    #[tokio::test(start_paused = true)]
+    async fn an_idle_timeout_reaps_after_it() {
+        let registry = registry_with_a_session();
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let reaper = tokio::spawn(reap_idle_sessions(
+            Arc::clone(&registry),
+            Duration::from_secs(60),
+            stop_rx,
+        ));
+        tokio::time::sleep(Duration::from_secs(30)).await;
+        assert_eq!(registry.list().len(), 1, "not idle for 60 s yet");
+        tokio::time::sleep(Duration::from_secs(60)).await;
+        assert!(registry.list().is_empty(), "idle for 90 s: reaped");
+        let _ = stop_tx.send(true);
+        reaper.await.expect("the reaper stops");
+    }
+
+    #[test]
+    fn idle_deadlines() {
+        let now = tokio::time::Instant::now() + Duration::from_secs(100);
+        assert_eq!(idle_deadline(now, Duration::ZERO), None);
+        assert_eq!(
+            idle_deadline(now, Duration::from_secs(10)),
+            Some(now - Duration::from_secs(10))
+        );
+    }
 }

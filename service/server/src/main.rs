@@ -50,7 +50,7 @@ struct ServeArgs {
     /// Arenas per session at most (0: no limit).
     #[arg(long, default_value_t = ServerConfig::default().max_arenas_per_session)]
     max_arenas_per_session: usize,
-    /// Seconds after which an unused session is closed.
+    /// Seconds after which an unused session is closed (0: never).
     #[arg(long, default_value_t = ServerConfig::default().session_idle_timeout.as_secs())]
     session_idle_timeout: u64,
     /// Threads that step arenas (0: one per core).
@@ -72,6 +72,11 @@ struct ServeArgs {
     /// leaves less room after 256 descriptors kept for sessions.
     #[arg(long)]
     max_connections: Option<usize>,
+    /// HTTP/2 streams (calls in flight) one connection may have open at once, advertised as
+    /// SETTINGS_MAX_CONCURRENT_STREAMS; gRPC clients queue calls past it, and a stream a client
+    /// opens past it anyway is refused (REFUSED_STREAM). At least 1.
+    #[arg(long, default_value_t = ServerConfig::default().max_streams_per_connection)]
+    max_streams_per_connection: u32,
     /// Seconds a new connection gets for its TLS handshake and HTTP/2 preface; a socket that
     /// sends nothing in that time is closed.
     #[arg(long, default_value_t = ServerConfig::default().handshake_timeout.as_secs_f64())]
@@ -83,7 +88,8 @@ struct ServeArgs {
     /// Memory every session and shared-memory file together may hold, charged before each is
     /// allocated (CreateSession, MapSharedMemory): bytes or with a unit (2GiB, 512MiB); 0 means
     /// no limit. Default: 75% of the cgroup's memory limit (or of the machine's memory) less
-    /// 64 MiB.
+    /// 64 MiB, and no more than 75% of the room that RLIMIT_AS and RLIMIT_DATA (`ulimit -v`,
+    /// `ulimit -d`) leave above what the process maps at start.
     #[arg(long, value_parser = uav_env_server::budget::parse_bytes)]
     memory_budget: Option<u64>,
     /// Work one Step of a session may cost, in work units summed over its arenas (about 1 ns of
@@ -234,12 +240,19 @@ fn server_config(args: &ServeArgs) -> anyhow::Result<ServerConfig> {
     Ok(ServerConfig {
         max_sessions: no_limit_if_zero(args.max_sessions),
         max_arenas_per_session: no_limit_if_zero(args.max_arenas_per_session),
-        session_idle_timeout: Duration::from_secs(args.session_idle_timeout.max(1)),
+        session_idle_timeout: Duration::from_secs(args.session_idle_timeout),
         threads: args.threads,
         step_quantum: Duration::from_micros(args.step_quantum_us),
         shutdown_grace: seconds("--shutdown-grace", args.shutdown_grace, 0.0, 86_400.0)?,
         max_message_bytes: no_limit_if_zero(args.max_message_bytes),
         max_connections: max_connections(args.max_connections)?,
+        max_streams_per_connection: match args.max_streams_per_connection {
+            0 => anyhow::bail!(
+                "--max-streams-per-connection must be at least 1 (a connection with no streams \
+                 could make no call)"
+            ),
+            n => n,
+        },
         handshake_timeout: seconds(
             "--handshake-timeout",
             args.handshake_timeout,
@@ -290,6 +303,8 @@ fn announce(
         mutual_tls = config.tls.as_ref().is_some_and(TlsSettings::is_mutual),
         auth = config.auth.is_some(),
         max_connections = config.max_connections,
+        max_streams_per_connection = config.max_streams_per_connection,
+        session_idle_timeout_s = config.session_idle_timeout.as_secs(),
         memory_budget_mib = config.memory_budget >> 20,
         max_step_work = config.max_step_work,
         "serving uav_env.v1"

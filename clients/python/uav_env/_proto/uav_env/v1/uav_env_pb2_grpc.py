@@ -54,7 +54,11 @@ class UavEnvStub:
     reported by the simulator (e.g. `config_json: uav.radius: ...` or
     `config_json: obstacles.fixed[2].shape.radius: ...`).
     - RESOURCE_EXHAUSTED: a ServerLimits limit would be exceeded (too many
-    sessions, arenas, UAVs, rays, obstacles, or a too-large message).
+    sessions, arenas, UAVs, rays, obstacles, or a too-large message). A
+    session whose largest Step, Reset or GetArenaState response could exceed
+    max_message_bytes is refused at CreateSession, the message naming the
+    fields that drive the size (num_arenas, or config_json paths such as
+    lidar.pattern, uav.count, mapping.cell_size).
     - FAILED_PRECONDITION: Step while some arena of the session has never been
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
@@ -172,7 +176,11 @@ class UavEnvServicer:
     reported by the simulator (e.g. `config_json: uav.radius: ...` or
     `config_json: obstacles.fixed[2].shape.radius: ...`).
     - RESOURCE_EXHAUSTED: a ServerLimits limit would be exceeded (too many
-    sessions, arenas, UAVs, rays, obstacles, or a too-large message).
+    sessions, arenas, UAVs, rays, obstacles, or a too-large message). A
+    session whose largest Step, Reset or GetArenaState response could exceed
+    max_message_bytes is refused at CreateSession, the message naming the
+    fields that drive the size (num_arenas, or config_json paths such as
+    lidar.pattern, uav.count, mapping.cell_size).
     - FAILED_PRECONDITION: Step while some arena of the session has never been
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
@@ -418,7 +426,11 @@ class UavEnv:
     reported by the simulator (e.g. `config_json: uav.radius: ...` or
     `config_json: obstacles.fixed[2].shape.radius: ...`).
     - RESOURCE_EXHAUSTED: a ServerLimits limit would be exceeded (too many
-    sessions, arenas, UAVs, rays, obstacles, or a too-large message).
+    sessions, arenas, UAVs, rays, obstacles, or a too-large message). A
+    session whose largest Step, Reset or GetArenaState response could exceed
+    max_message_bytes is refused at CreateSession, the message naming the
+    fields that drive the size (num_arenas, or config_json paths such as
+    lidar.pattern, uav.count, mapping.cell_size).
     - FAILED_PRECONDITION: Step while some arena of the session has never been
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
