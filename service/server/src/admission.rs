@@ -277,7 +277,7 @@ fn arena_state_refusal(
             "larger cells",
         ));
     }
-    parts.sort_by(|a, b| b.0.cmp(&a.0));
+    parts.sort_by_key(|p| std::cmp::Reverse(p.0));
     let field = parts[0].1;
     let remedy = parts[0].3;
     let detail: Vec<&str> = parts.iter().map(|p| p.2.as_str()).collect();
