@@ -308,7 +308,7 @@ fn hash_state(h: &mut Hash, batch: &ArenaBatch, out: &StepBuffers, step: usize) 
         h.f64(maps.coverage());
         h.bools(maps.truth());
         // The team's record cell by cell is the dearest read: every 25 steps.
-        if step % 25 == 0 {
+        if step.is_multiple_of(25) {
             let cells = maps.grid().cells();
             (0..cells).for_each(|c| h.word(maps.observed_by(c) as u64));
         }
