@@ -101,40 +101,80 @@ impl MapGrid {
             return;
         }
         let start = origin + dir * t0;
-        let mut idx = [0_i64; 3];
-        let mut step = [0_i64; 3];
-        let mut next = [f64::INFINITY; 3];
-        let mut delta = [f64::INFINITY; 3];
-        for k in 0..3 {
+        let axis = |k: usize| {
             let c = ((start[k] - lo[k]) / self.cell).floor() as i64;
-            idx[k] = c.clamp(0, self.n[k] as i64 - 1);
+            let idx = c.clamp(0, self.n[k] as i64 - 1);
             if dir[k] >= PARALLEL {
-                step[k] = 1;
-                next[k] = (lo[k] + (idx[k] + 1) as f64 * self.cell - origin[k]) / dir[k];
-                delta[k] = self.cell / dir[k];
+                let next = (lo[k] + (idx + 1) as f64 * self.cell - origin[k]) / dir[k];
+                Axis {
+                    idx,
+                    step: 1,
+                    next,
+                    delta: self.cell / dir[k],
+                }
             } else if dir[k] <= -PARALLEL {
-                step[k] = -1;
-                next[k] = (lo[k] + idx[k] as f64 * self.cell - origin[k]) / dir[k];
-                delta[k] = -self.cell / dir[k];
+                let next = (lo[k] + idx as f64 * self.cell - origin[k]) / dir[k];
+                Axis {
+                    idx,
+                    step: -1,
+                    next,
+                    delta: -self.cell / dir[k],
+                }
+            } else {
+                let inf = f64::INFINITY;
+                Axis {
+                    idx,
+                    step: 0,
+                    next: inf,
+                    delta: inf,
+                }
             }
-        }
-        // The axis is picked by selects, not branches: which face comes first is data the
-        // branch predictor cannot learn, and the walk is most of the mapping's cost.
+        };
+        let (mut x, mut y, mut z) = (axis(0), axis(1), axis(2));
+        let n = self.n.map(|k| k as u64);
         let stride = [1, self.n[0] as i64, (self.n[0] * self.n[1]) as i64];
-        let mut index = idx[0] + idx[1] * stride[1] + idx[2] * stride[2];
+        let mut index = x.idx + y.idx * stride[1] + z.idx * stride[2];
+        // The axis is picked by selects, not branches: which face comes first is data the
+        // branch predictor cannot learn, and the walk is most of the mapping's cost. The three
+        // axes live in locals (not arrays indexed by the axis), so the walk stays in registers.
         loop {
             visit(index as usize);
-            let k01 = usize::from(next[1] < next[0]);
-            let k = if next[2] < next[k01] { 2 } else { k01 };
-            if next[k] >= t1 {
+            let on_y = y.next < x.next;
+            let first = if on_y { y.next } else { x.next };
+            let on_z = z.next < first;
+            if (if on_z { z.next } else { first }) >= t1 {
                 return;
             }
-            idx[k] += step[k];
-            if idx[k] as u64 >= self.n[k] as u64 {
+            let (on_x, on_y) = (!on_y && !on_z, on_y && !on_z);
+            index += x.advance(on_x) + y.advance(on_y) * stride[1] + z.advance(on_z) * stride[2];
+            if x.idx as u64 >= n[0] || y.idx as u64 >= n[1] || z.idx as u64 >= n[2] {
                 return;
             }
-            index += step[k] * stride[k];
-            next[k] += delta[k];
         }
+    }
+}
+
+/// One axis of a walk: the cell index along it, its step (-1, 0 or 1), the ray parameter of
+/// the next cell face, and the parameter between two faces (infinite when the ray is parallel).
+#[derive(Clone, Copy)]
+struct Axis {
+    idx: i64,
+    step: i64,
+    next: f64,
+    delta: f64,
+}
+
+impl Axis {
+    /// Crosses the next face when `on` (without a branch); returns the index step taken.
+    #[inline(always)]
+    fn advance(&mut self, on: bool) -> i64 {
+        let step = if on { self.step } else { 0 };
+        self.idx += step;
+        self.next = if on {
+            self.next + self.delta
+        } else {
+            self.next
+        };
+        step
     }
 }
