@@ -139,10 +139,11 @@ impl MapGrid {
         // axes live in locals (not arrays indexed by the axis), so the walk stays in registers.
         loop {
             visit(index as usize);
+            // The nearest face (ties to x, then y) by comparisons only: no NaN arises, and
+            // `f64::min` would add NaN handling to the loop's critical path.
             let on_y = y.next < x.next;
-            let first = if on_y { y.next } else { x.next };
-            let on_z = z.next < first;
-            if (if on_z { z.next } else { first }) >= t1 {
+            let on_z = z.next < x.next && z.next < y.next;
+            if x.next >= t1 && y.next >= t1 && z.next >= t1 {
                 return;
             }
             let (on_x, on_y) = (!on_y && !on_z, on_y && !on_z);
@@ -155,7 +156,8 @@ impl MapGrid {
 }
 
 /// One axis of a walk: the cell index along it, its step (-1, 0 or 1), the ray parameter of
-/// the next cell face, and the parameter between two faces (infinite when the ray is parallel).
+/// the next cell face (infinite when the ray is parallel to the axis) and the parameter between
+/// two faces (0 when parallel).
 #[derive(Clone, Copy)]
 struct Axis {
     idx: i64,
