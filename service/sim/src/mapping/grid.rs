@@ -68,7 +68,8 @@ impl MapGrid {
         let lo = self.lower();
         let mut c = [0; 3];
         for k in 0..3 {
-            let f = ((p[k] - lo[k]) / self.cell).floor();
+            // For `f >= 0`, `as` is `floor`; and `floor(f) < n` exactly when `f < n`.
+            let f = (p[k] - lo[k]) / self.cell;
             if !(f >= 0.0 && f < self.n[k] as f64) {
                 return None;
             }
@@ -82,13 +83,42 @@ impl MapGrid {
     /// is clipped to the grid's box, then steps to whichever cell face it reaches first).
     /// `dir` is a unit vector.
     pub fn trace(&self, origin: Vec3, dir: Vec3, len: f64, mut visit: impl FnMut(usize)) {
-        let lo = self.lower();
+        if let Some(mut walk) = Walk::new(self, origin, dir, len) {
+            visit(walk.cell());
+            while walk.advance() {
+                visit(walk.cell());
+            }
+        }
+    }
+}
+
+/// One ray's walk through the grid, cell by cell ([`MapGrid::trace`] is the whole walk). A
+/// walk is a value, so that several can advance side by side: one walk is a chain of
+/// dependent steps, and independent chains overlap.
+#[derive(Clone, Copy)]
+pub struct Walk {
+    x: Axis,
+    y: Axis,
+    z: Axis,
+    /// The current cell's index.
+    index: i64,
+    /// The ray parameter where the walk ends.
+    t1: f64,
+    n: [u64; 3],
+    stride: [i64; 3],
+}
+
+impl Walk {
+    /// The walk of the segment `origin + t·dir`, `t ∈ [0, len]`, at its first cell inside
+    /// `grid`; `None` when the segment misses the grid.
+    pub fn new(grid: &MapGrid, origin: Vec3, dir: Vec3, len: f64) -> Option<Self> {
+        let lo = grid.lower();
         let (mut t0, mut t1) = (0.0_f64, len);
         for k in 0..3 {
-            let hi = lo[k] + self.n[k] as f64 * self.cell;
+            let hi = lo[k] + grid.n[k] as f64 * grid.cell;
             if dir[k].abs() < PARALLEL {
                 if origin[k] < lo[k] || origin[k] >= hi {
-                    return;
+                    return None;
                 }
             } else {
                 let a = (lo[k] - origin[k]) / dir[k];
@@ -98,60 +128,82 @@ impl MapGrid {
             }
         }
         if t0 >= t1 {
-            return;
+            return None;
         }
         let start = origin + dir * t0;
         let axis = |k: usize| {
-            let c = ((start[k] - lo[k]) / self.cell).floor() as i64;
-            let idx = c.clamp(0, self.n[k] as i64 - 1);
+            // `as` truncates toward 0 where `floor` would go below it, and the clamp takes both
+            // to cell 0: the same cell without a call to `floor`.
+            let c = ((start[k] - lo[k]) / grid.cell) as i64;
+            let idx = c.clamp(0, grid.n[k] as i64 - 1);
             if dir[k] >= PARALLEL {
-                let next = (lo[k] + (idx + 1) as f64 * self.cell - origin[k]) / dir[k];
+                let next = (lo[k] + (idx + 1) as f64 * grid.cell - origin[k]) / dir[k];
+                let delta = grid.cell / dir[k];
                 Axis {
                     idx,
                     step: 1,
                     next,
-                    delta: self.cell / dir[k],
+                    delta,
                 }
             } else if dir[k] <= -PARALLEL {
-                let next = (lo[k] + idx as f64 * self.cell - origin[k]) / dir[k];
+                let next = (lo[k] + idx as f64 * grid.cell - origin[k]) / dir[k];
+                let delta = -grid.cell / dir[k];
                 Axis {
                     idx,
                     step: -1,
                     next,
-                    delta: -self.cell / dir[k],
+                    delta,
                 }
             } else {
-                let inf = f64::INFINITY;
+                // Never crossed: `next` is never the nearest face before the walk ends.
                 Axis {
                     idx,
                     step: 0,
-                    next: inf,
-                    delta: inf,
+                    next: f64::INFINITY,
+                    delta: 0.0,
                 }
             }
         };
-        let (mut x, mut y, mut z) = (axis(0), axis(1), axis(2));
-        let n = self.n.map(|k| k as u64);
-        let stride = [1, self.n[0] as i64, (self.n[0] * self.n[1]) as i64];
-        let mut index = x.idx + y.idx * stride[1] + z.idx * stride[2];
-        // The axis is picked by selects, not branches: which face comes first is data the
-        // branch predictor cannot learn, and the walk is most of the mapping's cost. The three
-        // axes live in locals (not arrays indexed by the axis), so the walk stays in registers.
-        loop {
-            visit(index as usize);
-            // The nearest face (ties to x, then y) by comparisons only: no NaN arises, and
-            // `f64::min` would add NaN handling to the loop's critical path.
-            let on_y = y.next < x.next;
-            let on_z = z.next < x.next && z.next < y.next;
-            if x.next >= t1 && y.next >= t1 && z.next >= t1 {
-                return;
-            }
-            let (on_x, on_y) = (!on_y && !on_z, on_y && !on_z);
-            index += x.advance(on_x) + y.advance(on_y) * stride[1] + z.advance(on_z) * stride[2];
-            if x.idx as u64 >= n[0] || y.idx as u64 >= n[1] || z.idx as u64 >= n[2] {
-                return;
-            }
+        let (x, y, z) = (axis(0), axis(1), axis(2));
+        let stride = [1, grid.n[0] as i64, (grid.n[0] * grid.n[1]) as i64];
+        Some(Self {
+            x,
+            y,
+            z,
+            index: x.idx + y.idx * stride[1] + z.idx * stride[2],
+            t1,
+            n: grid.n.map(|k| k as u64),
+            stride,
+        })
+    }
+
+    /// The current cell.
+    #[inline(always)]
+    pub fn cell(&self) -> usize {
+        self.index as usize
+    }
+
+    /// Steps to the next cell along the ray; `false` (and the walk is over) when the segment
+    /// ends or leaves the grid first.
+    ///
+    /// The axis is picked by masks, not branches: which face comes first is data the branch
+    /// predictor cannot learn, and the walk is most of the mapping's cost. The nearest face
+    /// (ties to x, then y) is found by comparisons only: no NaN arises, and `f64::min` would
+    /// add NaN handling to the critical path.
+    #[inline(always)]
+    pub fn advance(&mut self) -> bool {
+        let (x, y, z) = (self.x.next, self.y.next, self.z.next);
+        if x >= self.t1 && y >= self.t1 && z >= self.t1 {
+            return false;
         }
+        let on_y = y < x;
+        let on_z = z < x && z < y;
+        let (on_x, on_y) = (!on_y && !on_z, on_y && !on_z);
+        self.index += self.x.advance(on_x)
+            + self.y.advance(on_y) * self.stride[1]
+            + self.z.advance(on_z) * self.stride[2];
+        let n = self.n;
+        !(self.x.idx as u64 >= n[0] || self.y.idx as u64 >= n[1] || self.z.idx as u64 >= n[2])
     }
 }
 
