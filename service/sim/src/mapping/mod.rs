@@ -66,7 +66,7 @@ use crate::config::ScenarioConfig;
 use crate::geometry::Vec3;
 use crate::metrics::MappingMetrics;
 use crate::obstacle::Obstacle;
-use grid::MapGrid;
+use grid::{MapGrid, Walk};
 
 /// A scan end point this close to a wall plane (metres) is on the wall.
 pub const WALL: f64 = 1e-6;
@@ -75,6 +75,33 @@ pub const WALL: f64 = 1e-6;
 pub fn fuse(dst: &mut [u16], src: &[u16]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d = (*d).max(*s);
+    }
+}
+
+/// Walks `a` (lane 0) and `b` (lane 1) side by side, calling `visit(lane, cell)` with every
+/// cell of each. One walk is a chain of dependent steps; two independent chains overlap, in
+/// about the time of one.
+fn walk_pair(a: Option<Walk>, b: Option<Walk>, mut visit: impl FnMut(usize, usize)) {
+    let rest = |lane: usize, mut w: Walk, visit: &mut dyn FnMut(usize, usize)| {
+        visit(lane, w.cell());
+        while w.advance() {
+            visit(lane, w.cell());
+        }
+    };
+    match (a, b) {
+        (Some(mut a), Some(mut b)) => loop {
+            visit(0, a.cell());
+            visit(1, b.cell());
+            match (a.advance(), b.advance()) {
+                (true, true) => {}
+                (true, false) => return rest(0, a, &mut visit),
+                (false, true) => return rest(1, b, &mut visit),
+                (false, false) => return,
+            }
+        },
+        (Some(a), None) => rest(0, a, &mut visit),
+        (None, Some(b)) => rest(1, b, &mut visit),
+        (None, None) => {}
     }
 }
 
@@ -386,17 +413,25 @@ impl MapState {
                 }
             }
         };
-        for (d, &r) in dirs.iter().zip(ranges) {
-            let p = origin + *d * r;
-            let end = (r < max && !on_wall(p, self.size)).then(|| grid.cell_of(p));
-            let end = end.flatten();
-            grid.trace(origin, *d, r.min(max), |c| {
-                if Some(c) != end {
+        let size = self.size;
+        let ray = |d: Vec3, r: f64| {
+            let p = origin + d * r;
+            let end = (r < max && !on_wall(p, size)).then(|| grid.cell_of(p));
+            (Walk::new(&grid, origin, d, r.min(max)), end.flatten())
+        };
+        // Two rays at a time: every count is a saturating sum of ones and the record a set, so
+        // the order the cells are visited in changes nothing.
+        for (d, r) in dirs.chunks(2).zip(ranges.chunks(2)) {
+            let (a, end_a) = ray(d[0], r[0]);
+            let (b, end_b) = d.get(1).map_or((None, None), |d| ray(*d, r[1]));
+            let ends = [end_a, end_b];
+            walk_pair(a, b, |lane, c| {
+                if Some(c) != ends[lane] {
                     misses[c] = misses[c].saturating_add(1);
                     observe(c);
                 }
             });
-            if let Some(c) = end {
+            for c in ends.into_iter().flatten() {
                 hits[c] = hits[c].saturating_add(1);
                 observe(c);
             }
