@@ -85,7 +85,7 @@ impl MapGrid {
     pub fn trace(&self, origin: Vec3, dir: Vec3, len: f64, mut visit: impl FnMut(usize)) {
         if let Some(mut walk) = Walk::new(self, origin, dir, len) {
             visit(walk.cell());
-            while walk.advance() {
+            while walk.advance::<false>() {
                 visit(walk.cell());
             }
         }
@@ -183,27 +183,34 @@ impl Walk {
         self.index as usize
     }
 
+    /// Whether the ray is parallel to the grid's layers (it never changes layer).
+    pub fn planar(&self) -> bool {
+        self.z.step == 0
+    }
+
     /// Steps to the next cell along the ray; `false` (and the walk is over) when the segment
-    /// ends or leaves the grid first.
+    /// ends or leaves the grid first. `PLANAR` (only for a [`Walk::planar`] walk) leaves out
+    /// the z axis, whose face is at infinity: the same steps, fewer instructions.
     ///
-    /// The axis is picked by masks, not branches: which face comes first is data the branch
-    /// predictor cannot learn, and the walk is most of the mapping's cost. The nearest face
-    /// (ties to x, then y) is found by comparisons only: no NaN arises, and `f64::min` would
-    /// add NaN handling to the critical path.
+    /// The nearest face (ties to x, then y) is found by comparisons only: no NaN arises, and
+    /// `f64::min` would add NaN handling to the critical path. The branches on its outcome
+    /// measured faster than masks, which lengthen the chain from one step to the next.
     #[inline(always)]
-    pub fn advance(&mut self) -> bool {
+    pub fn advance<const PLANAR: bool>(&mut self) -> bool {
         let (x, y, z) = (self.x.next, self.y.next, self.z.next);
-        if x >= self.t1 && y >= self.t1 && z >= self.t1 {
+        if x >= self.t1 && y >= self.t1 && (PLANAR || z >= self.t1) {
             return false;
         }
         let on_y = y < x;
-        let on_z = z < x && z < y;
+        let on_z = !PLANAR && z < x && z < y;
         let (on_x, on_y) = (!on_y && !on_z, on_y && !on_z);
-        self.index += self.x.advance(on_x)
-            + self.y.advance(on_y) * self.stride[1]
-            + self.z.advance(on_z) * self.stride[2];
+        self.index += self.x.advance(on_x) + self.y.advance(on_y) * self.stride[1];
+        if !PLANAR {
+            self.index += self.z.advance(on_z) * self.stride[2];
+        }
         let n = self.n;
-        !(self.x.idx as u64 >= n[0] || self.y.idx as u64 >= n[1] || self.z.idx as u64 >= n[2])
+        let inside = (self.x.idx as u64) < n[0] && (self.y.idx as u64) < n[1];
+        inside && (PLANAR || (self.z.idx as u64) < n[2])
     }
 }
 

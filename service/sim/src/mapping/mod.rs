@@ -82,26 +82,46 @@ pub fn fuse(dst: &mut [u16], src: &[u16]) {
 /// cell of each. One walk is a chain of dependent steps; two independent chains overlap, in
 /// about the time of one.
 fn walk_pair(a: Option<Walk>, b: Option<Walk>, mut visit: impl FnMut(usize, usize)) {
-    let rest = |lane: usize, mut w: Walk, visit: &mut dyn FnMut(usize, usize)| {
-        visit(lane, w.cell());
-        while w.advance() {
-            visit(lane, w.cell());
-        }
-    };
     match (a, b) {
-        (Some(mut a), Some(mut b)) => loop {
-            visit(0, a.cell());
-            visit(1, b.cell());
-            match (a.advance(), b.advance()) {
-                (true, true) => {}
-                (true, false) => return rest(0, a, &mut visit),
-                (false, true) => return rest(1, b, &mut visit),
-                (false, false) => return,
-            }
-        },
-        (Some(a), None) => rest(0, a, &mut visit),
-        (None, Some(b)) => rest(1, b, &mut visit),
+        (Some(a), Some(b)) if a.planar() && b.planar() => walk_both::<true>(a, b, &mut visit),
+        (Some(a), Some(b)) => walk_both::<false>(a, b, &mut visit),
+        (Some(a), None) => walk_one(0, a, &mut visit),
+        (None, Some(b)) => walk_one(1, b, &mut visit),
         (None, None) => {}
+    }
+}
+
+fn walk_both<const PLANAR: bool>(mut a: Walk, mut b: Walk, visit: &mut impl FnMut(usize, usize)) {
+    loop {
+        visit(0, a.cell());
+        visit(1, b.cell());
+        match (a.advance::<PLANAR>(), b.advance::<PLANAR>()) {
+            (true, true) => {}
+            (true, false) => return walk_rest::<PLANAR>(0, a, visit),
+            (false, true) => return walk_rest::<PLANAR>(1, b, visit),
+            (false, false) => return,
+        }
+    }
+}
+
+/// Walks `w` from its first cell.
+fn walk_one(lane: usize, w: Walk, visit: &mut impl FnMut(usize, usize)) {
+    visit(lane, w.cell());
+    let mut w = w;
+    if w.planar() {
+        if w.advance::<true>() {
+            walk_rest::<true>(lane, w, visit);
+        }
+    } else if w.advance::<false>() {
+        walk_rest::<false>(lane, w, visit);
+    }
+}
+
+/// Walks `w` on from its current cell, not yet visited.
+fn walk_rest<const PLANAR: bool>(lane: usize, mut w: Walk, visit: &mut impl FnMut(usize, usize)) {
+    visit(lane, w.cell());
+    while w.advance::<PLANAR>() {
+        visit(lane, w.cell());
     }
 }
 
