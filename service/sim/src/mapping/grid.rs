@@ -226,7 +226,7 @@ struct Axis {
 }
 
 impl Axis {
-    /// Crosses the next face when `on` (without a branch); returns the index step taken.
+    /// Crosses the next face when `on`; returns the index step taken.
     #[inline(always)]
     fn advance(&mut self, on: bool) -> i64 {
         let step = if on { self.step } else { 0 };
