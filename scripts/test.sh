@@ -18,7 +18,9 @@ echo "==> load test (64 clients, bounded, loopback)"
 cargo run --release -q -p uav-env-client --example loadtest -- --clients 64 --seconds "${LOAD_SECONDS:-10}" 2>/dev/null
 
 echo "==> fuzzing request decoding, validation and step (60 s)"
-command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
+# A debug build of the cargo-fuzz driver: it only drives the fuzz build, and compiles in about
+# half the time of a release one (measured 276 s against 499 s beside other builds).
+command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked --debug
 # The committed fuzz/Cargo.lock must already be right: a stale one fails here, loudly, instead
 # of being rewritten by the fuzz build (which would leave the tree dirty).
 (cd fuzz && cargo fetch --locked -q)
