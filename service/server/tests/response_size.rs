@@ -62,6 +62,7 @@ const D: Dims = Dims {
     obstacles: 4,
     map_cells: 13,
     safety: true,
+    state_dim: 17,
 };
 
 /// The largest Step response of `D`: every field present at its widest, every UAV's episode
@@ -91,6 +92,7 @@ fn the_largest_step_and_reset_responses_are_within_their_bounds() {
         episode_start: flags(),
         shared_memory: true,
         safety_overrides: vec![u32::MAX; slots as usize],
+        states: tensor(2, D.arenas * D.state_dim * 4),
     };
     let bound = response_size::step_bytes(&D);
     assert_eq!(
@@ -98,9 +100,15 @@ fn the_largest_step_and_reset_responses_are_within_their_bounds() {
         bound,
         "the bound is the widest encoding"
     );
-    let no_safety = Dims { safety: false, ..D };
+    // Without the safety layer and the global state, neither field is sent.
+    let no_safety = Dims {
+        safety: false,
+        state_dim: 0,
+        ..D
+    };
     let step = pb::StepResponse {
         safety_overrides: Vec::new(),
+        states: None,
         ..step
     };
     assert_eq!(
@@ -112,8 +120,17 @@ fn the_largest_step_and_reset_responses_are_within_their_bounds() {
         observations: tensor(3, slots * D.obs_dim * 4),
         active: flags(),
         step_index: u64::MAX,
+        states: tensor(2, D.arenas * D.state_dim * 4),
     };
     assert_eq!(reset.encoded_len() as u64, response_size::reset_bytes(&D));
+    let reset = pb::ResetResponse {
+        states: None,
+        ..reset
+    };
+    assert_eq!(
+        reset.encoded_len() as u64,
+        response_size::reset_bytes(&no_safety)
+    );
 }
 
 /// The largest GetArenaState of `D`: every UAV, obstacle (boxes), ray, trail point and map cell.
