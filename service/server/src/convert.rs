@@ -64,6 +64,19 @@ fn done_mode_pb(mode: DoneMode) -> pb::AgentDoneMode {
     }
 }
 
+/// A layout segment (the observation's or the global state's) as the spec sends it.
+fn segment_pb(s: &uav_sim::Segment, frame: u32, description: &str) -> pb::ObservationSegment {
+    pb::ObservationSegment {
+        name: s.name.clone(),
+        offset: s.offset as u32,
+        length: s.len as u32,
+        low: vec![s.low; s.len],
+        high: vec![s.high; s.len],
+        frame,
+        description: description.to_string(),
+    }
+}
+
 /// What each observation segment means, by its base name (history frames share it).
 fn segment_description(name: &str) -> &'static str {
     match name.rsplit('/').next().unwrap_or(name) {
@@ -122,14 +135,9 @@ pub fn env_spec(t: &Template, num_arenas: usize, seed: u64, preset: &str) -> pb:
             .layout
             .segments
             .iter()
-            .map(|s| pb::ObservationSegment {
-                name: s.name.clone(),
-                offset: s.offset as u32,
-                length: s.len as u32,
-                low: vec![s.low; s.len],
-                high: vec![s.high; s.len],
-                frame: (s.offset / frame_dim.max(1)) as u32,
-                description: segment_description(&s.name).to_string(),
+            .map(|s| {
+                let frame = (s.offset / frame_dim.max(1)) as u32;
+                segment_pb(s, frame, segment_description(&s.name))
             })
             .collect(),
         obs_low,
@@ -158,15 +166,7 @@ pub fn env_spec(t: &Template, num_arenas: usize, seed: u64, preset: &str) -> pb:
         state_layout: state
             .segments
             .iter()
-            .map(|s| pb::ObservationSegment {
-                name: s.name.clone(),
-                offset: s.offset as u32,
-                length: s.len as u32,
-                low: vec![s.low; s.len],
-                high: vec![s.high; s.len],
-                frame: 0,
-                description: uav_sim::global_state::segment_description(&s.name).to_string(),
-            })
+            .map(|s| segment_pb(s, 0, uav_sim::global_state::segment_description(&s.name)))
             .collect(),
     }
 }

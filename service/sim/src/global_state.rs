@@ -35,7 +35,7 @@ use crate::batch::ArenaBatch;
 use crate::config::ScenarioConfig;
 use crate::error::StepError;
 use crate::geometry::Vec3;
-use crate::observation::Segment;
+use crate::observation::{Segment, find_segment, segment_bounds};
 
 /// The sizes of a scenario's global state, without its names: what the writer needs, computed
 /// without allocating.
@@ -176,18 +176,12 @@ impl StateLayout {
 
     /// The segment called `name`.
     pub fn segment(&self, name: &str) -> Option<&Segment> {
-        self.segments.iter().find(|s| s.name == name)
+        find_segment(&self.segments, name)
     }
 
     /// Per-element lower and upper bounds, length `dim`.
     pub fn bounds(&self) -> (Vec<f32>, Vec<f32>) {
-        let mut low = vec![0.0; self.dim];
-        let mut high = vec![0.0; self.dim];
-        for s in &self.segments {
-            low[s.offset..s.offset + s.len].fill(s.low);
-            high[s.offset..s.offset + s.len].fill(s.high);
-        }
-        (low, high)
+        segment_bounds(&self.segments, self.dim)
     }
 }
 

@@ -249,19 +249,29 @@ impl ObsLayout {
 
     /// The segment called `name`.
     pub fn segment(&self, name: &str) -> Option<&Segment> {
-        self.segments.iter().find(|s| s.name == name)
+        find_segment(&self.segments, name)
     }
 
     /// Per-element lower and upper bounds, length `dim`.
     pub fn bounds(&self) -> (Vec<f32>, Vec<f32>) {
-        let mut low = vec![0.0; self.dim];
-        let mut high = vec![0.0; self.dim];
-        for s in &self.segments {
-            low[s.offset..s.offset + s.len].fill(s.low);
-            high[s.offset..s.offset + s.len].fill(s.high);
-        }
-        (low, high)
+        segment_bounds(&self.segments, self.dim)
     }
+}
+
+/// The segment of `segments` called `name` (the observation's and the global state's layouts).
+pub(crate) fn find_segment<'a>(segments: &'a [Segment], name: &str) -> Option<&'a Segment> {
+    segments.iter().find(|s| s.name == name)
+}
+
+/// Per-element lower and upper bounds of `segments` tiling a vector of `dim` elements.
+pub(crate) fn segment_bounds(segments: &[Segment], dim: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut low = vec![0.0; dim];
+    let mut high = vec![0.0; dim];
+    for s in segments {
+        low[s.offset..s.offset + s.len].fill(s.low);
+        high[s.offset..s.offset + s.len].fill(s.high);
+    }
+    (low, high)
 }
 
 #[cfg(test)]
