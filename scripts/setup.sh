@@ -8,8 +8,10 @@
 #   scripts/setup.sh --main   only what the main job (scripts/quickstart.sh) runs: the release
 #                             server, the client and the training package with its default (SB3)
 #                             dependencies
+#   scripts/setup.sh --python only the full virtual environment (what scripts/test.sh runs while
+#                             it compiles: the tests fly the debug server that cargo test builds)
 #
-# Neither builds the rest of the Rust workspace: the test command's cargo test and clippy do.
+# None builds the rest of the Rust workspace: the test command's cargo test and clippy do.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -17,7 +19,8 @@ mode=full
 case "${1:-}" in
   "") ;;
   --main) mode=main ;;
-  *) echo "usage: scripts/setup.sh [--main]" >&2; exit 2 ;;
+  --python) mode=python ;;
+  *) echo "usage: scripts/setup.sh [--main | --python]" >&2; exit 2 ;;
 esac
 
 # shellcheck source=phase.sh
@@ -43,6 +46,11 @@ python_env() {
       -e "clients/python-train[dev,torchrl,onnx]"
   fi
 }
+
+if [ "$mode" = python ]; then
+  phase "Python environment (.venv: full)" python_env
+  exit 0
+fi
 
 # The two are independent: the Python environment installs (mostly downloads and unpacking)
 # while the server compiles, and setup waits for both; either failing fails setup.

@@ -19,6 +19,9 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchrl")
 
+# Each test launches torchrun groups of 2-3 processes (~90 s together on 2 vCPUs).
+pytestmark = pytest.mark.slow
+
 from uav_env_train.cli import eval_main, train_main  # noqa: E402
 from uav_env_train.distributed import shard_arenas, shard_servers  # noqa: E402
 from uav_env_train.normalization import (  # noqa: E402
