@@ -35,6 +35,9 @@ hooks:
 exclude_docs: |
   hooks/
   requirements.txt
+# An evaluation table that results.md links to.
+not_in_nav: |
+  results/eval.md
 
 # Every internal link and anchor must resolve: with `strict`, each of these warnings fails
 # the build.

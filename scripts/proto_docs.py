@@ -32,11 +32,6 @@ MESSAGE_FIELD, MESSAGE_NESTED, MESSAGE_ENUM = 2, 3, 4
 ENUM_VALUE = 2
 SERVICE_METHOD = 2
 
-_TYPE_NAMES = {
-    1: "double", 2: "float", 3: "int64", 4: "uint64", 5: "int32", 6: "fixed64", 7: "fixed32",
-    8: "bool", 9: "string", 12: "bytes", 13: "uint32", 15: "sfixed32", 16: "sfixed64",
-    17: "sint32", 18: "sint64",
-}
 _TYPE_MESSAGE, _TYPE_ENUM = 11, 14
 _LABEL_REPEATED = 3
 
@@ -52,11 +47,16 @@ def descriptor_set():
     import_root = Path(protoc.__file__).parent / "_proto"  # google/protobuf/*.proto
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "set.pb"
-        rc = protoc.main([
-            "grpc_tools.protoc", f"-I{PROTO_ROOT}", f"-I{import_root}",
-            f"--descriptor_set_out={out}", "--include_source_info",
-            *(str(p.relative_to(PROTO_ROOT)) for p in protos),
-        ])
+        rc = protoc.main(
+            [
+                "grpc_tools.protoc",
+                f"-I{PROTO_ROOT}",
+                f"-I{import_root}",
+                f"--descriptor_set_out={out}",
+                "--include_source_info",
+                *(str(p.relative_to(PROTO_ROOT)) for p in protos),
+            ]
+        )
         if rc != 0:
             raise RuntimeError(f"protoc failed with exit code {rc}")
         fds = descriptor_pb2.FileDescriptorSet()
@@ -111,7 +111,9 @@ class Comments:
         for loc in file.source_code_info.location:
             path = tuple(loc.path)
             text = "\n\n".join(
-                _clean(c) for c in (loc.leading_comments, loc.trailing_comments) if c.strip()
+                _clean(c)
+                for c in (loc.leading_comments, loc.trailing_comments)
+                if c.strip()
             )
             if text:
                 self.by_path[path] = text
@@ -146,7 +148,7 @@ class Writer:
         name = type_name.lstrip(".")
         prefix = self.package + "."
         if name.startswith(prefix):
-            short = name[len(prefix):]
+            short = name[len(prefix) :]
             return f"[`{short}`](#{short})"
         return f"`{name}`"
 
@@ -155,7 +157,9 @@ def field_type(w: Writer, field) -> str:
     if field.type in (_TYPE_MESSAGE, _TYPE_ENUM):
         kind = w.type_ref(field.type_name)
     else:
-        kind = f"`{_TYPE_NAMES[field.type]}`"
+        from google.protobuf.descriptor_pb2 import FieldDescriptorProto
+
+        kind = f"`{FieldDescriptorProto.Type.Name(field.type).removeprefix('TYPE_').lower()}`"
     if field.label == _LABEL_REPEATED:
         return f"`repeated` {kind}"
     if field.proto3_optional:
@@ -163,7 +167,9 @@ def field_type(w: Writer, field) -> str:
     return kind
 
 
-def write_enum(w: Writer, c: Comments, enum, path: tuple[int, ...], scope: str, level: str):
+def write_enum(
+    w: Writer, c: Comments, enum, path: tuple[int, ...], scope: str, level: str
+):
     name = f"{scope}{enum.name}"
     w.add(f"{level} enum `{name}` {{#{name}}}", "")
     w.comment(c.get(*path))
@@ -172,7 +178,9 @@ def write_enum(w: Writer, c: Comments, enum, path: tuple[int, ...], scope: str, 
         w.comment(c.get(*path, ENUM_VALUE, i))
 
 
-def write_message(w: Writer, c: Comments, msg, path: tuple[int, ...], scope: str, level: str):
+def write_message(
+    w: Writer, c: Comments, msg, path: tuple[int, ...], scope: str, level: str
+):
     name = f"{scope}{msg.name}"
     w.add(f"{level} message `{name}` {{#{name}}}", "")
     w.comment(c.get(*path))
@@ -222,8 +230,8 @@ def render(fds) -> str:
         "`proto/uav_env/v1/`, so it says exactly what the protocol says. Each RPC, message,",
         "field and enum value has a stable anchor: `api.md#UavEnv.Step`, `api.md#StepRequest`,",
         "`api.md#StepRequest.actions`, `api.md#AutoresetMode.AUTORESET_MODE_NEXT_STEP`.",
-        "For an overview of the calls, with the errors and examples, see",
-        "[Concepts](concepts.md) and [Calling it with grpcurl](servers.md#calling-it-with-grpcurl).",
+        "For an overview of the calls, with the errors and examples, see [Concepts](concepts.md)",
+        "and [Calling it with grpcurl](servers.md#calling-it-with-grpcurl).",
         "",
         "Files:",
         "",
@@ -259,8 +267,12 @@ def generate(out: Path = OUT) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=OUT, help="where to write (docs/api.md)")
-    parser.add_argument("--check", action="store_true", help="exit 1 if docs/api.md is stale")
+    parser.add_argument(
+        "--out", type=Path, default=OUT, help="where to write (docs/api.md)"
+    )
+    parser.add_argument(
+        "--check", action="store_true", help="exit 1 if docs/api.md is stale"
+    )
     args = parser.parse_args(argv)
     if args.check:
         fresh = render(descriptor_set())

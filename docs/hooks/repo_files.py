@@ -24,7 +24,7 @@ def _rewrite(match: re.Match) -> str:
     if target in PAGES:
         target = PAGES[target]
     elif target.startswith("docs/"):
-        target = target[len("docs/"):]
+        target = target[len("docs/") :]
     return f"]({target}{anchor})"
 
 
@@ -33,5 +33,5 @@ def _include(match: re.Match) -> str:
     return LINK.sub(_rewrite, text)
 
 
-def on_page_markdown(markdown, page, config, files):  # noqa: ARG001 (MkDocs' signature)
+def on_page_markdown(markdown, page, config, files):
     return MARKER.sub(_include, markdown)
