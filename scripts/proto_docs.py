@@ -108,8 +108,10 @@ class Comments:
     def __init__(self, file):
         self.by_path = {}
         self.detached = {}
+        self.line = {}
         for loc in file.source_code_info.location:
             path = tuple(loc.path)
+            self.line.setdefault(path, loc.span[0])
             text = "\n\n".join(
                 _clean(c)
                 for c in (loc.leading_comments, loc.trailing_comments)
@@ -245,10 +247,12 @@ def render(fds) -> str:
         w.comment(c.header())
         for i, service in enumerate(f.service):
             write_service(w, c, service, (FILE_SERVICE, i))
-        for i, msg in enumerate(f.message_type):
-            write_message(w, c, msg, (FILE_MESSAGE, i), "", "###")
-        for i, enum in enumerate(f.enum_type):
-            write_enum(w, c, enum, (FILE_ENUM, i), "", "###")
+        # Messages and enums in the order the file declares them.
+        decls = [(FILE_MESSAGE, i, m) for i, m in enumerate(f.message_type)]
+        decls += [(FILE_ENUM, i, e) for i, e in enumerate(f.enum_type)]
+        for kind, i, decl in sorted(decls, key=lambda d: c.line.get((d[0], d[1]), 0)):
+            write = write_message if kind == FILE_MESSAGE else write_enum
+            write(w, c, decl, (kind, i), "", "###")
     while w.lines and not w.lines[-1]:
         w.lines.pop()
     return "\n".join(w.lines) + "\n"
