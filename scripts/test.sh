@@ -100,6 +100,13 @@ if [ -f clients/python/pyproject.toml ]; then
   phase "ruff (client and training package)" bash -c \
     '.venv/bin/ruff check clients/python clients/python-train &&
      .venv/bin/ruff format --check clients/python clients/python-train'
+  # The book: every internal link and anchor checked (mkdocs.yml's validation, made errors by
+  # --strict), built into a scratch directory. The variable silences Material's banner about
+  # MkDocs 2, which is not a warning of this build.
+  site=$(mktemp -d)
+  phase "docs (mkdocs build --strict)" \
+    env NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --quiet --site-dir "$site"
+  rm -rf "$site"
   # One pytest run per package: each has its own tests/ (and conftest) and pyproject settings.
   pytest=(../../.venv/bin/python -m pytest -q)
   if [ "$mode" = quick ]; then
