@@ -1,10 +1,9 @@
 #!/usr/bin/env bash
 # Sets up a machine for uav-env, doing only what is missing or out of date (safe to run again):
 #
-#   scripts/setup.sh          what the test suite (scripts/test.sh) needs: the release server and
-#                             a virtual environment at .venv holding the client (clients/python)
-#                             and the training package (clients/python-train), editable, with
-#                             every extra and the dev tools
+#   scripts/setup.sh          everything: the release server and a virtual environment at .venv
+#                             holding the client (clients/python) and the training package
+#                             (clients/python-train), editable, with every extra and the dev tools
 #   scripts/setup.sh --main   only what the main job (scripts/quickstart.sh) runs: the release
 #                             server, the client and the training package with its default (SB3)
 #                             dependencies
@@ -34,16 +33,28 @@ if [ -n "$free_kib" ] && [ "$free_kib" -lt $((16 * 1048576)) ]; then
     "(target/ and .venv)" >&2
 fi
 
+# The Python packages come from the lock of this set and Python version (requirements/, every
+# third-party package pinned with its hashes; scripts/lock.sh refreshes them), then the two
+# local packages editable on top. UAV_ENV_UNLOCKED=1 resolves the newest releases instead.
 python_env() {
   if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
   fi
-  .venv/bin/python -m pip install -q --upgrade pip
+  local set=full version lock
   if [ "$mode" = main ]; then
-    .venv/bin/python -m pip install -q -e clients/python -e clients/python-train
+    set=main
+  fi
+  version=$(.venv/bin/python -c 'import sys; print("%d.%d" % sys.version_info[:2])')
+  lock="requirements/$set-py$version.txt"
+  .venv/bin/python -m pip install -q --upgrade pip
+  if [ "${UAV_ENV_UNLOCKED:-0}" = 1 ] || [ ! -f "$lock" ]; then
+    if [ ! -f "$lock" ]; then
+      echo "warning: no lock for Python $version ($lock): installing the newest releases" >&2
+    fi
+    .venv/bin/python -m pip install -q -r "requirements/$set.in"
   else
-    .venv/bin/python -m pip install -q -e "clients/python[dev,sb3,torchrl,pettingzoo]" \
-      -e "clients/python-train[dev,torchrl,onnx]"
+    .venv/bin/python -m pip install -q --require-hashes -r "$lock"
+    .venv/bin/python -m pip install -q --no-deps -r "requirements/$set.in"
   fi
 }
 
