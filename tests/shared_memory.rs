@@ -154,6 +154,7 @@ async fn the_file_holds_the_token_and_loses_its_name_at_the_first_step_or_close(
             session_id: id.clone(),
             actions: None,
             shared_memory: true,
+            expected_step_index: None,
         })
         .await
         .expect("shared step (the zeroed actions region is a valid hover)")
@@ -196,6 +197,7 @@ async fn misuse_of_shared_memory_gets_precise_errors_and_the_session_survives() 
         session_id: id.clone(),
         actions,
         shared_memory: true,
+        expected_step_index: None,
     };
 
     let before_map = h
@@ -399,6 +401,7 @@ async fn a_client_that_truncates_or_scribbles_on_its_file_harms_only_its_own_ses
         session_id: hostile.clone(),
         actions: None,
         shared_memory: true,
+        expected_step_index: None,
     };
     let e = h
         .client

@@ -109,6 +109,7 @@ async fn hostile_round(
         session_id: "x".repeat(64 << 10),
         actions: None,
         shared_memory: false,
+        expected_step_index: None,
     };
     refused += usize::from(raw.step(long_id).await.is_err());
     // A session that truncates and scribbles on its shared file, then steps through it.
@@ -134,6 +135,7 @@ async fn hostile_round(
         session_id: id.clone(),
         actions: None,
         shared_memory: true,
+        expected_step_index: None,
     };
     refused += usize::from(raw.step(shared).await.is_err());
     // A heavy step beside the others.

@@ -45,7 +45,7 @@ pub const PROTOCOL_VERSION: &str = "v1";
 /// Protocol minor version of this crate's `.proto` files, as reported in
 /// [`v1::GetServerInfoResponse::protocol_minor`]. Bump it with every
 /// compatible addition to v1.
-pub const PROTOCOL_MINOR: u32 = 5;
+pub const PROTOCOL_MINOR: u32 = 6;
 
 /// Fully qualified gRPC service name.
 pub const SERVICE_NAME: &str = "uav_env.v1.UavEnv";
@@ -81,6 +81,10 @@ pub mod capabilities {
     /// `ResetResponse.states` and `StepResponse.states`, for centralized critics
     /// (protocol_minor 5).
     pub const GLOBAL_STATE: &str = "global_state";
+    /// `StepRequest.expected_step_index`: a Step retried with the index it advances from is
+    /// applied exactly once, a retry of the last applied Step answered with its response again
+    /// (protocol_minor 6).
+    pub const EXACTLY_ONCE_STEPS: &str = "exactly_once_steps";
 }
 
 impl v1::Vec3 {

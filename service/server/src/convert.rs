@@ -382,6 +382,7 @@ pub fn server_info(c: &ServerConfig) -> pb::GetServerInfoResponse {
             uav_env_proto::capabilities::LIDAR_FAULTS,
             uav_env_proto::capabilities::MAPPING,
             uav_env_proto::capabilities::GLOBAL_STATE,
+            uav_env_proto::capabilities::EXACTLY_ONCE_STEPS,
         ]
         .map(str::to_string)
         .to_vec(),

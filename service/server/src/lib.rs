@@ -14,6 +14,7 @@
 //! - [`memory`]: giving freed memory back to the operating system.
 //! - [`admission`]: a CreateSession validated, estimated and charged before it is built.
 //! - [`session`]: one session's batch and buffers; the synchronous Reset and Step.
+//! - [`exactly_once`]: a Step's `expected_step_index`: step, answer the last Step again, or refuse.
 //! - [`pacing`]: long steps cut into rounds so that sessions share the step pool fairly.
 //! - [`shm`]: a session's same-host shared-memory file for the Step tensors.
 //! - [`doorbell`]: Steps through that file rung over a Unix socket instead of a gRPC call.
@@ -45,6 +46,7 @@ pub mod convert;
 pub mod deadline;
 pub mod doorbell;
 pub mod error;
+pub mod exactly_once;
 pub mod memory;
 pub mod metrics;
 pub mod pacing;

@@ -19,6 +19,7 @@ use crate::convert;
 use crate::deadline::{self, Deadline};
 use crate::doorbell;
 use crate::error::ServiceError;
+use crate::exactly_once::Verdict;
 use crate::metrics::Metrics;
 use crate::pool::StepPool;
 use crate::redact;
@@ -91,8 +92,10 @@ impl UavEnvService {
         }
     }
 
-    /// One Step of session `id` with `input`: the one step path of the Step RPC (with its
-    /// deadline), StepStream and the doorbell. `answer` gets the outcome on the pool thread
+    /// One Step of session `id` with `input`, from step_index `expected` when given (else
+    /// whatever the index; see [`crate::exactly_once`]): the one step path of the Step RPC (with
+    /// its deadline), StepStream and the doorbell. A retry answered with the last Step again
+    /// is not counted as a step. `answer` gets the outcome on the pool thread
     /// that stepped, counted already, so that a reply can leave without a hand-off back to the
     /// reactor; what it returns comes back as `Ok`. An error before the step ran (an unknown
     /// session, learners attached, a passed deadline) is the `Err`, with `answer` never called.
@@ -100,6 +103,7 @@ impl UavEnvService {
         &self,
         id: &str,
         input: StepInput,
+        expected: Option<u64>,
         deadline: Option<Deadline>,
         answer: impl FnOnce(Result<pb::StepResponse>) -> T + Send + 'static,
     ) -> Result<T> {
@@ -109,10 +113,12 @@ impl UavEnvService {
         let (metrics, counted) = (Arc::clone(&self.metrics), Arc::clone(&entry));
         self.pool
             .on_entry(&entry, deadline, move |s| {
-                let r = s.step(&input);
-                if r.is_ok() {
-                    metrics.count_step(&counted, started);
-                }
+                let r = s.step_once(&input, expected).map(|(response, verdict)| {
+                    if verdict == Verdict::Apply {
+                        metrics.count_step(&counted, started);
+                    }
+                    response
+                });
                 Ok(answer(r))
             })
             .await
@@ -125,7 +131,8 @@ impl UavEnvService {
         deadline: Option<Deadline>,
     ) -> Result<pb::StepResponse> {
         let input = StepInput::from_request(req.actions, req.shared_memory);
-        self.step_session(&req.session_id, input, deadline, |r| r)
+        let expected = req.expected_step_index;
+        self.step_session(&req.session_id, input, expected, deadline, |r| r)
             .await?
     }
 }
@@ -141,7 +148,7 @@ impl doorbell::Stepper for UavEnvService {
             token: Some(token),
             stray_actions: false,
         };
-        self.step_session(id, input, None, answer)
+        self.step_session(id, input, None, None, answer)
     }
 }
 

@@ -11,6 +11,7 @@ use uav_sim::{ArenaBatch, BatchOptions, ScenarioConfig, StepBuffers};
 use crate::budget::{Charge, MemoryBudget};
 use crate::convert;
 use crate::error::ServiceError;
+use crate::exactly_once::{self, LastStep, Verdict};
 
 /// A session's identity, spec and statistics; its mutable state sits behind a lock in the
 /// registry entry.
@@ -76,6 +77,8 @@ pub struct SessionState {
     states: Vec<f32>,
     actions: Vec<f32>,
     step_index: u64,
+    /// The last Step, while its response can be sent again ([`crate::exactly_once`]).
+    last_step: Option<LastStep>,
     /// The same-host shared-memory file, once the client asked for one.
     shared: Option<crate::shm::SharedStep>,
     /// Dropping it ends the doorbell task of the current file (when the file is replaced or the
@@ -112,6 +115,7 @@ impl SessionState {
             states,
             actions,
             step_index: 0,
+            last_step: None,
             shared: None,
             doorbell_stop: None,
             quantum: std::time::Duration::ZERO,
@@ -156,6 +160,8 @@ impl SessionState {
 
     /// Resets the arenas the request selects.
     pub fn reset(&mut self, req: &pb::ResetRequest) -> Result<pb::ResetResponse, ServiceError> {
+        // Even a refused Reset forgets the last Step: the rule stays simple to state.
+        self.last_step = None;
         let a = self.batch.num_arenas();
         let mask = match req.arena_mask.len() {
             0 => None,
@@ -231,27 +237,80 @@ impl SessionState {
             .map_err(|e| ServiceError::Internal(e.to_string()))
     }
 
+    /// Steps every arena with the actions `input` names, or answers the last Step again,
+    /// as `expected` (`StepRequest.expected_step_index`) says ([`crate::exactly_once`]); the
+    /// verdict tells which.
+    pub fn step_once(
+        &mut self,
+        input: &StepInput,
+        expected: Option<u64>,
+    ) -> Result<(pb::StepResponse, Verdict), ServiceError> {
+        let shared = matches!(input, StepInput::SharedMemory { .. });
+        match exactly_once::judge(expected, shared, self.step_index, self.last_step)? {
+            Verdict::Apply => Ok((self.step(input)?, Verdict::Apply)),
+            Verdict::Repeat => {
+                self.check_token(input)?;
+                if !self.repeats_actions(input) {
+                    let current = self.step_index;
+                    return Err(exactly_once::other_actions(
+                        current.saturating_sub(1),
+                        current,
+                    ));
+                }
+                let response = if shared {
+                    self.shared_response()?
+                } else {
+                    self.message_response()?
+                };
+                Ok((response, Verdict::Repeat))
+            }
+        }
+    }
+
+    /// Whether `input` carries the actions the last Step applied (`self.actions` still).
+    fn repeats_actions(&self, input: &StepInput) -> bool {
+        match input {
+            StepInput::Message(Some(t)) => {
+                t.dtype == pb::DType::DtypeFloat32 as i32
+                    && exactly_once::same_values(&t.data, &self.actions)
+            }
+            StepInput::Message(None) => false,
+            StepInput::SharedMemory { stray_actions, .. } => {
+                !stray_actions
+                    && self
+                        .shared
+                        .as_ref()
+                        .is_some_and(|f| f.holds_actions(&self.actions))
+            }
+        }
+    }
+
     /// Steps every arena with the actions `input` names: a message's tensor, or the session's
     /// shared memory (the outputs then go there too).
     pub fn step(&mut self, input: &StepInput) -> Result<pb::StepResponse, ServiceError> {
         match input {
             StepInput::Message(actions) => self.step_message(actions.as_ref()),
-            StepInput::SharedMemory {
-                token,
-                stray_actions,
-            } => {
-                if let Some(token) = token
-                    && self.shared_token() != Some(token.as_slice())
-                {
-                    return Err(ServiceError::FailedPrecondition(
-                        "this doorbell's shared memory was replaced by a later MapSharedMemory: \
-                         use the new file and its doorbell"
-                            .into(),
-                    ));
-                }
+            StepInput::SharedMemory { stray_actions, .. } => {
+                self.check_token(input)?;
                 self.step_shared(*stray_actions)
             }
         }
+    }
+
+    /// Refuses a doorbell's Step whose file was replaced since.
+    fn check_token(&self, input: &StepInput) -> Result<(), ServiceError> {
+        if let StepInput::SharedMemory {
+            token: Some(token), ..
+        } = input
+            && self.shared_token() != Some(token.as_slice())
+        {
+            return Err(ServiceError::FailedPrecondition(
+                "this doorbell's shared memory was replaced by a later MapSharedMemory: \
+                 use the new file and its doorbell"
+                    .into(),
+            ));
+        }
+        Ok(())
     }
 
     /// A Step with the actions of a message.
@@ -313,13 +372,20 @@ impl SessionState {
         // The client has mapped the file by now: its name is no longer needed.
         shared.forget_name();
         shared.read_actions(&mut self.actions);
+        self.last_step = None;
         let mut pacer = crate::pacing::Pacer::new(self.quantum);
         self.batch
             .step_in_rounds(&self.actions, shared.outputs(&mut self.out), |done| {
                 pacer.next_round(done)
             })?;
         shared.finish(&self.out);
-        let episode_ends = self.finish_step()?;
+        self.count_step(true);
+        self.shared_response()
+    }
+
+    /// The response of the last Step through the shared-memory file (its tensors are there).
+    fn shared_response(&mut self) -> Result<pb::StepResponse, ServiceError> {
+        let episode_ends = self.episode_ends()?;
         // The file has no states region: they are small ([A, S]) and travel in the message.
         let states = self.global_states()?;
         Ok(pb::StepResponse {
@@ -380,6 +446,8 @@ impl SessionState {
         let t = self.batch.template();
         let (od, ad) = (t.obs_dim() as u64, t.act_dim() as u64);
         // The old file goes first: its charge is given back before the new one is made.
+        // The last Step's outputs in it go too: that Step cannot be answered again.
+        self.last_step = None;
         self.shared = None;
         self.doorbell_stop = None;
         self.shared_charge = None;
@@ -409,10 +477,19 @@ impl SessionState {
         self.advance()
     }
 
-    /// Counts a step just taken and returns its episode ends.
-    fn finish_step(&mut self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
-        let dt = self.batch.template().cfg.dt;
+    /// Counts a step just taken (its outputs in the shared-memory file or not), which a retry
+    /// may now be answered with again.
+    fn count_step(&mut self, shared_memory: bool) {
+        self.last_step = Some(LastStep {
+            from: self.step_index,
+            shared_memory,
+        });
         self.step_index += 1;
+    }
+
+    /// The episodes that ended on the last step.
+    fn episode_ends(&self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
+        let dt = self.batch.template().cfg.dt;
         let mut episode_ends = Vec::new();
         for (i, arena) in self.batch.arenas().iter().enumerate() {
             for f in arena.finished() {
@@ -440,12 +517,19 @@ impl SessionState {
     /// Steps the batch with `self.actions` into the session's own buffers and answers with
     /// them as tensors.
     fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
+        self.last_step = None;
         let mut pacer = crate::pacing::Pacer::new(self.quantum);
         self.batch
             .step_in_rounds(&self.actions, self.out.outputs(), |done| {
                 pacer.next_round(done)
             })?;
-        let episode_ends = self.finish_step()?;
+        self.count_step(false);
+        self.message_response()
+    }
+
+    /// The response of the last Step, its tensors built from the session's buffers.
+    fn message_response(&mut self) -> Result<pb::StepResponse, ServiceError> {
+        let episode_ends = self.episode_ends()?;
         let states = self.global_states()?;
         let (a, u) = self.dims();
         let od = self.batch.template().obs_dim() as u64;

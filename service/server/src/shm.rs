@@ -212,6 +212,12 @@ impl SharedStep {
         }
     }
 
+    /// Whether the actions region holds `actions` (`[A, U, D]` values), bit for bit.
+    pub fn holds_actions(&self, actions: &[f32]) -> bool {
+        let at = self.layout.actions;
+        crate::exactly_once::same_values(&self.map[at..at + 4 * actions.len()], actions)
+    }
+
     /// The outputs of a Step into the file: the observations and rewards are its regions
     /// themselves (the simulator writes them in place, with no copy after the step); the flags
     /// are those of the session's buffers `flags` (a `bool` must never be read from bytes the

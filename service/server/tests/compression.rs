@@ -35,6 +35,7 @@ async fn gzip_requests_are_answered_as_plain_ones() {
                 session_id: id.clone(),
                 actions: Some(common::actions(&spec, 0.25)),
                 shared_memory: false,
+                expected_step_index: None,
             })
             .await
             .expect("a gzip-compressed Step is accepted")
@@ -64,6 +65,7 @@ async fn a_gzip_request_that_inflates_past_the_limit_is_resource_exhausted() {
             session_id: "x".repeat(32),
             actions: Some(zeros),
             shared_memory: false,
+            expected_step_index: None,
         })
         .await
         .expect_err("over the limit once inflated");

@@ -344,6 +344,7 @@ async fn every_preset_at_its_largest_is_admitted_only_if_its_responses_fit() {
                         session_id: id.clone(),
                         actions: Some(common::actions(&spec, 0.5)),
                         shared_memory: false,
+                        expected_step_index: None,
                     })
                     .await
                     .expect("step")

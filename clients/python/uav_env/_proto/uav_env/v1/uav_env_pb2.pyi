@@ -153,14 +153,16 @@ class ResetResponse(_message.Message):
     def __init__(self, observations: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., active: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., step_index: _Optional[int] = ..., states: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ...) -> None: ...
 
 class StepRequest(_message.Message):
-    __slots__ = ("session_id", "actions", "shared_memory")
+    __slots__ = ("session_id", "actions", "shared_memory", "expected_step_index")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
     SHARED_MEMORY_FIELD_NUMBER: _ClassVar[int]
+    EXPECTED_STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     actions: _tensor_pb2.Tensor
     shared_memory: bool
-    def __init__(self, session_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ...) -> None: ...
+    expected_step_index: int
+    def __init__(self, session_id: _Optional[str] = ..., actions: _Optional[_Union[_tensor_pb2.Tensor, _Mapping]] = ..., shared_memory: _Optional[bool] = ..., expected_step_index: _Optional[int] = ...) -> None: ...
 
 class StepResponse(_message.Message):
     __slots__ = ("observations", "rewards", "terminated", "truncated", "active", "arena_done", "episode_ends", "step_index", "episode_start", "shared_memory", "safety_overrides", "states")

@@ -62,7 +62,8 @@ class UavEnvStub:
     - FAILED_PRECONDITION: Step while some arena of the session has never been
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
-    AUTORESET_MODE_DISABLED.
+    AUTORESET_MODE_DISABLED, or a StepRequest.expected_step_index that is
+    neither the session's step_index nor a retry of its last Step.
     - INTERNAL: a request message that cannot be decoded (as gRPC specifies),
     or a server bug; after a bug the session should be considered broken.
     Messages quote at most a bounded prefix (64 characters) of any client
@@ -184,7 +185,8 @@ class UavEnvServicer:
     - FAILED_PRECONDITION: Step while some arena of the session has never been
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
-    AUTORESET_MODE_DISABLED.
+    AUTORESET_MODE_DISABLED, or a StepRequest.expected_step_index that is
+    neither the session's step_index nor a retry of its last Step.
     - INTERNAL: a request message that cannot be decoded (as gRPC specifies),
     or a server bug; after a bug the session should be considered broken.
     Messages quote at most a bounded prefix (64 characters) of any client
@@ -434,7 +436,8 @@ class UavEnv:
     - FAILED_PRECONDITION: Step while some arena of the session has never been
     Reset, GetArenaState of an arena that has never been Reset, or Step while
     an arena whose episode has ended is waiting for Reset under
-    AUTORESET_MODE_DISABLED.
+    AUTORESET_MODE_DISABLED, or a StepRequest.expected_step_index that is
+    neither the session's step_index nor a retry of its last Step.
     - INTERNAL: a request message that cannot be decoded (as gRPC specifies),
     or a server bug; after a bug the session should be considered broken.
     Messages quote at most a bounded prefix (64 characters) of any client
