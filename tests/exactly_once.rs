@@ -280,3 +280,70 @@ async fn a_shared_memory_step_is_answered_again_from_the_file() {
         .into_inner();
     assert_eq!(next.step_index, 2);
 }
+
+#[tokio::test]
+async fn the_rust_client_retries_a_timed_out_step_and_it_is_applied_once() {
+    use std::time::Instant;
+    use uav_env_client::{Client, SessionOptions};
+    let h = start(&["--max-step-work", "0"]).await;
+    let client = Client::connect(h.server.addr()).await.expect("connect");
+    let heavy = heavy_city(48, 9);
+    let options = SessionOptions {
+        config_json: Some(heavy.config_json.clone()),
+        seed: heavy.seed,
+        ..SessionOptions::new(heavy.preset.clone(), heavy.num_arenas)
+    };
+    let open = |client: Client, options: SessionOptions| async move {
+        let s = client.create_session(options).await.expect("session");
+        s.reset(None, &[]).await.expect("reset");
+        s
+    };
+    // Stepped without a timeout: the outputs of one step each, and how long a step takes.
+    let reference = open(client.clone(), options.clone()).await;
+    let mut once = Vec::new();
+    let mut took = Vec::new();
+    for k in 0..4 {
+        let t = Instant::now();
+        let out = reference
+            .step(&actions(reference.spec(), k))
+            .await
+            .expect("step");
+        took.push(t.elapsed());
+        once.push(output_bytes(&out));
+    }
+    took.sort();
+    // A timeout that the step outlasts, but a retry (which waits for the step, then is
+    // answered without stepping) meets within its attempts.
+    let timeout = took[1] * 6 / 10;
+    let mut session = open(client, options).await;
+    session.set_call_timeout(Some(timeout));
+    let mut retried = 0;
+    for (k, expected) in once.iter().enumerate() {
+        let t = Instant::now();
+        let out = session
+            .step(&actions(session.spec(), k as u64))
+            .await
+            .expect("a step within its attempts");
+        // Longer than one attempt's timeout: the first attempt timed out.
+        retried += usize::from(t.elapsed() > timeout);
+        assert_eq!(
+            &output_bytes(&out),
+            expected,
+            "step {k} differs from one step"
+        );
+    }
+    assert!(retried > 0, "no step needed a retry (timeout {timeout:?})");
+    let mut raw = connect(h.server.addr()).await;
+    let state = raw
+        .get_arena_state(pb::GetArenaStateRequest {
+            session_id: session.id().into(),
+            ..Default::default()
+        })
+        .await
+        .expect("state")
+        .into_inner();
+    assert_eq!(
+        state.step_index, 4,
+        "{retried} retried steps doubled or skipped a step"
+    );
+}

@@ -19,6 +19,8 @@
 //! - [`ResetOutput`], [`StepOutput`], [`BatchShape`] ([`output`]): decoded
 //!   results.
 //! - [`ClientError`] ([`error`]): gRPC statuses keep their code and message.
+//! - [`retry`]: every Step names the step index it advances from, so a lost
+//!   Step is sent again and applied exactly once.
 //! - [`LocalServer`] ([`local_server`]): runs a `uav-env-server` child
 //!   process on an ephemeral port for examples and tests.
 //! - [`ShardedSession`] ([`sharded`]): one batch spread over many servers
@@ -31,8 +33,8 @@
 //!   refuses a session whose observation layout or action bounds differ
 //!   from the ones it was exported for.
 //!
-//! The modules form layers without circles: [`error`] and [`output`] at the
-//! bottom; [`address`], [`raw`] and [`shm`] above them; then [`client`],
+//! The modules form layers without circles: [`error`], [`output`] and
+//! [`retry`] at the bottom; [`address`], [`raw`] and [`shm`] above them; then [`client`],
 //! [`stream`]; [`session`] over those; [`sharded`] and [`agent`] on top;
 //! `policy` needs only the proto types.
 //!
@@ -98,6 +100,7 @@ pub mod output;
 #[cfg(feature = "onnx")]
 pub mod policy;
 pub mod raw;
+pub mod retry;
 pub mod session;
 pub mod sharded;
 pub mod shm;

@@ -16,6 +16,7 @@ use crate::error::{ClientError, Result};
 use crate::output::{
     BatchShape, ResetOutput, StepOutput, actions_tensor, decode_reset, decode_step,
 };
+use crate::retry::{STEP_ATTEMPTS, StepIndex, worth_retrying};
 use crate::shm::{Doorbell, SharedMemory};
 use crate::stream::StepStream;
 
@@ -95,7 +96,12 @@ impl Client {
         let spec = response
             .spec
             .ok_or_else(|| ClientError::Protocol("CreateSessionResponse has no spec".to_owned()))?;
-        Ok(Session::new(self.clone(), response.session_id, spec))
+        Ok(Session::new(
+            self.clone(),
+            response.session_id,
+            spec,
+            StepIndex::new_session(),
+        ))
     }
 
     /// Attaches to an existing session by id (`GetSpec`), e.g. one created
@@ -118,7 +124,12 @@ impl Client {
         let spec = response
             .spec
             .ok_or_else(|| ClientError::Protocol("GetSpecResponse has no spec".to_owned()))?;
-        Ok(Session::new(self.clone(), session_id.to_owned(), spec))
+        Ok(Session::new(
+            self.clone(),
+            session_id.to_owned(),
+            spec,
+            StepIndex::unknown(),
+        ))
     }
 }
 
@@ -135,15 +146,18 @@ pub struct Session {
     id: Arc<str>,
     spec: Arc<EnvSpec>,
     shape: BatchShape,
+    /// The step index of the latest response, which the next Step advances from.
+    step_index: StepIndex,
 }
 
 impl Session {
-    pub(crate) fn new(client: Client, id: String, spec: EnvSpec) -> Self {
+    pub(crate) fn new(client: Client, id: String, spec: EnvSpec, step_index: StepIndex) -> Self {
         Self {
             client,
             id: id.into(),
             shape: BatchShape::of(&spec),
             spec: Arc::new(spec),
+            step_index,
         }
     }
 
@@ -231,6 +245,7 @@ impl Session {
             .client
             .unary("Reset", request, |mut c, r| async move { c.reset(r).await })
             .await?;
+        self.step_index.seen(response.step_index);
         decode_reset(self.shape, &response)
     }
 
@@ -240,6 +255,12 @@ impl Session {
     /// The client does not judge the request: a slice of the wrong length
     /// is sent as it is and the server rejects it with `INVALID_ARGUMENT`
     /// naming the expected shape.
+    ///
+    /// A Step that times out or meets `UNAVAILABLE`/`DEADLINE_EXCEEDED` is sent again, up to
+    /// [`crate::retry::STEP_ATTEMPTS`] attempts in all, with the step index it advances from:
+    /// the server applies it exactly once ([`crate::retry`]). The handles of one session share
+    /// that index; two of them stepping it at once make one of the Steps fail with
+    /// `FAILED_PRECONDITION` instead of both being applied in some order.
     ///
     /// # Errors
     /// [`ClientError::Status`] (`INVALID_ARGUMENT`, `FAILED_PRECONDITION`
@@ -256,15 +277,29 @@ impl Session {
     /// # Errors
     /// As [`Session::step`].
     pub async fn step_tensor(&self, actions: Tensor) -> Result<StepOutput> {
+        let expected = self.step_index.expected();
         let request = StepRequest {
             session_id: self.id.to_string(),
             actions: Some(actions),
             shared_memory: false,
+            expected_step_index: expected,
         };
-        let response = self
-            .client
-            .unary("Step", request, |mut c, r| async move { c.step(r).await })
-            .await?;
+        // Without a known index a second attempt could apply the Step twice: one attempt only.
+        let attempts = if expected.is_some() { STEP_ATTEMPTS } else { 1 };
+        let mut attempt = 1;
+        let response = loop {
+            let sent = self
+                .client
+                .unary("Step", request.clone(), |mut c, r| async move {
+                    c.step(r).await
+                })
+                .await;
+            match sent {
+                Err(e) if attempt < attempts && worth_retrying(&e) => attempt += 1,
+                sent => break sent?,
+            }
+        };
+        self.step_index.seen(response.step_index);
         decode_step(self.shape, response)
     }
 
@@ -323,6 +358,7 @@ impl Session {
             self.id.to_string(),
             self.shape,
             self.client.call_timeout(),
+            self.step_index.clone(),
         )
     }
 

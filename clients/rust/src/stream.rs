@@ -13,6 +13,7 @@ use crate::raw::RawClient;
 
 use crate::error::{ClientError, Result};
 use crate::output::{BatchShape, StepOutput, actions_tensor, decode_step};
+use crate::retry::{STEP_ATTEMPTS, StepIndex, worth_retrying};
 use crate::shm::{Doorbell, SharedMemory};
 
 /// The not yet awaited `StepStream` call (it resolves once the server has
@@ -41,11 +42,19 @@ enum State {
 /// already queued, so it works whether the server sends its response headers
 /// at once or only with the first response.
 ///
-/// An error status ends the stream on the server (earlier steps stay
-/// applied); after an error or a timeout every further step fails with
+/// A step whose response is lost (a timeout, `UNAVAILABLE`, the stream
+/// broken under it) is sent again on a new stream, up to
+/// [`crate::retry::STEP_ATTEMPTS`] attempts, with the step index it advances
+/// from, so the server applies it exactly once ([`crate::retry`]). Any other
+/// error status ends the stream on the server (earlier steps stay applied);
+/// after it, or once the attempts are spent, every further step fails with
 /// [`ClientError::StreamClosed`]. Open a new stream with
 /// [`crate::Session::stream`] to continue.
 pub struct StepStream {
+    /// Opens the stream again after it broke under a step.
+    client: RawClient,
+    /// The session's step index, shared with its handles.
+    step_index: StepIndex,
     session_id: String,
     shape: BatchShape,
     timeout: Option<Duration>,
@@ -76,16 +85,16 @@ impl std::fmt::Debug for StepStream {
 
 impl StepStream {
     pub(crate) fn open(
-        mut client: RawClient,
+        client: RawClient,
         session_id: String,
         shape: BatchShape,
         timeout: Option<Duration>,
+        step_index: StepIndex,
     ) -> Self {
-        // One request is in flight at a time, so a single slot suffices.
-        let (tx, rx) = mpsc::channel(1);
-        let call: PendingCall =
-            Box::pin(async move { client.step_stream(ReceiverStream::new(rx)).await });
+        let (tx, call) = start_call(client.clone());
         Self {
+            client,
+            step_index,
             session_id,
             shape,
             timeout,
@@ -143,7 +152,8 @@ impl StepStream {
     /// # Errors
     /// [`ClientError::Status`] with the server's status for this request
     /// (the stream then ends), [`ClientError::Timeout`] after the per-call
-    /// timeout (the stream is then abandoned), [`ClientError::StreamClosed`]
+    /// timeout of the last attempt (the stream is then abandoned; a lost step
+    /// is first sent again, see [`StepStream`]), [`ClientError::StreamClosed`]
     /// once the stream has ended, [`ClientError::Tensor`] or
     /// [`ClientError::Protocol`] for a malformed response.
     ///
@@ -161,6 +171,7 @@ impl StepStream {
                     session_id: self.session_id.clone(),
                     actions: None,
                     shared_memory: true,
+                    expected_step_index: self.step_index.expected(),
                 };
                 self.send(request).await?
             };
@@ -183,6 +194,7 @@ impl StepStream {
             session_id: self.session_id.clone(),
             actions: Some(actions),
             shared_memory: false,
+            expected_step_index: self.step_index.expected(),
         };
         let response = self.send(request).await?;
         decode_step(self.shape, response)
@@ -211,6 +223,9 @@ impl StepStream {
             },
             None => doorbell.step().await,
         };
+        if let Ok(response) = &result {
+            self.step_index.seen(response.step_index);
+        }
         if let Err(ClientError::Status {
             code: tonic::Code::Unavailable,
             message,
@@ -223,8 +238,35 @@ impl StepStream {
         result
     }
 
-    /// Exchanges one request for its response within the per-call timeout.
+    /// Exchanges one request for its response, sending it again on a new stream while it is
+    /// lost and it has an expected step index (a stream already closed stays closed).
     async fn send(&mut self, request: StepRequest) -> Result<StepResponse> {
+        let attempts = if request.expected_step_index.is_some() {
+            STEP_ATTEMPTS
+        } else {
+            1
+        };
+        let mut attempt = 1;
+        loop {
+            let was_closed = self.is_closed();
+            match self.send_once(request.clone()).await {
+                Err(e) if !was_closed && attempt < attempts && worth_retrying(&e) => {
+                    attempt += 1;
+                    let (tx, call) = start_call(self.client.clone());
+                    self.requests = Some(tx);
+                    self.state = State::Pending(call);
+                }
+                Ok(response) => {
+                    self.step_index.seen(response.step_index);
+                    return Ok(response);
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Exchanges one request for its response within the per-call timeout.
+    async fn send_once(&mut self, request: StepRequest) -> Result<StepResponse> {
         match self.timeout {
             Some(after) => match tokio::time::timeout(after, self.exchange(request)).await {
                 Ok(response) => response,
@@ -317,4 +359,13 @@ impl StepStream {
             }
         }
     }
+}
+
+/// A new `StepStream` call's request sender and the call, not started yet.
+fn start_call(mut client: RawClient) -> (mpsc::Sender<StepRequest>, PendingCall) {
+    // One request is in flight at a time, so a single slot suffices.
+    let (tx, rx) = mpsc::channel(1);
+    let call: PendingCall =
+        Box::pin(async move { client.step_stream(ReceiverStream::new(rx)).await });
+    (tx, call)
 }
