@@ -10,7 +10,9 @@ lives on the server that created it.
 Security: see `uav_env.credentials` (TLS, bearer tokens, the UAV_ENV_* environment variables).
 Every call has a deadline (`timeout`, 30 s by default). Idempotent calls are retried on
 UNAVAILABLE by gRPC itself, within their deadline, as the channel's service config says
-(`uav_env.retry`); Step, Reset, CreateSession and the other state-changing calls never are.
+(`uav_env.retry`); Reset, CreateSession and the other state-changing calls never are, and
+Steps are retried by the transports with the step index they advance from
+(`uav_env.transport`), so that each is applied exactly once.
 Every gRPC error leaves this module as a `UavEnvError` (see `errors`).
 """
 

@@ -4,9 +4,11 @@ config.
 Calls that change nothing on the server (GetServerInfo, GetSpec, ListSessions, GetArenaState)
 and those idempotent by contract (CloseSession, DetachAgent) are retried while the server
 answers UNAVAILABLE (not started yet, restarting, connection refused), with exponential
-backoff, within the call's deadline. Step, StepStream, Reset, CreateSession and the other
-calls are never retried: repeating one would advance, reseed or duplicate state. gRPC, not this
-module, makes the attempts; `service_config` only says which methods and how often.
+backoff, within the call's deadline. Reset, CreateSession and the other state-changing calls
+are never retried: repeating one would reseed or duplicate state. gRPC, not this module, makes
+the attempts; `service_config` only says which methods and how often. Steps are retried by the
+transports instead (`uav_env.transport`), after DEADLINE_EXCEEDED too, and only because each
+names the step index it advances from, so that the server applies it exactly once.
 """
 
 from __future__ import annotations

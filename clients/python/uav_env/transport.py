@@ -9,6 +9,13 @@ The unary and stream transports may carry the session's `SharedMemory` (a file c
 server both map): the actions are then written into the file, the StepRequest carries no
 tensor, and `outputs` reads the step's tensors from the file when the response says they are
 there. `open_transport` picks the transport of a new session from its server's capabilities.
+
+Exactly-once retries: every Step names the step index it advances from
+(`StepRequest.expected_step_index`, the index of the session's latest Reset or Step response).
+A Step whose response is lost (`DeadlineExceeded`, `ServerUnavailable`, a broken stream or
+doorbell) may or may not have been applied; it is sent again as it was, up to the connection's
+`max_retries` times, and the server applies it once: it steps if the first attempt never
+arrived, or answers the applied Step again, the same bytes, without stepping.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ import numpy as np
 
 from ._proto import tensor_pb2, uav_env_pb2
 from .connection import Connection, StepStream
-from .errors import UavEnvError
+from .errors import DeadlineExceeded, ServerUnavailable, UavEnvError
 from .results import OUTPUTS, decode_outputs
 from .shm import Doorbell, SharedMemory
 
@@ -33,6 +40,15 @@ log = logging.getLogger(__name__)
 
 #: Runs a call on the client's thread pool: submit(fn, *args) -> Future.
 Submit = Callable[..., Future]
+
+
+def lost(error: UavEnvError) -> bool:
+    """Whether a Step that failed with `error` may or may not have been applied (its response
+    was lost), so that it is sent again: a passed deadline (DEADLINE_EXCEEDED, or CANCELLED,
+    which servers answer when they time a call out themselves) or an unreachable server."""
+    return isinstance(error, (DeadlineExceeded, ServerUnavailable)) or (
+        error.code == grpc.StatusCode.CANCELLED
+    )
 
 
 class Transport(ABC):
@@ -51,10 +67,44 @@ class Transport(ABC):
         self.session_id = session_id
         #: The session's mapped shared-memory file, when the server shares this host.
         self.shm = shm
+        #: The step index of the session's latest response, which the next Step advances
+        #: from (a transport is opened on a new session: 0).
+        self.step_index = 0
 
     def reset(self, request: uav_env_pb2.ResetRequest) -> uav_env_pb2.ResetResponse:
         """Resets the session's arenas (a unary call on every path)."""
-        return self.connection.call("Reset", request)
+        response = self.connection.call("Reset", request)
+        self.step_index = response.step_index
+        return response
+
+    def _answered(self, response: uav_env_pb2.StepResponse) -> uav_env_pb2.StepResponse:
+        """Records the step index of a Step's response and returns it."""
+        self.step_index = response.step_index
+        return response
+
+    def _retry(
+        self,
+        request: uav_env_pb2.StepRequest,
+        error: UavEnvError,
+        call: Callable[[uav_env_pb2.StepRequest], uav_env_pb2.StepResponse],
+    ) -> uav_env_pb2.StepResponse:
+        """Sends `request`, whose response was lost with `error`, again with `call` until one
+        arrives, up to the connection's `max_retries` times; raises the last error."""
+        for attempt in range(1, self.connection.max_retries + 1):
+            log.info(
+                "uav-env: Step from index %d on %s lost (%s): sending it again (retry %d)",
+                request.expected_step_index,
+                self.connection.address,
+                error,
+                attempt,
+            )
+            try:
+                return call(request)
+            except UavEnvError as e:
+                if not lost(e):
+                    raise
+                error = e
+        raise error
 
     @abstractmethod
     def send(self, actions: np.ndarray, *, defer: bool = False) -> None:
@@ -83,14 +133,21 @@ class Transport(ABC):
             self.shm.close()
 
     def _request(self, actions: np.ndarray) -> uav_env_pb2.StepRequest:
-        """The StepRequest of `actions`: written into the shared memory when there is one."""
+        """The StepRequest of `actions` from the session's step index: written into the shared
+        memory when there is one."""
         if self.shm is not None:
             self.shm.write_actions(actions)
-            return uav_env_pb2.StepRequest(session_id=self.session_id, shared_memory=True)
+            return uav_env_pb2.StepRequest(
+                session_id=self.session_id,
+                shared_memory=True,
+                expected_step_index=self.step_index,
+            )
         tensor = tensor_pb2.Tensor(
             dtype=tensor_pb2.DTYPE_FLOAT32, shape=actions.shape, data=actions.tobytes()
         )
-        return uav_env_pb2.StepRequest(session_id=self.session_id, actions=tensor)
+        return uav_env_pb2.StepRequest(
+            session_id=self.session_id, actions=tensor, expected_step_index=self.step_index
+        )
 
 
 class UnaryTransport(Transport):
@@ -109,18 +166,29 @@ class UnaryTransport(Transport):
         super().__init__(connection, session_id, shm)
         self._submit = submit
         self._pending: Future | uav_env_pb2.StepRequest | None = None
+        self._sent = uav_env_pb2.StepRequest()
 
     def send(self, actions: np.ndarray, *, defer: bool = False) -> None:
-        request = self._request(actions)
+        request = self._sent = self._request(actions)
         self._pending = request if defer else self._submit(self.connection.call, "Step", request)
 
     def receive(self) -> uav_env_pb2.StepResponse:
         pending, self._pending = self._pending, None
-        if isinstance(pending, Future):
-            return pending.result()
         if pending is None:
             raise UavEnvError(grpc.StatusCode.FAILED_PRECONDITION, "receive: nothing was sent")
-        return self.connection.call("Step", pending)
+        try:
+            if isinstance(pending, Future):
+                response = pending.result()
+            else:
+                response = self._step(pending)
+        except UavEnvError as e:
+            if not lost(e):
+                raise
+            response = self._retry(self._sent, e, self._step)
+        return self._answered(response)
+
+    def _step(self, request: uav_env_pb2.StepRequest) -> uav_env_pb2.StepResponse:
+        return self.connection.call("Step", request)
 
 
 class StreamTransport(Transport):
@@ -133,9 +201,10 @@ class StreamTransport(Transport):
     ) -> None:
         super().__init__(connection, session_id, shm)
         self._stream: StepStream | None = None
+        self._sent = uav_env_pb2.StepRequest()
 
     def send(self, actions: np.ndarray, *, defer: bool = False) -> None:
-        request = self._request(actions)
+        request = self._sent = self._request(actions)
         if self._stream is None or self._stream.broken:
             self._stream = self.connection.step_stream()
         self._stream.send(request)
@@ -143,6 +212,20 @@ class StreamTransport(Transport):
     def receive(self) -> uav_env_pb2.StepResponse:
         if self._stream is None:
             raise UavEnvError(grpc.StatusCode.FAILED_PRECONDITION, "receive: nothing was sent")
+        try:
+            response = self._stream.receive()
+        except UavEnvError as e:
+            if not lost(e):
+                raise
+            response = self._retry(self._sent, e, self._on_new_stream)
+        return self._answered(response)
+
+    def _on_new_stream(self, request: uav_env_pb2.StepRequest) -> uav_env_pb2.StepResponse:
+        """`request` on a new stream (the one it was lost on is broken)."""
+        if self._stream is not None:
+            self._stream.close()
+        self._stream = self.connection.step_stream()
+        self._stream.send(request)
         return self._stream.receive()
 
     def close(self) -> None:
@@ -164,6 +247,11 @@ class DoorbellTransport(Transport):
         self.fallback = fallback
         self.doorbell = doorbell
         self._rung = False
+        self._actions: np.ndarray | None = None
+
+    def reset(self, request: uav_env_pb2.ResetRequest) -> uav_env_pb2.ResetResponse:
+        # The fallback keeps the session's step index for both paths.
+        return self.fallback.reset(request)
 
     def send(self, actions: np.ndarray, *, defer: bool = False) -> None:
         self._rung = not self.doorbell.broken
@@ -172,10 +260,23 @@ class DoorbellTransport(Transport):
             return
         assert self.shm is not None
         self.shm.write_actions(actions)
+        self._actions = actions
         self.doorbell.send()
 
     def receive(self) -> uav_env_pb2.StepResponse:
-        return self.doorbell.receive() if self._rung else self.fallback.receive()
+        if not self._rung:
+            return self.fallback.receive()
+        try:
+            response = self.doorbell.receive()
+        except UavEnvError as e:
+            if not lost(e):
+                raise
+            # The ring may have stepped the session: the same Step over gRPC, through the same
+            # file and from the same index, is applied once (and retried there if lost again).
+            assert self._actions is not None
+            self.fallback.send(self._actions, defer=True)
+            return self.fallback.receive()
+        return self.fallback._answered(response)
 
     def close(self) -> None:
         self.doorbell.close()
