@@ -109,3 +109,44 @@ async fn per_arena_seeds_reproduce_a_fresh_session() {
         .data;
     assert_eq!(&a[..b.len()], &b[..]);
 }
+
+/// The encoded responses of a full Reset, two steps, and a Reset of some arenas with new seeds,
+/// of a 64-arena `city-3d` session on a one-thread server with `flags`.
+async fn resets(flags: &[&str]) -> Vec<Vec<u8>> {
+    use prost::Message;
+    let mut args = vec!["--threads", "1", "--max-step-work", "0"];
+    args.extend_from_slice(flags);
+    let mut h = start(&args).await;
+    let (id, spec) = session(&mut h.client, create("city-3d", 64, 21)).await;
+    let mut out = Vec::new();
+    let full = h.client.reset(reset_all(&id)).await.expect("reset");
+    out.push(full.into_inner().encode_to_vec());
+    let n = (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize;
+    for k in 0..2 {
+        let actions: Vec<f32> = (0..n).map(|i| ((i + k) % 5) as f32 / 4.0 - 0.5).collect();
+        let r = h.client.step(step_req(&id, &spec, &actions)).await;
+        out.push(r.expect("step").into_inner().encode_to_vec());
+    }
+    let some = pb::ResetRequest {
+        session_id: id.clone(),
+        arena_mask: (0..64).map(|i| i % 3 != 1).collect(),
+        seeds: vec![
+            pb::ArenaSeed { arena: 0, seed: 5 },
+            pb::ArenaSeed { arena: 62, seed: 6 },
+        ],
+    };
+    let partial = h.client.reset(some).await.expect("partial reset");
+    out.push(partial.into_inner().encode_to_vec());
+    out
+}
+
+#[tokio::test]
+async fn a_paced_reset_gives_the_bytes_of_an_unpaced_one() {
+    // One thread and ~0.4 ms per arena: the default 100 µs quantum resets one arena a round.
+    let unpaced = resets(&["--step-quantum-us", "0"]).await;
+    let paced = resets(&[]).await;
+    assert_eq!(paced.len(), unpaced.len());
+    for (k, (p, u)) in paced.iter().zip(&unpaced).enumerate() {
+        assert!(p == u, "response {k} differs between a paced and an unpaced server");
+    }
+}

@@ -12,7 +12,9 @@
 //! another session's call starts within about one quantum however large its neighbours'
 //! steps are, and the pool's queue is first-in first-out, so waiting sessions take turns.
 //! A step shorter than a quantum is a single round, so small sessions pay nothing; outputs are
-//! the same bytes whatever the rounds.
+//! the same bytes whatever the rounds. Resets are paced the same way
+//! ([`uav_sim::ArenaBatch::reset_in_rounds`]): a full Reset of a large batch costs as much as
+//! a step of it, or more.
 
 use std::time::{Duration, Instant};
 

@@ -124,8 +124,8 @@ impl SessionState {
         })
     }
 
-    /// The same state, stepping in rounds of about `quantum` that let other sessions' calls
-    /// in between (see [`crate::pacing`]); zero steps in one round.
+    /// The same state, stepping and resetting in rounds of about `quantum` that let other
+    /// sessions' calls in between (see [`crate::pacing`]); zero steps in one round.
     #[must_use]
     pub fn paced(self, quantum: std::time::Duration) -> Self {
         Self { quantum, ..self }
@@ -205,8 +205,16 @@ impl SessionState {
             }
             seeds.push((i, s.seed));
         }
-        self.batch
-            .reset(mask, &seeds, &mut self.out.obs, &mut self.out.active)?;
+        // Paced like a Step: a large batch's Reset would otherwise hold the pool for its whole
+        // duration (see crate::pacing).
+        let mut pacer = crate::pacing::Pacer::new(self.quantum);
+        self.batch.reset_in_rounds(
+            mask,
+            &seeds,
+            &mut self.out.obs,
+            &mut self.out.active,
+            |done| pacer.next_round(done),
+        )?;
         let (a, u) = self.dims();
         let od = self.batch.template().obs_dim() as u64;
         Ok(pb::ResetResponse {

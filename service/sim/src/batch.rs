@@ -191,6 +191,22 @@ impl ArenaBatch {
         obs: &mut [f32],
         active: &mut [bool],
     ) -> Result<(), StepError> {
+        self.reset_in_rounds(mask, seeds, obs, active, |_| usize::MAX)
+    }
+
+    /// As [`ArenaBatch::reset`], with the arenas reset in consecutive rounds (each one in
+    /// parallel), sized by `round(done)` as in [`ArenaBatch::step_in_rounds`]: the caller can
+    /// pace a long Reset and do other work between two rounds. Checks everything before
+    /// changing anything; the outputs are the same bytes whatever the rounds (arenas are
+    /// independent, and every reseed is applied before the first round).
+    pub fn reset_in_rounds(
+        &mut self,
+        mask: Option<&[bool]>,
+        seeds: &[(usize, u64)],
+        obs: &mut [f32],
+        active: &mut [bool],
+        mut round: impl FnMut(usize) -> usize,
+    ) -> Result<(), StepError> {
         let (a, u, od) = (
             self.arenas.len(),
             self.template.uavs(),
@@ -215,21 +231,26 @@ impl ArenaBatch {
         for &(i, s) in seeds {
             self.arenas[i].reseed(s);
         }
-        (
-            self.arenas.par_iter_mut(),
-            obs.par_chunks_mut(u * od),
-            active.par_chunks_mut(u),
-        )
-            .into_par_iter()
-            .enumerate()
-            .for_each(|(i, (arena, obs, active))| {
-                if mask.is_none_or(|m| m[i]) {
-                    arena.reset(obs);
-                } else {
-                    arena.current_observation(obs);
-                }
-                active.copy_from_slice(arena.present());
-            });
+        let mut done = 0;
+        while done < a {
+            let to = done + round(done).clamp(1, a - done);
+            (
+                self.arenas[done..to].par_iter_mut(),
+                obs[done * u * od..to * u * od].par_chunks_mut(u * od),
+                active[done * u..to * u].par_chunks_mut(u),
+            )
+                .into_par_iter()
+                .enumerate()
+                .for_each(|(k, (arena, obs, active))| {
+                    if mask.is_none_or(|m| m[done + k]) {
+                        arena.reset(obs);
+                    } else {
+                        arena.current_observation(obs);
+                    }
+                    active.copy_from_slice(arena.present());
+                });
+            done = to;
+        }
         Ok(())
     }
 

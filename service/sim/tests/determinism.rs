@@ -101,6 +101,42 @@ fn stepping_in_rounds_gives_the_bytes_of_one_step() {
 }
 
 #[test]
+fn resetting_in_rounds_gives_the_bytes_of_one_reset() {
+    let cfg = scenario::preset("city-3d").expect("preset");
+    let opts = BatchOptions {
+        num_arenas: 7,
+        seed: 9,
+        done_mode: DoneMode::Wait,
+        autoreset: AutoresetMode::SameStep,
+    };
+    // A full Reset, then one of some arenas with new seeds for some: every output as bytes.
+    let resets = |rounds: &[usize]| {
+        let mut batch = ArenaBatch::new(cfg.clone(), opts).expect("batch");
+        let mut out = StepBuffers::new(&batch);
+        let mut bytes = Vec::new();
+        let mask = [true, false, true, true, false, false, true];
+        for (mask, seeds) in [(None, &[][..]), (Some(&mask[..]), &[(2, 40), (6, 41)][..])] {
+            let mut next = rounds.iter().cycle();
+            batch
+                .reset_in_rounds(mask, seeds, &mut out.obs, &mut out.active, |_| {
+                    next.next().copied().unwrap_or(usize::MAX)
+                })
+                .expect("reset");
+            bytes.extend(out.obs.iter().flat_map(|x| x.to_le_bytes()));
+            bytes.extend(out.active.iter().map(|b| u8::from(*b)));
+        }
+        bytes
+    };
+    let whole = resets(&[]);
+    for rounds in [&[1][..], &[3, 0, 2], &[2, 100]] {
+        assert!(
+            resets(rounds) == whole,
+            "rounds {rounds:?} change the outputs"
+        );
+    }
+}
+
+#[test]
 fn different_seeds_differ_and_same_seed_repeats() {
     let a = run("dense-static", 2, 1, 30, DoneMode::Wait);
     let b = run("dense-static", 2, 1, 30, DoneMode::Wait);
