@@ -1,6 +1,7 @@
 //! Connection admission against the binary: idle sockets are closed after
-//! `--handshake-timeout`, at most `--max-connections` are held, and a real client is served
-//! however many idle sockets are open.
+//! `--handshake-timeout`, at most `--max-connections` are held (at most
+//! `--max-connections-per-ip` from one address), and a real client is served however many idle
+//! sockets are open.
 
 use std::time::{Duration, Instant};
 
@@ -58,7 +59,15 @@ fn open_fds(pid: u32) -> Option<usize> {
 
 #[tokio::test]
 async fn idle_sockets_are_closed_after_the_handshake_timeout_and_free_their_slots() {
-    let s = server(&["--max-connections", "8", "--handshake-timeout", "1"]);
+    // Every socket here comes from 127.0.0.1: no limit per address, to test the total alone.
+    let s = server(&[
+        "--max-connections",
+        "8",
+        "--max-connections-per-ip",
+        "0",
+        "--handshake-timeout",
+        "1",
+    ]);
     // A real client that connected before: it sent its preface, so it stays, idle or not.
     let mut early = connect(s.addr()).await;
     // 7 sockets fill the remaining slots: one sends nothing, one half a preface.
@@ -152,7 +161,8 @@ async fn a_client_is_served_under_two_thousand_idle_sockets() {
     // The default --max-connections (1024 here, less with a low open-files limit). The idle
     // sockets are all open before the first is reaped, so the client queues behind them: the
     // worst case, served once the first ones time out.
-    let s = server(&["--handshake-timeout", "8"]);
+    // No limit per address (every socket comes from 127.0.0.1): the total alone is tested.
+    let s = server(&["--handshake-timeout", "8", "--max-connections-per-ip", "0"]);
     let before = open_fds(s.pid());
     let mut idle: Vec<TcpStream> = Vec::with_capacity(IDLE);
     // In batches of 100, so that the kernel's SYN queue does not overflow.
@@ -202,4 +212,76 @@ async fn a_client_is_served_under_two_thousand_idle_sockets() {
         "served after {served:?}"
     );
     drop(idle);
+}
+
+/// A channel to `addr` whose connection comes from `source`, after one call on it succeeded;
+/// the call's error if it failed.
+async fn client_from(
+    addr: &str,
+    source: std::net::IpAddr,
+) -> Result<uav_env_proto::v1::uav_env_client::UavEnvClient<tonic::transport::Channel>, tonic::Status>
+{
+    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .expect("endpoint")
+        .local_address(Some(source))
+        .connect_lazy();
+    let mut client = uav_env_proto::v1::uav_env_client::UavEnvClient::new(channel);
+    client.get_server_info(pb::GetServerInfoRequest {}).await?;
+    Ok(client)
+}
+
+#[tokio::test]
+async fn one_address_is_held_to_its_limit_while_others_connect() {
+    let s = server(&["--max-connections-per-ip", "2", "--handshake-timeout", "30"]);
+    let one: std::net::IpAddr = "127.0.0.1".parse().expect("ip");
+    let two: std::net::IpAddr = "127.0.0.2".parse().expect("ip");
+    if std::net::TcpListener::bind((two, 0)).is_err() {
+        println!("skipped: 127.0.0.2 cannot be bound here");
+        return;
+    }
+    let first = client_from(s.addr(), one)
+        .await
+        .expect("first from 127.0.0.1");
+    let second = client_from(s.addr(), one)
+        .await
+        .expect("second from 127.0.0.1");
+    let refused = client_from(s.addr(), one)
+        .await
+        .err()
+        .expect("a third is refused");
+    // Reset as it is accepted: tonic's client says UNKNOWN "transport error" (ConnectionReset)
+    // when the reset beats its handshake, UNAVAILABLE otherwise (grpcio: UNAVAILABLE).
+    let shown = format!("{refused:?}");
+    assert!(
+        refused.code() == tonic::Code::Unavailable || shown.contains("ConnectionReset"),
+        "{shown}"
+    );
+    // A raw socket over the limit is reset at once, long before the 30 s handshake timeout.
+    let mut raw = TcpStream::connect(s.addr()).await.expect("connect");
+    assert!(
+        closed_within(&mut raw, Duration::from_secs(10))
+            .await
+            .is_some(),
+        "a third socket from 127.0.0.1 stayed open"
+    );
+    // Other addresses are not held back by 127.0.0.1's count.
+    let mut others = Vec::new();
+    for _ in 0..2 {
+        others.push(client_from(s.addr(), two).await.expect("from 127.0.0.2"));
+    }
+    // A connection that closes frees its address's slot (the server sees the close soon after).
+    drop(first);
+    let mut again = None;
+    for _ in 0..100 {
+        if let Ok(c) = client_from(s.addr(), one).await {
+            again = Some(c);
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(
+        again.is_some(),
+        "127.0.0.1 got no slot back after closing a connection"
+    );
+    drop((second, others));
 }

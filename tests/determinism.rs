@@ -147,6 +147,9 @@ async fn a_paced_reset_gives_the_bytes_of_an_unpaced_one() {
     let paced = resets(&[]).await;
     assert_eq!(paced.len(), unpaced.len());
     for (k, (p, u)) in paced.iter().zip(&unpaced).enumerate() {
-        assert!(p == u, "response {k} differs between a paced and an unpaced server");
+        assert!(
+            p == u,
+            "response {k} differs between a paced and an unpaced server"
+        );
     }
 }

@@ -50,6 +50,10 @@ pub struct ServerConfig {
     pub shutdown_grace: Duration,
     /// Connections open at once on the gRPC port, at most; more wait in the listen backlog.
     pub max_connections: usize,
+    /// Connections open at once from one client address, at most; more are reset as they are
+    /// accepted (see `per_address`). `None`: no limit per address. The binary's default is a
+    /// quarter of `max_connections`.
+    pub max_connections_per_ip: Option<usize>,
     /// HTTP/2 streams (calls) one connection may have open at once, advertised to the client
     /// as SETTINGS_MAX_CONCURRENT_STREAMS; a stream past it is refused (RST_STREAM
     /// REFUSED_STREAM) without reaching a handler. gRPC clients queue calls past it instead of
@@ -85,6 +89,7 @@ impl Default for ServerConfig {
             step_quantum: Duration::from_micros(100),
             shutdown_grace: Duration::from_secs(5),
             max_connections: 1024,
+            max_connections_per_ip: Some(crate::per_address::default_limit(1024)),
             max_streams_per_connection: 64,
             handshake_timeout: Duration::from_secs(5),
             keepalive_interval: Duration::from_secs(60),

@@ -4,6 +4,8 @@
 //! - At most `max_connections` are open at once. At the limit the listener is not accepted
 //!   from: new connections wait in the kernel's listen backlog until a slot frees (each
 //!   [`Conn`] holds a slot and frees it when dropped), instead of being refused.
+//! - At most `max_connections_per_ip` of them from one address ([`crate::per_address`]): a
+//!   connection over it is accepted (its address is known only then) and reset at once.
 //! - A plaintext connection must send the 24-byte HTTP/2 preface within `handshake_timeout` of
 //!   being accepted, or it is closed; over TLS, tonic's TLS handshake timeout (set to the same
 //!   value) does that job. hyper has no such timeout of its own, and its HTTP/2 keepalive pings
@@ -26,6 +28,8 @@ use tokio::time::{Instant, Sleep};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::server::{Connected, TcpConnectInfo};
 
+use crate::per_address::{AddressCounts, AddressSlot};
+
 /// Length of the HTTP/2 client connection preface (`PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n`).
 pub const PREFACE_LEN: usize = 24;
 
@@ -45,6 +49,8 @@ pub const RESERVED_FDS: u64 = 256;
 pub struct Admission {
     /// Connections open at once, at most (at least 1).
     pub max_connections: usize,
+    /// Connections open at once from one address, at most; `None`: no limit per address.
+    pub max_connections_per_ip: Option<usize>,
     /// Time a connection gets to send the HTTP/2 preface (plaintext); `None` waits forever.
     pub preface_timeout: Option<Duration>,
     /// Idle time before TCP keepalive probes start; `None` leaves keepalive off.
@@ -59,19 +65,22 @@ pub fn incoming(
 ) -> ReceiverStream<Result<Conn, io::Error>> {
     let (tx, rx) = mpsc::channel(1);
     let slots = Arc::new(Semaphore::new(admission.max_connections.max(1)));
-    tokio::spawn(accept_loop(listener, slots, tx, admission));
+    let addresses = AddressCounts::new(admission.max_connections_per_ip);
+    tokio::spawn(accept_loop(listener, slots, addresses, tx, admission));
     ReceiverStream::new(rx)
 }
 
 async fn accept_loop(
     listener: TcpListener,
     slots: Arc<Semaphore>,
+    addresses: Arc<AddressCounts>,
     tx: mpsc::Sender<Result<Conn, io::Error>>,
     admission: Admission,
 ) {
     // Each warning at most once a minute: a flood must not flood the log too.
     let mut warned_full: Option<Instant> = None;
     let mut warned_error: Option<Instant> = None;
+    let mut warned_address: Option<Instant> = None;
     loop {
         if slots.available_permits() == 0 && warned_full.is_none_or(|t| t.elapsed() > WARN_EVERY) {
             warned_full = Some(Instant::now());
@@ -91,8 +100,8 @@ async fn accept_loop(
             r = listener.accept() => r,
             () = tx.closed() => return,
         };
-        let stream = match accepted {
-            Ok((stream, _)) => stream,
+        let (stream, peer) = match accepted {
+            Ok(accepted) => accepted,
             Err(e) => {
                 drop(slot);
                 if let Some(pause) = accept_error_pause(&e) {
@@ -109,8 +118,18 @@ async fn accept_loop(
                 continue;
             }
         };
+        let Some(address) = addresses.admit(peer.ip()) else {
+            drop(slot);
+            if warned_address.is_none_or(|t| t.elapsed() > WARN_EVERY) {
+                warned_address = Some(Instant::now());
+                tracing::warn!(peer = %peer.ip(), max_connections_per_ip = addresses.limit(),
+                    "connection limit per address reached: resetting that address's new connections");
+            }
+            reset(&stream);
+            continue;
+        };
         configure(&stream, admission.tcp_keepalive);
-        let conn = Conn::new(stream, slot, admission.preface_timeout);
+        let conn = Conn::new(stream, slot, address, admission.preface_timeout);
         if tx.send(Ok(conn)).await.is_err() {
             return;
         }
@@ -132,6 +151,14 @@ fn accept_error_pause(e: &io::Error) -> Option<Duration> {
     }
 }
 
+/// Makes dropping `stream` send a reset rather than a FIN: the client learns at once that it was
+/// refused, and no socket lingers in TIME_WAIT here.
+fn reset(stream: &TcpStream) {
+    if let Err(e) = socket2::SockRef::from(stream).set_linger(Some(Duration::ZERO)) {
+        tracing::debug!(error = %e, "cannot set SO_LINGER");
+    }
+}
+
 fn configure(stream: &TcpStream, keepalive: Option<Duration>) {
     if let Err(e) = stream.set_nodelay(true) {
         tracing::debug!(error = %e, "cannot set TCP_NODELAY");
@@ -147,22 +174,30 @@ fn configure(stream: &TcpStream, keepalive: Option<Duration>) {
     }
 }
 
-/// An accepted connection: holds one of the `max_connections` slots until dropped, and fails
-/// its reads and writes once the preface deadline passes before the preface arrived.
+/// An accepted connection: holds one of the `max_connections` slots and one of its address's
+/// until dropped, and fails its reads and writes once the preface deadline passes before the
+/// preface arrived.
 #[derive(Debug)]
 pub struct Conn {
     stream: TcpStream,
     _slot: OwnedSemaphorePermit,
+    _address: AddressSlot,
     /// Pending until the preface is in; then `None`.
     deadline: Option<Pin<Box<Sleep>>>,
     received: usize,
 }
 
 impl Conn {
-    fn new(stream: TcpStream, slot: OwnedSemaphorePermit, timeout: Option<Duration>) -> Self {
+    fn new(
+        stream: TcpStream,
+        slot: OwnedSemaphorePermit,
+        address: AddressSlot,
+        timeout: Option<Duration>,
+    ) -> Self {
         Self {
             stream,
             _slot: slot,
+            _address: address,
             deadline: timeout.map(|t| Box::pin(tokio::time::sleep(t))),
             received: 0,
         }

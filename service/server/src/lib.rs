@@ -4,6 +4,7 @@
 //! # A tour
 //! - [`config`]: [`ServerConfig`], the limits and the thread count.
 //! - [`connections`]: admission on the gRPC port (connection limit, handshake timeout).
+//! - [`per_address`]: connections counted per client address (`--max-connections-per-ip`).
 //! - [`auth`]: bearer tokens and the interceptor that checks them.
 //! - [`tls`]: rustls settings of the gRPC port (and mutual TLS).
 //! - [`service`]: the RPC handlers; short, they decode, delegate and encode.
@@ -50,6 +51,7 @@ pub mod exactly_once;
 pub mod memory;
 pub mod metrics;
 pub mod pacing;
+pub mod per_address;
 pub mod pool;
 pub mod probe;
 pub mod redact;
@@ -231,6 +233,7 @@ fn step_pool(config: &ServerConfig) -> Result<Arc<rayon::ThreadPool>, RunError> 
 fn connection_admission(config: &ServerConfig) -> connections::Admission {
     connections::Admission {
         max_connections: config.max_connections,
+        max_connections_per_ip: config.max_connections_per_ip,
         // Over TLS the handshake timeout is tonic's; after it the bytes are ciphertext.
         preface_timeout: config.tls.is_none().then_some(config.handshake_timeout),
         tcp_keepalive: Some(config.keepalive_interval),

@@ -72,6 +72,11 @@ struct ServeArgs {
     /// leaves less room after 256 descriptors kept for sessions.
     #[arg(long)]
     max_connections: Option<usize>,
+    /// Connections open at once from one client IP address at most; more are reset as they
+    /// arrive. Behind a proxy, load balancer or NAT every client shares the proxy's address:
+    /// raise it there, or 0 for no limit per address. Default: a quarter of --max-connections.
+    #[arg(long)]
+    max_connections_per_ip: Option<usize>,
     /// HTTP/2 streams (calls in flight) one connection may have open at once, advertised as
     /// SETTINGS_MAX_CONCURRENT_STREAMS; gRPC clients queue calls past it, and a stream a client
     /// opens past it anyway is refused (REFUSED_STREAM). At least 1.
@@ -237,6 +242,7 @@ fn server_config(args: &ServeArgs) -> anyhow::Result<ServerConfig> {
         .as_deref()
         .map(AuthTokens::from_file)
         .transpose()?;
+    let max_connections = max_connections(args.max_connections)?;
     Ok(ServerConfig {
         max_sessions: no_limit_if_zero(args.max_sessions),
         max_arenas_per_session: no_limit_if_zero(args.max_arenas_per_session),
@@ -245,7 +251,12 @@ fn server_config(args: &ServeArgs) -> anyhow::Result<ServerConfig> {
         step_quantum: Duration::from_micros(args.step_quantum_us),
         shutdown_grace: seconds("--shutdown-grace", args.shutdown_grace, 0.0, 86_400.0)?,
         max_message_bytes: no_limit_if_zero(args.max_message_bytes),
-        max_connections: max_connections(args.max_connections)?,
+        max_connections,
+        max_connections_per_ip: match args.max_connections_per_ip {
+            None => Some(uav_env_server::per_address::default_limit(max_connections)),
+            Some(0) => None,
+            Some(n) => Some(n),
+        },
         max_streams_per_connection: match args.max_streams_per_connection {
             0 => anyhow::bail!(
                 "--max-streams-per-connection must be at least 1 (a connection with no streams \
@@ -303,6 +314,7 @@ fn announce(
         mutual_tls = config.tls.as_ref().is_some_and(TlsSettings::is_mutual),
         auth = config.auth.is_some(),
         max_connections = config.max_connections,
+        max_connections_per_ip = config.max_connections_per_ip.unwrap_or(0),
         max_streams_per_connection = config.max_streams_per_connection,
         session_idle_timeout_s = config.session_idle_timeout.as_secs(),
         memory_budget_mib = config.memory_budget >> 20,
