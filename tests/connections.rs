@@ -245,10 +245,9 @@ async fn one_address_is_held_to_its_limit_while_others_connect() {
     let second = client_from(s.addr(), one)
         .await
         .expect("second from 127.0.0.1");
-    let refused = client_from(s.addr(), one)
-        .await
-        .err()
-        .expect("a third is refused");
+    let Err(refused) = client_from(s.addr(), one).await else {
+        panic!("a third connection from 127.0.0.1 was served");
+    };
     // Reset as it is accepted: tonic's client says UNKNOWN "transport error" (ConnectionReset)
     // when the reset beats its handshake, UNAVAILABLE otherwise (grpcio: UNAVAILABLE).
     let shown = format!("{refused:?}");

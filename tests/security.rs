@@ -389,3 +389,78 @@ async fn full_session_ids_never_reach_the_log() {
         "the full session id {id} is in the log"
     );
 }
+
+/// A TLS connection to `addr` whose handshake completed (trusting `ca_pem`, offering h2), on
+/// which nothing is sent: no HTTP/2 preface.
+async fn silent_tls(
+    addr: &str,
+    ca_pem: &str,
+) -> tokio_rustls::client::TlsStream<tokio::net::TcpStream> {
+    use tokio_rustls::rustls::pki_types::pem::PemObject;
+    use tokio_rustls::rustls::pki_types::{CertificateDer, ServerName};
+    use tokio_rustls::rustls::{ClientConfig, RootCertStore};
+    let mut roots = RootCertStore::empty();
+    for cert in CertificateDer::pem_slice_iter(ca_pem.as_bytes()) {
+        roots.add(cert.expect("CA PEM")).expect("CA");
+    }
+    let mut config = ClientConfig::builder()
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    config.alpn_protocols = vec![b"h2".to_vec()];
+    let tcp = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    tokio_rustls::TlsConnector::from(std::sync::Arc::new(config))
+        .connect(ServerName::try_from("localhost").expect("name"), tcp)
+        .await
+        .expect("TLS handshake")
+}
+
+#[tokio::test]
+async fn tls_connections_that_never_send_the_preface_are_closed_and_lock_nobody_out() {
+    use tokio::io::AsyncReadExt;
+    const SILENT: usize = 64;
+    let dir = TempDir::new("tls-preface");
+    let ca = Ca::new("uav-env test CA");
+    let (cert, key) = ca.issue(&["localhost", "127.0.0.1"]);
+    let mut args = vec![
+        "--max-connections".to_owned(),
+        SILENT.to_string(),
+        "--max-connections-per-ip".to_owned(),
+        "0".to_owned(),
+        "--handshake-timeout".to_owned(),
+        "1".to_owned(),
+    ];
+    args.extend(path_arg("--tls-cert", &dir.write("s.pem", &cert)));
+    args.extend(path_arg("--tls-key", &dir.write("s.key", &key)));
+    let server = start_with(args);
+    // Every slot taken by a connection that completed its handshake and then sent nothing.
+    let mut silent = Vec::with_capacity(SILENT);
+    for _ in 0..SILENT {
+        silent.push(silent_tls(server.addr(), &ca.pem).await);
+    }
+    // A real client waits in the backlog until they are closed (before: forever, since the
+    // handshake timeout ended with the handshake).
+    let mut patient = options(Some(&ca.pem), None);
+    patient.connect_timeout = std::time::Duration::from_secs(30);
+    patient.call_timeout = Some(std::time::Duration::from_secs(30));
+    tokio::time::timeout(
+        std::time::Duration::from_secs(60),
+        call(server.addr(), patient),
+    )
+    .await
+    .expect("a new client is not served within 60 s: the silent connections hold every slot")
+    .expect("a new client is served once the silent connections are closed");
+    // Each one closed by the server (what it reads first is the server's own SETTINGS frame).
+    for (k, s) in silent.iter_mut().enumerate() {
+        let closed = async {
+            let mut buf = [0_u8; 256];
+            while let Ok(n) = s.read(&mut buf).await {
+                if n == 0 {
+                    break;
+                }
+            }
+        };
+        tokio::time::timeout(std::time::Duration::from_secs(10), closed)
+            .await
+            .unwrap_or_else(|_| panic!("silent connection {k} still open"));
+    }
+}

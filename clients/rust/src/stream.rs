@@ -51,8 +51,9 @@ enum State {
 /// [`ClientError::StreamClosed`]. Open a new stream with
 /// [`crate::Session::stream`] to continue.
 pub struct StepStream {
-    /// Opens the stream again after it broke under a step.
-    client: RawClient,
+    /// Opens the stream again after it broke under a step (boxed: it is large, and only a
+    /// retry needs it).
+    client: Box<RawClient>,
     /// The session's step index, shared with its handles.
     step_index: StepIndex,
     session_id: String,
@@ -93,7 +94,7 @@ impl StepStream {
     ) -> Self {
         let (tx, call) = start_call(client.clone());
         Self {
-            client,
+            client: Box::new(client),
             step_index,
             session_id,
             shape,
@@ -252,7 +253,7 @@ impl StepStream {
             match self.send_once(request.clone()).await {
                 Err(e) if !was_closed && attempt < attempts && worth_retrying(&e) => {
                     attempt += 1;
-                    let (tx, call) = start_call(self.client.clone());
+                    let (tx, call) = start_call(RawClient::clone(&self.client));
                     self.requests = Some(tx);
                     self.state = State::Pending(call);
                 }

@@ -6,10 +6,12 @@
 //!   [`Conn`] holds a slot and frees it when dropped), instead of being refused.
 //! - At most `max_connections_per_ip` of them from one address ([`crate::per_address`]): a
 //!   connection over it is accepted (its address is known only then) and reset at once.
-//! - A plaintext connection must send the 24-byte HTTP/2 preface within `handshake_timeout` of
-//!   being accepted, or it is closed; over TLS, tonic's TLS handshake timeout (set to the same
-//!   value) does that job. hyper has no such timeout of its own, and its HTTP/2 keepalive pings
-//!   only start after the preface.
+//! - A connection must send the 24-byte HTTP/2 preface within `handshake_timeout` of being
+//!   accepted, or it is closed; over TLS the handshake and then the preface, decrypted, within
+//!   that time together. The TLS handshake runs here (a task per connection, holding its slots),
+//!   not in tonic: tonic's handshake timeout ends with the handshake, so a client that
+//!   completes it and then sends nothing would hold its slot for good. hyper has no such timeout
+//!   of its own, and its HTTP/2 keepalive pings only start after the preface.
 //! - Accept errors never spin: running out of file descriptors (EMFILE, ENFILE) or memory backs
 //!   off for [`ACCEPT_BACKOFF`] (tonic's own loop retries at once, at 100% CPU).
 //! - Accepted sockets get `TCP_NODELAY` and TCP keepalive.
@@ -25,10 +27,15 @@ use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
 use tokio::time::{Instant, Sleep};
+use tokio_rustls::TlsAcceptor;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::server::{Connected, TcpConnectInfo};
 
 use crate::per_address::{AddressCounts, AddressSlot};
+use crate::stream::Transport;
+
+/// Where accepted connections go, as tonic's `serve_with_incoming` takes them.
+type Accepted = mpsc::Sender<Result<Conn, io::Error>>;
 
 /// Length of the HTTP/2 client connection preface (`PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n`).
 pub const PREFACE_LEN: usize = 24;
@@ -51,22 +58,25 @@ pub struct Admission {
     pub max_connections: usize,
     /// Connections open at once from one address, at most; `None`: no limit per address.
     pub max_connections_per_ip: Option<usize>,
-    /// Time a connection gets to send the HTTP/2 preface (plaintext); `None` waits forever.
+    /// Time a connection gets to complete its TLS handshake (with TLS) and send the HTTP/2
+    /// preface; `None` waits forever.
     pub preface_timeout: Option<Duration>,
     /// Idle time before TCP keepalive probes start; `None` leaves keepalive off.
     pub tcp_keepalive: Option<Duration>,
 }
 
-/// The accepted connections of `listener`, as tonic's `serve_with_incoming` takes them. It
-/// never yields an error; accepting stops (and the listener closes) once the stream is dropped.
+/// The accepted connections of `listener`, as tonic's `serve_with_incoming` takes them, after
+/// a TLS handshake with `tls` when given. It never yields an error; accepting stops (and the
+/// listener closes) once the stream is dropped.
 pub fn incoming(
     listener: TcpListener,
     admission: Admission,
+    tls: Option<TlsAcceptor>,
 ) -> ReceiverStream<Result<Conn, io::Error>> {
     let (tx, rx) = mpsc::channel(1);
     let slots = Arc::new(Semaphore::new(admission.max_connections.max(1)));
     let addresses = AddressCounts::new(admission.max_connections_per_ip);
-    tokio::spawn(accept_loop(listener, slots, addresses, tx, admission));
+    tokio::spawn(accept_loop(listener, slots, addresses, tx, admission, tls));
     ReceiverStream::new(rx)
 }
 
@@ -74,8 +84,9 @@ async fn accept_loop(
     listener: TcpListener,
     slots: Arc<Semaphore>,
     addresses: Arc<AddressCounts>,
-    tx: mpsc::Sender<Result<Conn, io::Error>>,
+    tx: Accepted,
     admission: Admission,
+    tls: Option<TlsAcceptor>,
 ) {
     // Each warning at most once a minute: a flood must not flood the log too.
     let mut warned_full: Option<Instant> = None;
@@ -129,10 +140,60 @@ async fn accept_loop(
             continue;
         };
         configure(&stream, admission.tcp_keepalive);
-        let conn = Conn::new(stream, slot, address, admission.preface_timeout);
-        if tx.send(Ok(conn)).await.is_err() {
-            return;
+        let deadline = admission.preface_timeout.map(|t| Instant::now() + t);
+        let slots = Slots {
+            _total: slot,
+            _address: address,
+        };
+        match &tls {
+            None => {
+                let conn = Conn::new(Transport::Plain(stream), slots, deadline);
+                if tx.send(Ok(conn)).await.is_err() {
+                    return;
+                }
+            }
+            // Concurrently: a slow handshake must not hold up the next accept.
+            Some(acceptor) => {
+                tokio::spawn(handshake(
+                    acceptor.clone(),
+                    stream,
+                    slots,
+                    deadline,
+                    tx.clone(),
+                ));
+            }
         }
+    }
+}
+
+/// Completes the TLS handshake of `stream` before `deadline` and hands the connection to tonic;
+/// a connection whose handshake fails or runs out of time is closed (its slots freed).
+async fn handshake(
+    acceptor: TlsAcceptor,
+    stream: TcpStream,
+    slots: Slots,
+    deadline: Option<Instant>,
+    tx: Accepted,
+) {
+    let accept = acceptor.accept(stream);
+    let done = match deadline {
+        Some(d) => match tokio::time::timeout_at(d, accept).await {
+            Ok(done) => done,
+            Err(_) => {
+                tracing::debug!(
+                    "closing a connection whose TLS handshake outlasted the handshake timeout"
+                );
+                return;
+            }
+        },
+        None => accept.await,
+    };
+    match done {
+        Ok(tls) => {
+            let conn = Conn::new(Transport::Tls(Box::new(tls)), slots, deadline);
+            let _ = tx.send(Ok(conn)).await;
+        }
+        Err(e) => tracing::debug!(error = %e, "TLS handshake failed"),
     }
 }
 
@@ -174,31 +235,32 @@ fn configure(stream: &TcpStream, keepalive: Option<Duration>) {
     }
 }
 
-/// An accepted connection: holds one of the `max_connections` slots and one of its address's
-/// until dropped, and fails its reads and writes once the preface deadline passes before the
-/// preface arrived.
+/// What an open connection holds until it closes: one of the `max_connections` slots and one
+/// of its address's.
+#[derive(Debug)]
+struct Slots {
+    _total: OwnedSemaphorePermit,
+    _address: AddressSlot,
+}
+
+/// An accepted connection (past its TLS handshake, with TLS): holds its [`Slots`] until
+/// dropped, and fails its reads and writes once the preface deadline passes before the
+/// preface (counted in plaintext bytes) arrived.
 #[derive(Debug)]
 pub struct Conn {
-    stream: TcpStream,
-    _slot: OwnedSemaphorePermit,
-    _address: AddressSlot,
+    stream: Transport,
+    _slots: Slots,
     /// Pending until the preface is in; then `None`.
     deadline: Option<Pin<Box<Sleep>>>,
     received: usize,
 }
 
 impl Conn {
-    fn new(
-        stream: TcpStream,
-        slot: OwnedSemaphorePermit,
-        address: AddressSlot,
-        timeout: Option<Duration>,
-    ) -> Self {
+    fn new(stream: Transport, slots: Slots, deadline: Option<Instant>) -> Self {
         Self {
             stream,
-            _slot: slot,
-            _address: address,
-            deadline: timeout.map(|t| Box::pin(tokio::time::sleep(t))),
+            _slots: slots,
+            deadline: deadline.map(|d| Box::pin(tokio::time::sleep_until(d))),
             received: 0,
         }
     }

@@ -7,6 +7,7 @@
 //! - [`per_address`]: connections counted per client address (`--max-connections-per-ip`).
 //! - [`auth`]: bearer tokens and the interceptor that checks them.
 //! - [`tls`]: rustls settings of the gRPC port (and mutual TLS).
+//! - [`stream`]: a connection's bytes as tonic serves them, plaintext or TLS.
 //! - [`service`]: the RPC handlers; short, they decode, delegate and encode.
 //! - [`pool`]: [`pool::StepPool`], where session work runs (the rayon pool, off the reactor).
 //! - [`deadline`]: a call's `grpc-timeout`, so the pool drops work its client gave up on.
@@ -63,6 +64,7 @@ pub mod service;
 pub mod session;
 pub mod shm;
 pub mod status_codes;
+pub mod stream;
 pub mod tls;
 
 use std::future::Future;
@@ -93,7 +95,7 @@ pub enum RunError {
     Reflection(#[from] tonic_reflection::server::Error),
     /// The TLS certificate, key or client CA is unusable.
     #[error("TLS: {0}")]
-    Tls(tonic::transport::Error),
+    Tls(#[from] tls::TlsError),
     /// The transport failed.
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -121,7 +123,8 @@ pub async fn serve(
     let config = Arc::new(config);
     let metrics = Arc::new(Metrics::new());
     // TLS first: a bad certificate fails here, before anything is spawned.
-    let builder = transport(&config)?;
+    let tls = config.tls.as_ref().map(TlsSettings::acceptor).transpose()?;
+    let builder = transport(&config);
     let registry = Arc::new(SessionRegistry::with_budget(
         config.max_sessions,
         budget::MemoryBudget::new(config.memory_budget),
@@ -164,7 +167,7 @@ pub async fn serve(
     let api = InterceptedService::new(api, auth.clone());
     let reflection = InterceptedService::new(reflection, auth.clone());
     let reflection_v1alpha = InterceptedService::new(reflection_v1alpha, auth);
-    let incoming = connections::incoming(listener, connection_admission(&config));
+    let incoming = connections::incoming(listener, connection_admission(&config), tls);
     let (signal, grace_over) = drain(shutdown, health_reporter, stop_tx, config.shutdown_grace);
     let served = builder
         .layer(metrics::RpcMetricsLayer::new(Arc::clone(&metrics)))
@@ -192,14 +195,10 @@ pub async fn serve(
     Ok(served?)
 }
 
-/// The transport: TLS when configured, large flow-control windows and keepalive pings.
-fn transport(config: &ServerConfig) -> Result<Server, RunError> {
-    let mut builder = Server::builder();
-    if let Some(tls) = &config.tls {
-        builder = builder
-            .tls_config(tls.server_config().timeout(config.handshake_timeout))
-            .map_err(RunError::Tls)?;
-    }
+/// The transport: large flow-control windows and keepalive pings (TLS is the accept loop's,
+/// [`connections`]).
+fn transport(config: &ServerConfig) -> Server {
+    let builder = Server::builder();
     // Large flow-control windows: a batched Step response is hundreds of kilobytes, and the
     // 64 KiB HTTP/2 default would cost round trips of window updates on every step.
     // Clients may send frames of up to 1 MiB (the Rust client accepts as much, so it gets a
@@ -210,13 +209,13 @@ fn transport(config: &ServerConfig) -> Result<Server, RunError> {
         .min(std::time::Duration::from_secs(20));
     // A stream limit per connection: without one hyper admits any number of concurrent calls
     // on one connection (an outside client held 20,000), each with its buffers.
-    Ok(builder
+    builder
         .max_concurrent_streams(Some(config.max_streams_per_connection.max(1)))
         .http2_keepalive_interval(Some(config.keepalive_interval))
         .http2_keepalive_timeout(Some(ping_timeout))
         .initial_stream_window_size(Some(8 << 20))
         .initial_connection_window_size(Some(16 << 20))
-        .max_frame_size(Some(1 << 20)))
+        .max_frame_size(Some(1 << 20))
 }
 
 /// The rayon pool that steps arenas, its threads named `uav-step-N`.
@@ -234,8 +233,8 @@ fn connection_admission(config: &ServerConfig) -> connections::Admission {
     connections::Admission {
         max_connections: config.max_connections,
         max_connections_per_ip: config.max_connections_per_ip,
-        // Over TLS the handshake timeout is tonic's; after it the bytes are ciphertext.
-        preface_timeout: config.tls.is_none().then_some(config.handshake_timeout),
+        // Over TLS the handshake and the preface after it, together.
+        preface_timeout: Some(config.handshake_timeout),
         tcp_keepalive: Some(config.keepalive_interval),
     }
 }
