@@ -283,7 +283,21 @@ async fn a_shared_memory_step_is_answered_again_from_the_file() {
 
 #[tokio::test]
 async fn the_rust_client_retries_a_timed_out_step_and_it_is_applied_once() {
+    rust_client_retries(false).await;
+}
+
+#[tokio::test]
+async fn the_rust_clients_step_stream_retries_a_timed_out_step_on_a_new_stream() {
+    rust_client_retries(true).await;
+}
+
+/// Steps of a heavy session with a call timeout shorter than a step, unary or on a
+/// `StepStream` (`stream`): each is retried and applied once, the bytes of one step each.
+async fn rust_client_retries(stream: bool) {
     use std::time::Instant;
+    // One at a time: each times its own steps, which a second heavy server would slow down.
+    static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+    let _turn = SERIAL.lock().await;
     use uav_env_client::{Client, SessionOptions};
     let h = start(&["--max-step-work", "0"]).await;
     let client = Client::connect(h.server.addr()).await.expect("connect");
@@ -313,17 +327,22 @@ async fn the_rust_client_retries_a_timed_out_step_and_it_is_applied_once() {
     }
     took.sort();
     // A timeout that the step outlasts, but a retry (which waits for the step, then is
-    // answered without stepping) meets within its attempts.
-    let timeout = took[1] * 6 / 10;
+    // answered without stepping) meets within its attempts: 3/4 of the median step, so the
+    // three attempts last 2.25 of them.
+    let timeout = took[1] * 3 / 4;
     let mut session = open(client, options).await;
     session.set_call_timeout(Some(timeout));
+    let mut steps = session.stream();
     let mut retried = 0;
     for (k, expected) in once.iter().enumerate() {
         let t = Instant::now();
-        let out = session
-            .step(&actions(session.spec(), k as u64))
-            .await
-            .expect("a step within its attempts");
+        let values = actions(session.spec(), k as u64);
+        let out = if stream {
+            steps.step(&values).await
+        } else {
+            session.step(&values).await
+        }
+        .expect("a step within its attempts");
         // Longer than one attempt's timeout: the first attempt timed out.
         retried += usize::from(t.elapsed() > timeout);
         assert_eq!(
