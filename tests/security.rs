@@ -442,6 +442,7 @@ async fn tls_connections_that_never_send_the_preface_are_closed_and_lock_nobody_
     let mut patient = options(Some(&ca.pem), None);
     patient.connect_timeout = std::time::Duration::from_secs(30);
     patient.call_timeout = Some(std::time::Duration::from_secs(30));
+    let started = std::time::Instant::now();
     tokio::time::timeout(
         std::time::Duration::from_secs(60),
         call(server.addr(), patient),
@@ -449,6 +450,11 @@ async fn tls_connections_that_never_send_the_preface_are_closed_and_lock_nobody_
     .await
     .expect("a new client is not served within 60 s: the silent connections hold every slot")
     .expect("a new client is served once the silent connections are closed");
+    println!(
+        "{SILENT} silent TLS connections: a new client was served after {:.2} s \
+         (--handshake-timeout 1)",
+        started.elapsed().as_secs_f64()
+    );
     // Each one closed by the server (what it reads first is the server's own SETTINGS frame).
     for (k, s) in silent.iter_mut().enumerate() {
         let closed = async {
