@@ -77,3 +77,17 @@ def test_without_retries_the_lost_step_raises(address, monkeypatch):
         lose_one_response(monkeypatch, Connection, "call")
         with pytest.raises(DeadlineExceeded, match="injected"):
             env.step(random_actions(1, (1, 4, 2))[0])
+
+
+def test_a_server_without_exactly_once_steps_is_never_sent_a_step_twice(address, monkeypatch):
+    with uav_env.VectorClient(address, shared_memory=False, num_arenas=1, seed=2) as env:
+        env.reset()
+        shard = env._shards[0]
+        # As an older server answers GetServerInfo: it would ignore the index and step again.
+        monkeypatch.setattr(shard.transport, "_capabilities", lambda: frozenset({"step_stream"}))
+        lose_one_response(monkeypatch, Connection, "call")
+        with pytest.raises(DeadlineExceeded, match="injected"):
+            env.step(random_actions(1, (1, 4, 2))[0])
+        monkeypatch.undo()
+        assert shard.connection.arena_state(shard.session_id, 0).step_index == 1
+        assert not shard.transport.applies_steps_once()

@@ -15,7 +15,9 @@ Exactly-once retries: every Step names the step index it advances from
 A Step whose response is lost (`DeadlineExceeded`, `ServerUnavailable`, a broken stream or
 doorbell) may or may not have been applied; it is sent again as it was, up to the connection's
 `max_retries` times, and the server applies it once: it steps if the first attempt never
-arrived, or answers the applied Step again, the same bytes, without stepping.
+arrived, or answers the applied Step again, the same bytes, without stepping. Only servers that
+list the "exactly_once_steps" capability are sent a Step again (an older one ignores the index
+and would apply it twice).
 """
 
 from __future__ import annotations
@@ -61,7 +63,11 @@ class Transport(ABC):
     name: ClassVar[str]
 
     def __init__(
-        self, connection: Connection, session_id: str, shm: SharedMemory | None = None
+        self,
+        connection: Connection,
+        session_id: str,
+        shm: SharedMemory | None = None,
+        capabilities: Callable[[], frozenset[str]] | None = None,
     ) -> None:
         self.connection = connection
         self.session_id = session_id
@@ -70,6 +76,20 @@ class Transport(ABC):
         #: The step index of the session's latest response, which the next Step advances
         #: from (a transport is opened on a new session: 0).
         self.step_index = 0
+        self._capabilities = capabilities or (
+            lambda: frozenset(connection.server_info().capabilities)
+        )
+        self._applies_once: bool | None = None
+
+    def applies_steps_once(self) -> bool:
+        """Whether the server applies a Step sent again once ("exactly_once_steps"), asked
+        once; False while it cannot be asked (a Step is then never sent twice)."""
+        if self._applies_once is None:
+            try:
+                self._applies_once = "exactly_once_steps" in self._capabilities()
+            except UavEnvError:
+                return False
+        return self._applies_once
 
     def reset(self, request: uav_env_pb2.ResetRequest) -> uav_env_pb2.ResetResponse:
         """Resets the session's arenas (a unary call on every path)."""
@@ -89,7 +109,10 @@ class Transport(ABC):
         call: Callable[[uav_env_pb2.StepRequest], uav_env_pb2.StepResponse],
     ) -> uav_env_pb2.StepResponse:
         """Sends `request`, whose response was lost with `error`, again with `call` until one
-        arrives, up to the connection's `max_retries` times; raises the last error."""
+        arrives, up to the connection's `max_retries` times; raises the last error (at once
+        where the server would not apply it once)."""
+        if not self.applies_steps_once():
+            raise error
         for attempt in range(1, self.connection.max_retries + 1):
             log.info(
                 "uav-env: Step from index %d on %s lost (%s): sending it again (retry %d)",
@@ -162,8 +185,9 @@ class UnaryTransport(Transport):
         session_id: str,
         shm: SharedMemory | None,
         submit: Submit,
+        capabilities: Callable[[], frozenset[str]] | None = None,
     ) -> None:
-        super().__init__(connection, session_id, shm)
+        super().__init__(connection, session_id, shm, capabilities)
         self._submit = submit
         self._pending: Future | uav_env_pb2.StepRequest | None = None
         self._sent = uav_env_pb2.StepRequest()
@@ -197,9 +221,13 @@ class StreamTransport(Transport):
     name = "stream"
 
     def __init__(
-        self, connection: Connection, session_id: str, shm: SharedMemory | None = None
+        self,
+        connection: Connection,
+        session_id: str,
+        shm: SharedMemory | None = None,
+        capabilities: Callable[[], frozenset[str]] | None = None,
     ) -> None:
-        super().__init__(connection, session_id, shm)
+        super().__init__(connection, session_id, shm, capabilities)
         self._stream: StepStream | None = None
         self._sent = uav_env_pb2.StepRequest()
 
@@ -269,7 +297,7 @@ class DoorbellTransport(Transport):
         try:
             response = self.doorbell.receive()
         except UavEnvError as e:
-            if not lost(e):
+            if not (lost(e) and self.fallback.applies_steps_once()):
                 raise
             # The ring may have stepped the session: the same Step over gRPC, through the same
             # file and from the same index, is applied once (and retried there if lost again).
@@ -305,9 +333,9 @@ def open_transport(
     if shared_memory and is_loopback(connection.address) and "shared_memory" in capabilities():
         shm, bell = _map_shared_memory(connection, session_id, doorbell)
     grpc_path: Transport = (
-        StreamTransport(connection, session_id, shm)
+        StreamTransport(connection, session_id, shm, capabilities)
         if stream
-        else UnaryTransport(connection, session_id, shm, submit)
+        else UnaryTransport(connection, session_id, shm, submit, capabilities)
     )
     return grpc_path if bell is None else DoorbellTransport(grpc_path, bell)
 
