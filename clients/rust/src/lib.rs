@@ -33,8 +33,8 @@
 //!   refuses a session whose observation layout or action bounds differ
 //!   from the ones it was exported for.
 //!
-//! The modules form layers without circles: [`error`], [`output`] and
-//! [`retry`] at the bottom; [`address`], [`raw`] and [`shm`] above them; then [`client`],
+//! The modules form layers without circles: [`error`] and [`output`] at the
+//! bottom; [`address`], [`raw`] and [`shm`] above them; [`retry`] over [`raw`]; then [`client`],
 //! [`stream`]; [`session`] over those; [`sharded`] and [`agent`] on top;
 //! `policy` needs only the proto types.
 //!

@@ -295,8 +295,19 @@ impl Session {
                 })
                 .await;
             match sent {
-                Err(e) if attempt < attempts && worth_retrying(&e) => attempt += 1,
-                sent => break sent?,
+                Ok(response) => break response,
+                Err(e) => {
+                    let retry = attempt < attempts
+                        && worth_retrying(&e)
+                        && self
+                            .step_index
+                            .applies_steps_once(self.client.raw(), self.client.call_timeout())
+                            .await;
+                    if !retry {
+                        return Err(e);
+                    }
+                    attempt += 1;
+                }
             }
         };
         self.step_index.seen(response.step_index);

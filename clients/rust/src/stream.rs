@@ -251,17 +251,26 @@ impl StepStream {
         loop {
             let was_closed = self.is_closed();
             match self.send_once(request.clone()).await {
-                Err(e) if !was_closed && attempt < attempts && worth_retrying(&e) => {
+                Ok(response) => {
+                    self.step_index.seen(response.step_index);
+                    return Ok(response);
+                }
+                Err(e) => {
+                    let retry = !was_closed
+                        && attempt < attempts
+                        && worth_retrying(&e)
+                        && self
+                            .step_index
+                            .applies_steps_once(RawClient::clone(&self.client), self.timeout)
+                            .await;
+                    if !retry {
+                        return Err(e);
+                    }
                     attempt += 1;
                     let (tx, call) = start_call(RawClient::clone(&self.client));
                     self.requests = Some(tx);
                     self.state = State::Pending(call);
                 }
-                Ok(response) => {
-                    self.step_index.seen(response.step_index);
-                    return Ok(response);
-                }
-                Err(e) => return Err(e),
             }
         }
     }
