@@ -15,6 +15,10 @@ fn from(id: &str, spec: &pb::EnvSpec, values: &[f32], expected: u64) -> pb::Step
     }
 }
 
+/// The tests with heavy sessions take turns: those that time their steps would otherwise time
+/// steps slowed down by another test's server.
+static HEAVY: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 fn slots(spec: &pb::EnvSpec) -> usize {
     (spec.num_arenas * spec.uavs_per_arena * spec.act_dim) as usize
 }
@@ -143,6 +147,7 @@ async fn a_retry_is_answered_with_the_same_bytes_and_steps_nothing() {
 
 #[tokio::test]
 async fn a_step_applied_after_its_deadline_is_retried_exactly_once() {
+    let _turn = HEAVY.lock().await;
     let mut h = start(&["--max-step-work", "0"]).await;
     // Heavy enough that a step outlasts a 1 ms deadline on any machine.
     let req = heavy_city(8, 4);
@@ -283,21 +288,33 @@ async fn a_shared_memory_step_is_answered_again_from_the_file() {
 
 #[tokio::test]
 async fn the_rust_client_retries_a_timed_out_step_and_it_is_applied_once() {
-    rust_client_retries(false).await;
+    rust_client_retries(Path::Unary).await;
 }
 
 #[tokio::test]
 async fn the_rust_clients_step_stream_retries_a_timed_out_step_on_a_new_stream() {
-    rust_client_retries(true).await;
+    rust_client_retries(Path::Stream).await;
 }
 
-/// Steps of a heavy session with a call timeout shorter than a step, unary or on a
-/// `StepStream` (`stream`): each is retried and applied once, the bytes of one step each.
-async fn rust_client_retries(stream: bool) {
+#[tokio::test]
+async fn the_rust_clients_timed_out_doorbell_step_is_retried_over_grpc() {
+    rust_client_retries(Path::Doorbell).await;
+}
+
+/// How the Rust client steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Path {
+    Unary,
+    Stream,
+    /// A `StepStream` through shared memory, ringing its doorbell.
+    Doorbell,
+}
+
+/// Steps of a heavy session with a call timeout shorter than a step, on `path`: each is
+/// retried and applied once, the bytes of one step each.
+async fn rust_client_retries(path: Path) {
     use std::time::Instant;
-    // One at a time: each times its own steps, which a second heavy server would slow down.
-    static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-    let _turn = SERIAL.lock().await;
+    let _turn = HEAVY.lock().await;
     use uav_env_client::{Client, SessionOptions};
     let h = start(&["--max-step-work", "0"]).await;
     let client = Client::connect(h.server.addr()).await.expect("connect");
@@ -332,15 +349,22 @@ async fn rust_client_retries(stream: bool) {
     let timeout = took[1] * 3 / 4;
     let mut session = open(client, options).await;
     session.set_call_timeout(Some(timeout));
-    let mut steps = session.stream();
+    let mut steps = match path {
+        Path::Doorbell => {
+            let s = session.stream_shared().await.expect("shared memory");
+            assert!(s.uses_doorbell(), "no doorbell");
+            s
+        }
+        _ => session.stream(),
+    };
     let mut retried = 0;
     for (k, expected) in once.iter().enumerate() {
         let t = Instant::now();
         let values = actions(session.spec(), k as u64);
-        let out = if stream {
-            steps.step(&values).await
-        } else {
+        let out = if path == Path::Unary {
             session.step(&values).await
+        } else {
+            steps.step(&values).await
         }
         .expect("a step within its attempts");
         // Longer than one attempt's timeout: the first attempt timed out.

@@ -42,8 +42,8 @@ enum State {
 /// already queued, so it works whether the server sends its response headers
 /// at once or only with the first response.
 ///
-/// A step whose response is lost (a timeout, `UNAVAILABLE`, the stream
-/// broken under it) is sent again on a new stream, up to
+/// A step whose response is lost (a timeout, `UNAVAILABLE`, the stream or
+/// doorbell broken under it) is sent again on a new stream, up to
 /// [`crate::retry::STEP_ATTEMPTS`] attempts, with the step index it advances
 /// from, so the server applies it exactly once ([`crate::retry`]). Any other
 /// error status ends the stream on the server (earlier steps stay applied);
@@ -165,15 +165,32 @@ impl StepStream {
         if let Some(shared) = self.shared.as_mut()
             && shared.write_actions(actions)
         {
+            let expected = self.step_index.expected();
+            let request = StepRequest {
+                session_id: self.session_id.clone(),
+                actions: None,
+                shared_memory: true,
+                expected_step_index: expected,
+            };
             let response = if self.doorbell.is_some() {
-                self.ring().await?
+                match self.ring().await {
+                    Ok(response) => response,
+                    // The ring may have stepped the session: the same Step over gRPC, through
+                    // the same file and from the same index, is applied once.
+                    Err(e)
+                        if expected.is_some()
+                            && worth_retrying(&e)
+                            && self
+                                .step_index
+                                .applies_steps_once(RawClient::clone(&self.client), self.timeout)
+                                .await =>
+                    {
+                        self.reopen();
+                        self.send(request).await?
+                    }
+                    Err(e) => return Err(e),
+                }
             } else {
-                let request = StepRequest {
-                    session_id: self.session_id.clone(),
-                    actions: None,
-                    shared_memory: true,
-                    expected_step_index: self.step_index.expected(),
-                };
                 self.send(request).await?
             };
             return match &self.shared {
@@ -202,7 +219,8 @@ impl StepStream {
     }
 
     /// One doorbell Step within the per-call timeout. A broken socket or a
-    /// timeout ends the stream, as it would a gRPC stream.
+    /// timeout ends the doorbell and the stream, as it would a gRPC stream
+    /// (the caller may send the Step again on a new one).
     async fn ring(&mut self) -> Result<StepResponse> {
         if let State::Closed(reason) = &self.state {
             return Err(ClientError::StreamClosed(reason.clone()));
@@ -267,9 +285,7 @@ impl StepStream {
                         return Err(e);
                     }
                     attempt += 1;
-                    let (tx, call) = start_call(RawClient::clone(&self.client));
-                    self.requests = Some(tx);
-                    self.state = State::Pending(call);
+                    self.reopen();
                 }
             }
         }
@@ -321,6 +337,14 @@ impl StepStream {
             }
             None => drain.await,
         }
+    }
+
+    /// A new `StepStream` call in place of the one that broke (not started until the next
+    /// request).
+    fn reopen(&mut self) {
+        let (tx, call) = start_call(RawClient::clone(&self.client));
+        self.requests = Some(tx);
+        self.state = State::Pending(call);
     }
 
     fn close_with(&mut self, reason: String) {
