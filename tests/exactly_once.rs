@@ -329,53 +329,41 @@ async fn rust_client_retries(path: Path) {
         s.reset(None, &[]).await.expect("reset");
         s
     };
-    // Stepped without a timeout: the outputs of one step each, and how long a step takes.
+    // Each step first on a reference session without a timeout (its bytes, and how long a
+    // step takes just now), then on the session under test with a timeout it outlasts but a
+    // retry (which waits for the step, then is answered without stepping) meets within its
+    // attempts: 3/4 of that step, so the three attempts last 2.25 of them.
     let reference = open(client.clone(), options.clone()).await;
-    let mut once = Vec::new();
-    let mut took = Vec::new();
-    for k in 0..4 {
-        let t = Instant::now();
-        let out = reference
-            .step(&actions(reference.spec(), k))
-            .await
-            .expect("step");
-        took.push(t.elapsed());
-        once.push(output_bytes(&out));
-    }
-    took.sort();
-    // A timeout that the step outlasts, but a retry (which waits for the step, then is
-    // answered without stepping) meets within its attempts: 3/4 of the median step, so the
-    // three attempts last 2.25 of them.
-    let timeout = took[1] * 3 / 4;
     let mut session = open(client, options).await;
-    session.set_call_timeout(Some(timeout));
-    let mut steps = match path {
-        Path::Doorbell => {
-            let s = session.stream_shared().await.expect("shared memory");
-            assert!(s.uses_doorbell(), "no doorbell");
-            s
-        }
-        _ => session.stream(),
-    };
     let mut retried = 0;
-    for (k, expected) in once.iter().enumerate() {
+    for k in 0..4 {
+        let values = actions(session.spec(), k);
         let t = Instant::now();
-        let values = actions(session.spec(), k as u64);
-        let out = if path == Path::Unary {
-            session.step(&values).await
-        } else {
-            steps.step(&values).await
+        let once = reference.step(&values).await.expect("reference step");
+        let timeout = t.elapsed() * 3 / 4;
+        session.set_call_timeout(Some(timeout));
+        // A new stream each step, as it takes the timeout when opened (with shared memory: a
+        // new file and doorbell, which the session then steps through).
+        let t = Instant::now();
+        let out = match path {
+            Path::Unary => session.step(&values).await,
+            Path::Stream => session.stream().step(&values).await,
+            Path::Doorbell => {
+                let mut s = session.stream_shared().await.expect("shared memory");
+                assert!(s.uses_doorbell(), "no doorbell");
+                s.step(&values).await
+            }
         }
         .expect("a step within its attempts");
         // Longer than one attempt's timeout: the first attempt timed out.
         retried += usize::from(t.elapsed() > timeout);
         assert_eq!(
-            &output_bytes(&out),
-            expected,
+            output_bytes(&out),
+            output_bytes(&once),
             "step {k} differs from one step"
         );
     }
-    assert!(retried > 0, "no step needed a retry (timeout {timeout:?})");
+    assert!(retried > 0, "no step needed a retry");
     let mut raw = connect(h.server.addr()).await;
     let state = raw
         .get_arena_state(pb::GetArenaStateRequest {
