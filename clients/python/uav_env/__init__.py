@@ -5,7 +5,8 @@ Layers, bottom up:
 - `errors`: `UavEnvError` and its subclasses, one per gRPC status the server uses.
 - `server.LocalServer`: a `uav-env-server` child process, the default when no address is given.
 - `connect`: channels with deadlines, on which gRPC retries UNAVAILABLE for idempotent calls
-  only (`retry`); TLS and bearer tokens (`credentials.Credentials`); `connect_all` / `resolve`
+  (`retry`; a lost Step is sent again by its transport, with the step index it advances from,
+  and applied once: `transport`); TLS and bearer tokens (`credentials.Credentials`); `connect_all` / `resolve`
   for `dns:///name:port` targets; `StepStream` (`stepstream`).
 - `spaces`: EnvSpec → Gymnasium Box spaces and the named `ObservationLayout`.
 - `VectorClient`: the numpy core (several servers, unary or streaming), wrapped by the adapters
