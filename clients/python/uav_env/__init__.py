@@ -6,8 +6,8 @@ Layers, bottom up:
 - `server.LocalServer`: a `uav-env-server` child process, the default when no address is given.
 - `connect`: channels with deadlines, on which gRPC retries UNAVAILABLE for idempotent calls
   (`retry`; a lost Step is sent again by its transport, with the step index it advances from,
-  and applied once: `transport`); TLS and bearer tokens (`credentials.Credentials`); `connect_all` / `resolve`
-  for `dns:///name:port` targets; `StepStream` (`stepstream`).
+  and applied once: `transport`); TLS and bearer tokens (`credentials.Credentials`);
+  `connect_all` / `resolve` for `dns:///name:port` targets; `StepStream` (`stepstream`).
 - `spaces`: EnvSpec → Gymnasium Box spaces and the named `ObservationLayout`.
 - `VectorClient`: the numpy core (several servers, unary or streaming), wrapped by the adapters
   `uav_env.gym`, `uav_env.pettingzoo`, `uav_env.sb3` and `uav_env.torchrl` (imported on demand).
