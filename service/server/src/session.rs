@@ -11,6 +11,9 @@ use uav_sim::{ArenaBatch, BatchOptions, ScenarioConfig, StepBuffers};
 use crate::budget::{Charge, MemoryBudget};
 use crate::convert;
 use crate::error::ServiceError;
+use crate::exactly_once::{self, LastStep, Verdict};
+
+mod responses;
 
 /// A session's identity, spec and statistics; its mutable state sits behind a lock in the
 /// registry entry.
@@ -76,6 +79,8 @@ pub struct SessionState {
     states: Vec<f32>,
     actions: Vec<f32>,
     step_index: u64,
+    /// The last Step, while its response can be sent again ([`crate::exactly_once`]).
+    last_step: Option<LastStep>,
     /// The same-host shared-memory file, once the client asked for one.
     shared: Option<crate::shm::SharedStep>,
     /// Dropping it ends the doorbell task of the current file (when the file is replaced or the
@@ -112,6 +117,7 @@ impl SessionState {
             states,
             actions,
             step_index: 0,
+            last_step: None,
             shared: None,
             doorbell_stop: None,
             quantum: std::time::Duration::ZERO,
@@ -120,8 +126,8 @@ impl SessionState {
         })
     }
 
-    /// The same state, stepping in rounds of about `quantum` that let other sessions' calls
-    /// in between (see [`crate::pacing`]); zero steps in one round.
+    /// The same state, stepping and resetting in rounds of about `quantum` that let other
+    /// sessions' calls in between (see [`crate::pacing`]); zero steps in one round.
     #[must_use]
     pub fn paced(self, quantum: std::time::Duration) -> Self {
         Self { quantum, ..self }
@@ -156,6 +162,8 @@ impl SessionState {
 
     /// Resets the arenas the request selects.
     pub fn reset(&mut self, req: &pb::ResetRequest) -> Result<pb::ResetResponse, ServiceError> {
+        // Even a refused Reset forgets the last Step: the rule stays simple to state.
+        self.last_step = None;
         let a = self.batch.num_arenas();
         let mask = match req.arena_mask.len() {
             0 => None,
@@ -199,8 +207,16 @@ impl SessionState {
             }
             seeds.push((i, s.seed));
         }
-        self.batch
-            .reset(mask, &seeds, &mut self.out.obs, &mut self.out.active)?;
+        // Paced like a Step: a large batch's Reset would otherwise hold the pool for its whole
+        // duration (see crate::pacing).
+        let mut pacer = crate::pacing::Pacer::new(self.quantum);
+        self.batch.reset_in_rounds(
+            mask,
+            &seeds,
+            &mut self.out.obs,
+            &mut self.out.active,
+            |done| pacer.next_round(done),
+        )?;
         let (a, u) = self.dims();
         let od = self.batch.template().obs_dim() as u64;
         Ok(pb::ResetResponse {
@@ -217,18 +233,52 @@ impl SessionState {
         })
     }
 
-    /// Reads every arena's global state as it is now into the session's buffer and returns it
-    /// as the `[A, S]` tensor of a response; `None` (nothing done) when the scenario has none.
-    fn global_states(&mut self) -> Result<Option<pb::Tensor>, ServiceError> {
-        if self.states.is_empty() {
-            return Ok(None);
+    /// Steps every arena with the actions `input` names, or answers the last Step again,
+    /// as `expected` (`StepRequest.expected_step_index`) says ([`crate::exactly_once`]); the
+    /// verdict tells which.
+    pub fn step_once(
+        &mut self,
+        input: &StepInput,
+        expected: Option<u64>,
+    ) -> Result<(pb::StepResponse, Verdict), ServiceError> {
+        let shared = matches!(input, StepInput::SharedMemory { .. });
+        match exactly_once::judge(expected, shared, self.step_index, self.last_step)? {
+            Verdict::Apply => Ok((self.step(input)?, Verdict::Apply)),
+            Verdict::Repeat => {
+                self.check_token(input)?;
+                if !self.repeats_actions(input) {
+                    let current = self.step_index;
+                    return Err(exactly_once::other_actions(
+                        current.saturating_sub(1),
+                        current,
+                    ));
+                }
+                let response = if shared {
+                    self.shared_response()?
+                } else {
+                    self.message_response()?
+                };
+                Ok((response, Verdict::Repeat))
+            }
         }
-        self.batch.write_global_states(&mut self.states)?;
-        let a = self.batch.num_arenas();
-        let s = self.states.len() / a;
-        pb::Tensor::from_f32(vec![a as u64, s as u64], &self.states)
-            .map(Some)
-            .map_err(|e| ServiceError::Internal(e.to_string()))
+    }
+
+    /// Whether `input` carries the actions the last Step applied (`self.actions` still).
+    fn repeats_actions(&self, input: &StepInput) -> bool {
+        match input {
+            StepInput::Message(Some(t)) => {
+                t.dtype == pb::DType::DtypeFloat32 as i32
+                    && exactly_once::same_values(&t.data, &self.actions)
+            }
+            StepInput::Message(None) => false,
+            StepInput::SharedMemory { stray_actions, .. } => {
+                !stray_actions
+                    && self
+                        .shared
+                        .as_ref()
+                        .is_some_and(|f| f.holds_actions(&self.actions))
+            }
+        }
     }
 
     /// Steps every arena with the actions `input` names: a message's tensor, or the session's
@@ -236,22 +286,27 @@ impl SessionState {
     pub fn step(&mut self, input: &StepInput) -> Result<pb::StepResponse, ServiceError> {
         match input {
             StepInput::Message(actions) => self.step_message(actions.as_ref()),
-            StepInput::SharedMemory {
-                token,
-                stray_actions,
-            } => {
-                if let Some(token) = token
-                    && self.shared_token() != Some(token.as_slice())
-                {
-                    return Err(ServiceError::FailedPrecondition(
-                        "this doorbell's shared memory was replaced by a later MapSharedMemory: \
-                         use the new file and its doorbell"
-                            .into(),
-                    ));
-                }
+            StepInput::SharedMemory { stray_actions, .. } => {
+                self.check_token(input)?;
                 self.step_shared(*stray_actions)
             }
         }
+    }
+
+    /// Refuses a doorbell's Step whose file was replaced since.
+    fn check_token(&self, input: &StepInput) -> Result<(), ServiceError> {
+        if let StepInput::SharedMemory {
+            token: Some(token), ..
+        } = input
+            && self.shared_token() != Some(token.as_slice())
+        {
+            return Err(ServiceError::FailedPrecondition(
+                "this doorbell's shared memory was replaced by a later MapSharedMemory: \
+                 use the new file and its doorbell"
+                    .into(),
+            ));
+        }
+        Ok(())
     }
 
     /// A Step with the actions of a message.
@@ -313,23 +368,15 @@ impl SessionState {
         // The client has mapped the file by now: its name is no longer needed.
         shared.forget_name();
         shared.read_actions(&mut self.actions);
+        self.last_step = None;
         let mut pacer = crate::pacing::Pacer::new(self.quantum);
         self.batch
             .step_in_rounds(&self.actions, shared.outputs(&mut self.out), |done| {
                 pacer.next_round(done)
             })?;
         shared.finish(&self.out);
-        let episode_ends = self.finish_step()?;
-        // The file has no states region: they are small ([A, S]) and travel in the message.
-        let states = self.global_states()?;
-        Ok(pb::StepResponse {
-            episode_ends,
-            step_index: self.step_index,
-            shared_memory: true,
-            safety_overrides: self.safety_overrides(),
-            states,
-            ..Default::default()
-        })
+        self.count_step(true);
+        self.shared_response()
     }
 
     /// What GetArenaState answers for `req` (its session id already resolved to this one).
@@ -380,6 +427,8 @@ impl SessionState {
         let t = self.batch.template();
         let (od, ad) = (t.obs_dim() as u64, t.act_dim() as u64);
         // The old file goes first: its charge is given back before the new one is made.
+        // The last Step's outputs in it go too: that Step cannot be answered again.
+        self.last_step = None;
         self.shared = None;
         self.doorbell_stop = None;
         self.shared_charge = None;
@@ -409,64 +458,27 @@ impl SessionState {
         self.advance()
     }
 
-    /// Counts a step just taken and returns its episode ends.
-    fn finish_step(&mut self) -> Result<Vec<pb::EpisodeEnd>, ServiceError> {
-        let dt = self.batch.template().cfg.dt;
+    /// Counts a step just taken (its outputs in the shared-memory file or not), which a retry
+    /// may now be answered with again.
+    fn count_step(&mut self, shared_memory: bool) {
+        self.last_step = Some(LastStep {
+            from: self.step_index,
+            shared_memory,
+        });
         self.step_index += 1;
-        let mut episode_ends = Vec::new();
-        for (i, arena) in self.batch.arenas().iter().enumerate() {
-            for f in arena.finished() {
-                episode_ends.push(convert::episode_end(i, &f, dt)?);
-            }
-        }
-        Ok(episode_ends)
-    }
-
-    /// The UAVs the safety layer flagged on the last step, as flat `arena * U + uav` indices
-    /// (empty, without allocating, when the layer is off).
-    fn safety_overrides(&self) -> Vec<u32> {
-        let u = self.batch.template().uavs();
-        let mut flagged = Vec::new();
-        for (a, arena) in self.batch.arenas().iter().enumerate() {
-            for (i, f) in arena.safety_flags().iter().enumerate() {
-                if *f {
-                    flagged.push((a * u + i) as u32);
-                }
-            }
-        }
-        flagged
     }
 
     /// Steps the batch with `self.actions` into the session's own buffers and answers with
     /// them as tensors.
     fn advance(&mut self) -> Result<pb::StepResponse, ServiceError> {
+        self.last_step = None;
         let mut pacer = crate::pacing::Pacer::new(self.quantum);
         self.batch
             .step_in_rounds(&self.actions, self.out.outputs(), |done| {
                 pacer.next_round(done)
             })?;
-        let episode_ends = self.finish_step()?;
-        let states = self.global_states()?;
-        let (a, u) = self.dims();
-        let od = self.batch.template().obs_dim() as u64;
-        let internal = |e: uav_env_proto::TensorError| ServiceError::Internal(e.to_string());
-        let o = &self.out;
-        Ok(pb::StepResponse {
-            observations: Some(pb::Tensor::from_f32(vec![a, u, od], &o.obs).map_err(internal)?),
-            rewards: Some(pb::Tensor::from_f32(vec![a, u], &o.reward).map_err(internal)?),
-            terminated: Some(pb::Tensor::from_bool(vec![a, u], &o.terminated).map_err(internal)?),
-            truncated: Some(pb::Tensor::from_bool(vec![a, u], &o.truncated).map_err(internal)?),
-            active: Some(pb::Tensor::from_bool(vec![a, u], &o.active).map_err(internal)?),
-            arena_done: Some(pb::Tensor::from_bool(vec![a], &o.arena_done).map_err(internal)?),
-            episode_ends,
-            step_index: self.step_index,
-            episode_start: Some(
-                pb::Tensor::from_bool(vec![a, u], &o.episode_start).map_err(internal)?,
-            ),
-            shared_memory: false,
-            safety_overrides: self.safety_overrides(),
-            states,
-        })
+        self.count_step(false);
+        self.message_response()
     }
 }
 
