@@ -1,8 +1,11 @@
 """`LocalServer`: a `uav-env-server` child process, the embedded default when no address is given.
 
-The binary is found through, in order: the `UAV_ENV_SERVER` environment variable, `uav-env-server`
-on PATH, and the Cargo workspace containing this file (`target/release`, then `target/debug`,
-searching upward). The server is started on `127.0.0.1` with `--port 0`; it prints one JSON line
+The binary is found through, in order: the `UAV_ENV_SERVER` environment variable, the
+`uav-env-server` script of the running interpreter's environment (`sysconfig.get_path("scripts")`,
+where `pip install "uav-env[server]"` puts the wheel's binary; then the user scheme's scripts
+directory, for `pip install --user` outside a virtual environment), `uav-env-server` on PATH, and
+the Cargo workspace containing this file (`target/release`, then `target/debug`, searching
+upward). The server is started on `127.0.0.1` with `--port 0`; it prints one JSON line
 `{"listening": "127.0.0.1:54321", "version": "0.1.0"}` on stdout once bound, which gives the
 address. Its log (stderr) is kept in a temporary file so a failed start can quote it. It runs
 with `--exit-on-stdin-eof` on a pipe this process holds, so it never outlives its parent.
@@ -15,7 +18,10 @@ import os
 import selectors
 import shutil
 import signal
+import site
 import subprocess
+import sys
+import sysconfig
 import tempfile
 import time
 from collections.abc import Sequence
@@ -29,29 +35,56 @@ BINARY_NAME = "uav-env-server"
 BINARY_ENV = "UAV_ENV_SERVER"
 
 
+def _executable(path: Path) -> bool:
+    return path.is_file() and os.access(path, os.X_OK)
+
+
+def _scripts_dirs() -> list[Path]:
+    """The scripts directories of the running interpreter's installs: its environment's, then,
+    outside a virtual environment with user site-packages enabled, the user scheme's."""
+    dirs = []
+    scripts = sysconfig.get_path("scripts")
+    if scripts:
+        dirs.append(Path(scripts))
+    if sys.prefix == sys.base_prefix and site.ENABLE_USER_SITE:
+        try:
+            user = sysconfig.get_path("scripts", sysconfig.get_preferred_scheme("user"))
+        except (KeyError, AttributeError):  # no user scheme on this platform or Python
+            user = None
+        if user and Path(user) not in dirs:
+            dirs.append(Path(user))
+    return dirs
+
+
 def find_server_binary() -> Path:
     """Locates `uav-env-server` (see the module docstring); raises FileNotFoundError if absent."""
     explicit = os.environ.get(BINARY_ENV)
     if explicit:
         path = Path(explicit)
-        if not (path.is_file() and os.access(path, os.X_OK)):
+        if not _executable(path):
             raise FileNotFoundError(f"{BINARY_ENV}={explicit} is not an executable file")
         return path
+    tried = []
+    for scripts in _scripts_dirs():
+        candidate = scripts / BINARY_NAME
+        tried.append(str(candidate))
+        if _executable(candidate):
+            return candidate
     on_path = shutil.which(BINARY_NAME)
     if on_path:
         return Path(on_path)
-    tried = []
+    tried.append(f"{BINARY_NAME} on PATH ({os.environ.get('PATH', '')})")
     for parent in Path(__file__).resolve().parents:
         if (parent / "Cargo.toml").is_file() and (parent / "target").is_dir():
             for profile in ("release", "debug"):
                 candidate = parent / "target" / profile / BINARY_NAME
                 tried.append(str(candidate))
-                if candidate.is_file() and os.access(candidate, os.X_OK):
+                if _executable(candidate):
                     return candidate
     raise FileNotFoundError(
-        f"cannot find {BINARY_NAME}: set {BINARY_ENV}, put it on PATH, or build it with "
-        f"`cargo build --release -p uav-env-server`"
-        + (f" (looked for {', '.join(tried)})" if tried else "")
+        f"cannot find {BINARY_NAME}: set {BINARY_ENV}, install it with "
+        f'`pip install "uav-env[server]"`, put it on PATH, or build it with '
+        f"`cargo build --release -p uav-env-server` (looked for {', '.join(tried)})"
     )
 
 
