@@ -112,6 +112,6 @@ phase "evaluation (uav-env-eval, 5 episodes)" \
   user "$venv/bin/uav-env-eval" --model "$tmp/run/final_model.zip" --episodes 5 --no-plot
 if [ "${UAV_ENV_KEEP:-}" != 1 ]; then
   trap - EXIT
-  phase "removing the temporary venv ($(du -sh "$tmp" | cut -f1))" rm -rf "$tmp"
+  phase "removing the temporary venv" rm -rf "$tmp"
 fi
 echo "==> wheel test done in $((SECONDS - start)) s"
