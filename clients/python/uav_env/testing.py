@@ -1,7 +1,7 @@
 """Helpers for tests that run against a real server: pytest fixtures and a step recorder.
 
-The fixtures start ONE `uav-env-server` per test session (through `LocalServer`: the binary is
-``UAV_ENV_SERVER``, else a release build, else a debug one; the tests are skipped when there is
+The fixtures start ONE `uav-env-server` per test session (through `LocalServer`, which finds
+the binary as `uav_env.server.find_server_binary` does; the tests are skipped when there is
 none). Import them into a ``conftest.py``::
 
     from uav_env.testing import address, server, server_binary  # noqa: F401
