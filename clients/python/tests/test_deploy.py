@@ -448,8 +448,9 @@ def test_the_kubernetes_arguments_start_a_serving_server(server_binary):
             assert "uav_env_steps_total 0" in r.read().decode()
 
 
-def test_readme_documents_every_deploy_flag():
-    readme = (ROOT / "README.md").read_text()
+def test_the_book_documents_every_deploy_flag():
+    # The book's chapters on running servers and deploying them (docs/, mkdocs.yml).
+    readme = "\n".join((ROOT / "docs" / name).read_text() for name in ("servers.md", "deploy.md"))
     for flag in (
         "--metrics-port",
         "--log-format",
