@@ -26,12 +26,17 @@ RUN --mount=type=cache,target=/usr/local/cargo/registry \
 # SB3 and TorchRL (the data-parallel trainer, started by `torchrun`, which torch installs). The
 # default torch wheel carries its CUDA libraries (a few GB): the same image trains on a GPU node.
 FROM python:${PYTHON_VERSION}-slim-bookworm AS trainer
+ARG PYTHON_VERSION
 RUN useradd --create-home --uid 10001 trainer \
  && mkdir /runs && chown trainer:trainer /runs
+# The third-party packages from the lock (every one pinned with its hashes, the versions CI
+# tests), then the two packages on top without dependencies.
+COPY requirements/trainer-py${PYTHON_VERSION}.txt /opt/uav-env/requirements.txt
+RUN pip install --no-cache-dir --require-hashes -r /opt/uav-env/requirements.txt
 COPY clients/python /opt/uav-env/clients/python
 COPY clients/python-train /opt/uav-env/clients/python-train
-RUN pip install --no-cache-dir "/opt/uav-env/clients/python[sb3,torchrl]" \
-    "/opt/uav-env/clients/python-train[torchrl]"
+RUN pip install --no-cache-dir --no-deps /opt/uav-env/clients/python \
+    /opt/uav-env/clients/python-train
 USER 10001:10001
 WORKDIR /runs
 ENTRYPOINT ["uav-env-train"]

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Refreshes the Python locks in requirements/: for each set (full: what scripts/setup.sh
-# installs; main: what scripts/setup.sh --main installs) and each supported Python (3.11-3.13),
-# every third-party package pinned with its hashes, for Linux x86_64. Run it after changing a
-# dependency in a pyproject.toml, or to move to newer releases (--upgrade); commit the result.
+# installs; main: what scripts/setup.sh --main installs; trainer: the trainer image,
+# deploy/Dockerfile) and each supported Python (3.11-3.13), every third-party package pinned with
+# its hashes, for Linux x86_64. Run it after changing a dependency in a pyproject.toml, or to
+# move to newer releases (--upgrade); commit the result.
 #
 #   scripts/lock.sh              keep every pin that still satisfies the pyprojects
 #   scripts/lock.sh --upgrade    resolve everything to the newest releases
@@ -28,7 +29,7 @@ if [ -z "$uv" ]; then
   uv="$tools/bin/uv"
 fi
 
-for set in full main; do
+for set in full main trainer; do
   for python in 3.11 3.12 3.13; do
     out="requirements/$set-py$python.txt"
     echo "==> $out"

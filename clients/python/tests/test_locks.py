@@ -78,7 +78,7 @@ def _pins(lock: Path) -> dict[str, tuple[Version, int]]:
 
 
 @pytest.mark.parametrize("python", PYTHONS)
-@pytest.mark.parametrize("name", ["full", "main"])
+@pytest.mark.parametrize("name", ["full", "main", "trainer"])
 def test_every_direct_dependency_is_pinned_with_hashes(name: str, python: str) -> None:
     lock = ROOT / "requirements" / f"{name}-py{python}.txt"
     pins = _pins(lock)
